@@ -1,0 +1,3 @@
+//! PPO and Constrained PPO (PPO-Lagrangian with gradient, Adam or PID multiplier updates):
+//! rollouts on vectorised environments, GAE for reward and cost, clipped updates, checkpoints.
+//! (Being built.)

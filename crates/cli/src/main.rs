@@ -1,0 +1,6 @@
+//! The `cppo` command.
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    ExitCode::SUCCESS
+}

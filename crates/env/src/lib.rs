@@ -1,0 +1,2 @@
+//! Safe navigation task for the Crazyflie: goal-reaching reward, obstacle cost, vectorised
+//! environments. (Being built.)
