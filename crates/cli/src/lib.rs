@@ -1,0 +1,6 @@
+//! Library half of the `cppo` command: each subcommand and the reporting helpers live here so
+//! that integration tests and the binary share them.
+
+pub mod plots;
+pub mod simulate;
+pub mod stats;
