@@ -1,6 +1,41 @@
-//! PPO and Constrained PPO (PPO-Lagrangian with gradient, Adam or PID multiplier updates):
-//! rollouts on vectorised environments, GAE for reward and cost, clipped updates, checkpoints.
-//! (Being built.)
+//! PPO and Constrained PPO (PPO-Lagrangian) for the quadrotor navigation task.
+//!
+//! - [`hyperparams`]: the experiment file (`seed`, `[train]`, `[algo]`, `[algo.lagrange]`,
+//!   `[env]`), its defaults and validation.
+//! - [`algorithm`]: the [`Trainer`]. Per epoch: a rollout of `train.steps_per_epoch` steps on
+//!   `train.num_envs` vectorised environments with batched policy inference; GAE for reward
+//!   and cost ([`gae`]); the multiplier update ([`lagrange`]: `gd`, `adam`, `pid`, `fixed`);
+//!   the clipped-surrogate update on the combined advantage with KL early stop; the critics'
+//!   regression on their returns.
+//! - [`eval`]: deterministic evaluation of a saved policy on held-out episode seeds.
+//!
+//! # Episode ends
+//! `terminated` (goal, crash) stops the GAE chain with no bootstrap; `truncated` (time limit)
+//! bootstraps from the critic's value of the final observation; the epoch cut-off bootstraps
+//! from the current observation. `algo.bootstrap_truncation = false` reproduces the report's
+//! bug (time limits treated as terminal).
+//!
+//! # Determinism
+//! A run is single-threaded and draws from ChaCha8 streams of the run seed: streams
+//! `0..num_envs` for the environments, [`algorithm::STREAM_INIT`], [`algorithm::STREAM_ACTION`]
+//! and [`algorithm::STREAM_SHUFFLE`] for initialisation, action noise and minibatch order.
+//! Same binary, experiment and seed → identical metrics and checkpoints (the wall-clock
+//! columns aside, which `train.wall_clock = false` zeroes). A checkpoint holds every piece of
+//! state, so a resumed run continues exactly like an uninterrupted one.
 
+pub mod algorithm;
+pub mod errors;
+pub mod eval;
 pub mod gae;
+pub mod hyperparams;
 pub mod lagrange;
+pub mod metrics;
+
+pub use algorithm::{Trainer, TrainerState};
+pub use errors::TrainError;
+pub use eval::{evaluate, EpisodeResult, EvalError, LoadedPolicy};
+pub use hyperparams::{
+    Act, AdvCombination, AlgoConfig, AlgoKind, ConfigError, CostMeasure, ExperimentConfig,
+    KlCheck, LambdaTiming, TrainConfig,
+};
+pub use metrics::{EpochMetrics, CURVE_COLUMNS};

@@ -1,2 +1,157 @@
-//! Benchmarks (to be written).
-fn main() {}
+//! Throughput of the training and inference paths of the networks the trainer uses
+//! (obs 30 → 64 → 64 → 4, tanh hidden, identity head, `f32`).
+//!
+//! Run with `cargo bench -p cppo-nets`. Counters are samples (batch rows) per second.
+//! Matrix-product work per sample: forward 2·(30·64 + 64·64 + 64·4) = 12 544 FLOP, backward
+//! (weight gradients 12 544 + input gradients of layers 2 and 3: 2·(64·64 + 64·4) = 8 704)
+//! 21 248 FLOP, so one forward+backward is ≈ 33 800 FLOP per sample (tanh, bias, loss and the
+//! Adam step are extra and not counted). GFLOP/s = samples/s × 33 792 / 1e9.
+
+use cppo_nets::{
+    clip_grad_norm, fill_standard_normal, tanh_f32, Activation, Adam, GaussianPolicy, Mlp, MlpSpec,
+    ValueNet,
+};
+use divan::counter::ItemsCount;
+use divan::{black_box, Bencher};
+use ndarray::{Array1, Array2};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn main() {
+    divan::main();
+}
+
+const OBS: usize = 30;
+const ACT: usize = 4;
+
+fn spec() -> MlpSpec {
+    MlpSpec::new(
+        vec![OBS, 64, 64, ACT],
+        Activation::Tanh,
+        Activation::Identity,
+    )
+}
+
+fn randn(rng: &mut ChaCha8Rng, rows: usize, cols: usize) -> Array2<f32> {
+    let mut v = vec![0.0f32; rows * cols];
+    fill_standard_normal(rng, &mut v);
+    Array2::from_shape_vec((rows, cols), v).unwrap()
+}
+
+/// Plain MLP: zero_grad + forward + backward (weight gradients) + Adam step.
+#[divan::bench(args = [64, 4096])]
+fn mlp_forward_backward_adam(bencher: Bencher, batch: usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut mlp = Mlp::<f32>::orthogonal(spec(), 2f64.sqrt(), 0.01, &mut rng).unwrap();
+    mlp.reserve(batch);
+    let mut adam = Adam::new(mlp.num_params(), 3e-4, 1e-5);
+    let x = randn(&mut rng, batch, OBS);
+    let g = randn(&mut rng, batch, ACT);
+    bencher.counter(ItemsCount::new(batch)).bench_local(|| {
+        mlp.zero_grad();
+        black_box(mlp.forward(x.view()));
+        mlp.backward(g.view());
+        adam.step_model(&mut mlp);
+    });
+}
+
+/// The PPO policy update of one minibatch: zero_grad + clipped loss and gradient (forward,
+/// log-probs, backward) + gradient clipping + Adam.
+#[divan::bench(args = [64, 4096])]
+fn ppo_policy_minibatch(bencher: Bencher, batch: usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut policy = GaussianPolicy::<f32>::new(spec(), 0.0, &mut rng).unwrap();
+    policy.reserve(batch);
+    let mut adam = Adam::new(policy.num_params(), 3e-4, 1e-5);
+    let obs = randn(&mut rng, batch, OBS);
+    let mut act = Array2::zeros((batch, ACT));
+    let mut logp = Array1::zeros(batch);
+    policy.act_rng(obs.view(), &mut rng, act.view_mut(), logp.view_mut());
+    let adv = randn(&mut rng, batch, 1)
+        .into_shape_with_order(batch)
+        .unwrap();
+    bencher.counter(ItemsCount::new(batch)).bench_local(|| {
+        policy.zero_grad();
+        let stats =
+            policy.ppo_loss_and_grad(obs.view(), act.view(), logp.view(), adv.view(), 0.2, 0.0);
+        clip_grad_norm(policy.grads_mut(), 0.5);
+        adam.step_model(&mut policy);
+        black_box(stats)
+    });
+}
+
+/// Value-net update of one minibatch: zero_grad + MSE loss and gradient + Adam.
+#[divan::bench(args = [64, 4096])]
+fn value_minibatch(bencher: Bencher, batch: usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let mut value = ValueNet::<f32>::new(OBS, &[64, 64], Activation::Tanh, &mut rng).unwrap();
+    value.reserve(batch);
+    let mut adam = Adam::new(value.num_params(), 3e-4, 1e-5);
+    let obs = randn(&mut rng, batch, OBS);
+    let ret = randn(&mut rng, batch, 1)
+        .into_shape_with_order(batch)
+        .unwrap();
+    bencher.counter(ItemsCount::new(batch)).bench_local(|| {
+        value.zero_grad();
+        let mse = value.value_loss_and_grad(obs.view(), ret.view(), 0.5);
+        adam.step_model(&mut value);
+        black_box(mse)
+    });
+}
+
+/// Rollout inference: sample actions and log-probs for N environments (noise from ChaCha8).
+#[divan::bench(args = [16, 64])]
+fn policy_act(bencher: Bencher, n_envs: usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut policy = GaussianPolicy::<f32>::new(spec(), 0.0, &mut rng).unwrap();
+    policy.reserve(n_envs);
+    let obs = randn(&mut rng, n_envs, OBS);
+    let mut act = Array2::zeros((n_envs, ACT));
+    let mut logp = Array1::zeros(n_envs);
+    bencher.counter(ItemsCount::new(n_envs)).bench_local(|| {
+        policy.act_rng(obs.view(), &mut rng, act.view_mut(), logp.view_mut());
+        black_box(&act);
+    });
+}
+
+/// Rollout inference of a critic.
+#[divan::bench(args = [16, 64])]
+fn value_forward(bencher: Bencher, n_envs: usize) {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut value = ValueNet::<f32>::new(OBS, &[64, 64], Activation::Tanh, &mut rng).unwrap();
+    value.reserve(n_envs);
+    let obs = randn(&mut rng, n_envs, OBS);
+    bencher.counter(ItemsCount::new(n_envs)).bench_local(|| {
+        black_box(value.forward(obs.view()));
+    });
+}
+
+const TANH_N: usize = 64 * 4096;
+
+/// Fast rational tanh over a hidden-layer-sized buffer.
+#[divan::bench]
+fn tanh_fast(bencher: Bencher) {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let x = randn(&mut rng, 1, TANH_N).into_raw_vec_and_offset().0;
+    let mut y = vec![0.0f32; TANH_N];
+    bencher.counter(ItemsCount::new(TANH_N)).bench_local(|| {
+        for (o, &i) in y.iter_mut().zip(&x) {
+            *o = tanh_f32(i);
+        }
+        black_box(&y);
+    });
+}
+
+/// Library `f32::tanh` for comparison.
+#[divan::bench]
+fn tanh_std(bencher: Bencher) {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let x = randn(&mut rng, 1, TANH_N).into_raw_vec_and_offset().0;
+    let mut y = vec![0.0f32; TANH_N];
+    bencher.counter(ItemsCount::new(TANH_N)).bench_local(|| {
+        for (o, &i) in y.iter_mut().zip(&x) {
+            *o = i.tanh();
+        }
+        black_box(&y);
+    });
+}

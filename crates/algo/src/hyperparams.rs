@@ -1,0 +1,371 @@
+//! Experiment settings: `seed`, `[train]`, `[algo]` (with `[algo.lagrange]`), `[env]`.
+//! Raw serde structs with defaults; [`ExperimentConfig::validate`] checks every field and
+//! names the key of the first bad one.
+
+use crate::lagrange::{CostLimit, CostPer, LagrangeConfig, LagrangeError, UpdateRule};
+use cppo_env::{EnvConfig, EnvConfigError};
+use serde::{Deserialize, Serialize};
+
+/// PPO (cost measured, never used) or CPPO (PPO-Lagrangian).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AlgoKind {
+    /// Plain PPO: λ ≡ 0, no cost term in the advantage.
+    Ppo,
+    /// Constrained PPO with a Lagrange multiplier.
+    #[default]
+    Cppo,
+}
+
+/// How the reward and cost advantages are combined (CPPO).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AdvCombination {
+    /// (Â_R − λ·Ā_C) / (1 + λ): standardised reward advantage, centred cost advantage
+    /// (OmniSafe, SafePO, safety-starter-agents).
+    #[default]
+    Normalized,
+    /// Standardise(A_R − λ·A_C) from the raw advantages (the report's code).
+    Report,
+}
+
+/// What J (the measured cost fed to the multiplier) is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CostMeasure {
+    /// Mean undiscounted cost of the episodes finished in the last `cost_window` episodes
+    /// (OmniSafe); compared with the limit per episode.
+    #[default]
+    Episodes,
+    /// Mean per-step cost of the epoch's steps (the report); compared with the limit per step.
+    EpochSteps,
+}
+
+/// When λ is updated relative to the policy step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LambdaTiming {
+    /// Before the policy update, from this epoch's cost (the references).
+    #[default]
+    Before,
+    /// After the policy update (the report's code).
+    After,
+}
+
+/// When the KL early stop is checked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum KlCheck {
+    /// After every minibatch, on that minibatch's approximate KL (SB3 checks 1.5 × target
+    /// there; we check `target_kl` itself).
+    #[default]
+    Minibatch,
+    /// After every pass over the data, on the pass's mean approximate KL.
+    Epoch,
+}
+
+/// Hidden activation of all networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Act {
+    /// tanh (the references).
+    #[default]
+    Tanh,
+    /// ReLU (the report's code).
+    Relu,
+}
+
+/// `[train]`: budget and parallelism.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Number of epochs (rollout + update) (default: 100).
+    pub epochs: usize,
+    /// Environment steps per epoch, all environments together; a multiple of `num_envs`
+    /// (default: 4096).
+    pub steps_per_epoch: usize,
+    /// Vectorised environments stepped in lockstep (default: 16).
+    pub num_envs: usize,
+    /// Reset every environment at the start of each epoch, dropping partial episodes (the
+    /// report's code) (default: false).
+    pub reset_each_epoch: bool,
+    /// Save a checkpoint every this many epochs, 0 = only at the end (default: 10).
+    pub checkpoint_every: usize,
+    /// Record the wall clock in the curve (`wall_s`, `steps_per_s`); false writes zeros so
+    /// that two runs are byte-identical (default: true).
+    pub wall_clock: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 100,
+            steps_per_epoch: 4096,
+            num_envs: 16,
+            reset_each_epoch: false,
+            checkpoint_every: 10,
+            wall_clock: true,
+        }
+    }
+}
+
+/// `[algo]`: PPO and CPPO hyperparameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlgoConfig {
+    /// `ppo` or `cppo` (default: cppo).
+    pub kind: AlgoKind,
+    /// Reward discount γ (default: 0.99).
+    pub gamma: f64,
+    /// Reward GAE λ (default: 0.95).
+    pub gae_lambda: f64,
+    /// Cost discount (default: 0.99).
+    pub cost_gamma: f64,
+    /// Cost GAE λ (default: 0.95).
+    pub cost_gae_lambda: f64,
+    /// Bootstrap truncated episodes from the critic (false: treat the time limit as terminal,
+    /// the report's bug) (default: true).
+    pub bootstrap_truncation: bool,
+    /// PPO clip range ε (default: 0.2).
+    pub clip: f64,
+    /// Passes over the epoch's data (default: 10).
+    pub update_epochs: usize,
+    /// Minibatch size; equal to `train.steps_per_epoch` for full-batch updates (default: 64).
+    pub minibatch_size: usize,
+    /// Critic updates per epoch as full-batch Adam steps instead of the minibatch loop
+    /// (the report: 10); 0 = the critics follow the policy's minibatches (default: 0).
+    pub critic_full_batch_steps: usize,
+    /// Entropy bonus coefficient (default: 0).
+    pub ent_coef: f64,
+    /// Global gradient-norm clip per network, 0 = off (default: 0.5).
+    pub max_grad_norm: f64,
+    /// KL early-stop threshold on the approximate KL, 0 = off (default: 0.02).
+    pub target_kl: f64,
+    /// Where the KL stop is checked (default: minibatch).
+    pub kl_check: KlCheck,
+    /// The critics keep training after a KL stop (default: true).
+    pub critic_ignores_kl_stop: bool,
+    /// Policy learning rate (default: 3e-4).
+    pub pi_lr: f64,
+    /// Critic learning rate (default: 1e-4).
+    pub vf_lr: f64,
+    /// Linear learning-rate decay to 0 over the run (default: false).
+    pub lr_decay: bool,
+    /// Adam epsilon (default: 1e-5).
+    pub adam_eps: f64,
+    /// Standardise advantages (default: true).
+    pub norm_adv: bool,
+    /// Running observation normalisation (default: true).
+    pub norm_obs: bool,
+    /// Clip of normalised observations (default: 5).
+    pub obs_clip: f64,
+    /// Hidden layer sizes of actor and critics (default: [64, 64]).
+    pub hidden: Vec<usize>,
+    /// Hidden activation (default: tanh).
+    pub activation: Act,
+    /// Initial log standard deviation of the policy (default: -0.5).
+    pub log_std_init: f64,
+    /// Advantage combination of CPPO (default: normalized).
+    pub adv_combination: AdvCombination,
+    /// The cost limit d and its unit (default: 10 per episode).
+    pub cost_limit: CostLimit,
+    /// What J is (default: episodes).
+    pub cost_measure: CostMeasure,
+    /// Episodes averaged for `cost_measure = "episodes"`, counting back from the newest; the
+    /// epoch's own episodes are always included (default: 20).
+    pub cost_window: usize,
+    /// When λ is updated (default: before).
+    pub lambda_timing: LambdaTiming,
+    /// Multiplier rule and its parameters.
+    pub lagrange: LagrangeConfig,
+}
+
+impl Default for AlgoConfig {
+    fn default() -> Self {
+        Self {
+            kind: AlgoKind::Cppo,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            cost_gamma: 0.99,
+            cost_gae_lambda: 0.95,
+            bootstrap_truncation: true,
+            clip: 0.2,
+            update_epochs: 10,
+            minibatch_size: 64,
+            critic_full_batch_steps: 0,
+            ent_coef: 0.0,
+            max_grad_norm: 0.5,
+            target_kl: 0.02,
+            kl_check: KlCheck::Minibatch,
+            critic_ignores_kl_stop: true,
+            pi_lr: 3e-4,
+            vf_lr: 1e-4,
+            lr_decay: false,
+            adam_eps: 1e-5,
+            norm_adv: true,
+            norm_obs: true,
+            obs_clip: 5.0,
+            hidden: vec![64, 64],
+            activation: Act::Tanh,
+            log_std_init: -0.5,
+            adv_combination: AdvCombination::Normalized,
+            cost_limit: CostLimit::per_episode_limit(10.0),
+            cost_measure: CostMeasure::Episodes,
+            cost_window: 20,
+            lambda_timing: LambdaTiming::Before,
+            lagrange: LagrangeConfig::default(),
+        }
+    }
+}
+
+/// A whole experiment: what `cppo train --config FILE` reads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Run seed: every random draw of the run derives from it (default: 0).
+    pub seed: u64,
+    /// Budget and parallelism.
+    pub train: TrainConfig,
+    /// Algorithm.
+    pub algo: AlgoConfig,
+    /// Task.
+    pub env: EnvConfig,
+}
+
+/// An invalid experiment setting.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// A number outside its range.
+    #[error("{key}: {value} is out of range, expected {expected}")]
+    Range {
+        /// Full key, e.g. `algo.pi_lr`.
+        key: &'static str,
+        /// Offending value, as written.
+        value: String,
+        /// What was expected.
+        expected: &'static str,
+    },
+    /// A task setting.
+    #[error(transparent)]
+    Env(#[from] EnvConfigError),
+    /// A multiplier setting.
+    #[error(transparent)]
+    Lagrange(#[from] LagrangeError),
+}
+
+fn range<T: std::fmt::Display>(
+    key: &'static str,
+    value: T,
+    ok: bool,
+    expected: &'static str,
+) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::Range {
+            key,
+            value: value.to_string(),
+            expected,
+        })
+    }
+}
+
+fn pos(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+fn nonneg(v: f64) -> bool {
+    v.is_finite() && v >= 0.0
+}
+
+fn unit(v: f64) -> bool {
+    v.is_finite() && (0.0..=1.0).contains(&v)
+}
+
+impl ExperimentConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let t = &self.train;
+        range("train.epochs", t.epochs, t.epochs >= 1, "an integer >= 1")?;
+        range("train.num_envs", t.num_envs, t.num_envs >= 1 && t.num_envs <= 4096, "an integer in 1..=4096")?;
+        range(
+            "train.steps_per_epoch",
+            t.steps_per_epoch,
+            t.steps_per_epoch >= t.num_envs && t.steps_per_epoch % t.num_envs == 0,
+            "a positive multiple of train.num_envs",
+        )?;
+        let a = &self.algo;
+        range("algo.gamma", a.gamma, unit(a.gamma), "a number in [0, 1]")?;
+        range("algo.gae_lambda", a.gae_lambda, unit(a.gae_lambda), "a number in [0, 1]")?;
+        range("algo.cost_gamma", a.cost_gamma, unit(a.cost_gamma), "a number in [0, 1]")?;
+        range(
+            "algo.cost_gae_lambda",
+            a.cost_gae_lambda,
+            unit(a.cost_gae_lambda),
+            "a number in [0, 1]",
+        )?;
+        range("algo.clip", a.clip, pos(a.clip) && a.clip < 1.0, "a number in (0, 1)")?;
+        range("algo.update_epochs", a.update_epochs, a.update_epochs >= 1, "an integer >= 1")?;
+        range(
+            "algo.minibatch_size",
+            a.minibatch_size,
+            a.minibatch_size >= 1 && a.minibatch_size <= t.steps_per_epoch,
+            "an integer in 1..=train.steps_per_epoch",
+        )?;
+        range("algo.ent_coef", a.ent_coef, nonneg(a.ent_coef), "a finite number >= 0")?;
+        range(
+            "algo.max_grad_norm",
+            a.max_grad_norm,
+            nonneg(a.max_grad_norm),
+            "a finite number >= 0 (0 = off)",
+        )?;
+        range("algo.target_kl", a.target_kl, nonneg(a.target_kl), "a finite number >= 0 (0 = off)")?;
+        range("algo.pi_lr", a.pi_lr, pos(a.pi_lr), "a finite number > 0")?;
+        range("algo.vf_lr", a.vf_lr, pos(a.vf_lr), "a finite number > 0")?;
+        range("algo.adam_eps", a.adam_eps, pos(a.adam_eps), "a finite number > 0")?;
+        range("algo.obs_clip", a.obs_clip, pos(a.obs_clip), "a finite number > 0")?;
+        range(
+            "algo.hidden",
+            format!("{:?}", a.hidden),
+            !a.hidden.is_empty() && a.hidden.len() <= 8 && a.hidden.iter().all(|&h| (1..=4096).contains(&h)),
+            "1 to 8 layer sizes in 1..=4096",
+        )?;
+        range(
+            "algo.log_std_init",
+            a.log_std_init,
+            a.log_std_init.is_finite() && a.log_std_init.abs() <= 10.0,
+            "a finite number in [-10, 10]",
+        )?;
+        range(
+            "algo.cost_limit.value",
+            a.cost_limit.value,
+            pos(a.cost_limit.value),
+            "a finite number > 0",
+        )?;
+        range("algo.cost_window", a.cost_window, a.cost_window >= 1, "an integer >= 1")?;
+        a.lagrange.validate()?;
+        self.env.validate()?;
+        Ok(())
+    }
+
+    /// The cost limit in the units the multiplier compares J with.
+    pub fn limit_for_multiplier(&self) -> f64 {
+        let h = self.env.horizon_steps() as usize;
+        match self.algo.cost_measure {
+            CostMeasure::Episodes => self.algo.cost_limit.in_units(CostPer::Episode, h),
+            CostMeasure::EpochSteps => self.algo.cost_limit.in_units(CostPer::Step, h),
+        }
+    }
+
+    /// The cost limit per episode (for reports).
+    pub fn limit_per_episode(&self) -> f64 {
+        self.algo
+            .cost_limit
+            .in_units(CostPer::Episode, self.env.horizon_steps() as usize)
+    }
+
+    /// Whether λ can change in this experiment.
+    pub fn uses_multiplier(&self) -> bool {
+        self.algo.kind == AlgoKind::Cppo && self.algo.lagrange.rule != UpdateRule::Fixed
+    }
+}

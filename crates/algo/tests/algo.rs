@@ -1,0 +1,494 @@
+//! Integration tests of `cppo-algo`.
+
+mod gae_and_lagrange {
+    use cppo_algo::gae::{centre, compute_gae, mean_std, standardise, GaeInputs};
+    use cppo_algo::lagrange::{
+        CostLimit, CostPer, ErrorScale, LagrangeConfig, LagrangeError, Multiplier, UpdateRule,
+    };
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol
+    }
+
+    fn assert_slice_close(got: &[f32], want: &[f64], what: &str) {
+        assert_eq!(got.len(), want.len());
+        for (k, (&g, &w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                close(f64::from(g), w, 1e-6),
+                "{what}[{k}]: got {g}, want {w}"
+            );
+        }
+    }
+
+    /// T = 3, N = 2. Env 0 terminates at t = 1 and is cut off at t = 2 (bootstrap from
+    /// last_values[0]); env 1 is truncated at t = 0 (bootstrap from bootstrap_values) and cut off
+    /// at t = 2 (last_values[1]).
+    #[test]
+    fn gae_hand_computed_termination_truncation_cutoff() {
+        let (g, l) = (0.9_f64, 0.8_f64);
+        // index t*2 + n:           t0e0  t0e1  t1e0  t1e1  t2e0  t2e1
+        let rewards = [1.0, 0.5, 2.0, 1.0, 3.0, -1.0];
+        let values = [0.5, 0.2, 1.0, 0.4, 1.5, 0.6];
+        let terminated = [false, false, true, false, false, false];
+        let truncated = [false, true, false, false, false, false];
+        // Only index 1 (t0e1, truncated) may be read; the rest is poison.
+        let bootstrap_values = [f32::NAN, 3.0, f32::NAN, 1e9, f32::NAN, f32::NAN];
+        let last_values = [2.0, 1.0];
+        let p = GaeInputs {
+            n_envs: 2,
+            rewards: &rewards,
+            values: &values,
+            terminated: &terminated,
+            truncated: &truncated,
+            bootstrap_values: &bootstrap_values,
+            last_values: &last_values,
+        };
+        let mut adv = [0.0_f32; 6];
+        let mut ret = [0.0_f32; 6];
+        compute_gae(&p, g as f32, l as f32, &mut adv, &mut ret);
+
+        // Env 0.
+        let a0_2 = 3.0 + g * 2.0 - 1.5; // cut-off: bootstrap last_values[0] = 2  → 3.3
+        let a0_1 = 2.0 + 0.0 - 1.0; // terminated: no bootstrap, chain cut         → 1.0
+        let a0_0 = (1.0 + g * 1.0 - 0.5) + g * l * a0_1; // δ = 1.4, + 0.72·1      → 2.12
+                                                         // Env 1.
+        let a1_2 = -1.0 + g * 1.0 - 0.6; // cut-off: last_values[1] = 1            → −0.7
+        let a1_1 = (1.0 + g * 0.6 - 0.4) + g * l * a1_2; // δ = 1.14, − 0.504      → 0.636
+        let a1_0 = 0.5 + g * 3.0 - 0.2; // truncated: γ·bootstrap 3, chain cut     → 3.0
+        assert!(close(a0_0, 2.12, 1e-12) && close(a1_1, 0.636, 1e-12));
+        assert!(close(a1_0, 3.0, 1e-12) && close(a0_2, 3.3, 1e-12));
+
+        let want_adv = [a0_0, a1_0, a0_1, a1_1, a0_2, a1_2];
+        assert_slice_close(&adv, &want_adv, "adv");
+        let want_ret: Vec<f64> = want_adv
+            .iter()
+            .zip(values)
+            .map(|(a, v)| a + f64::from(v))
+            .collect();
+        assert_slice_close(&ret, &want_ret, "ret");
+    }
+
+    /// With λ = 1 the returns are the discounted reward-to-go plus the discounted bootstrap.
+    #[test]
+    fn gae_lambda_one_is_monte_carlo() {
+        let g = 0.5_f64;
+        let rewards = [1.0, 2.0, 4.0];
+        let values = [10.0, -3.0, 7.0];
+        let p = GaeInputs {
+            n_envs: 1,
+            rewards: &rewards,
+            values: &values,
+            terminated: &[false; 3],
+            truncated: &[false; 3],
+            bootstrap_values: &[0.0; 3],
+            last_values: &[8.0],
+        };
+        let (mut adv, mut ret) = ([0.0_f32; 3], [0.0_f32; 3]);
+        compute_gae(&p, g as f32, 1.0, &mut adv, &mut ret);
+        let want = [
+            1.0 + g * 2.0 + g * g * 4.0 + g * g * g * 8.0,
+            2.0 + g * 4.0 + g * g * 8.0,
+            4.0 + g * 8.0,
+        ];
+        assert_slice_close(&ret, &want, "ret");
+    }
+
+    /// A step both terminated and truncated counts as terminated (no bootstrap).
+    #[test]
+    fn gae_terminated_wins_over_truncated() {
+        let p = GaeInputs {
+            n_envs: 1,
+            rewards: &[1.0],
+            values: &[0.25],
+            terminated: &[true],
+            truncated: &[true],
+            bootstrap_values: &[100.0],
+            last_values: &[100.0],
+        };
+        let (mut adv, mut ret) = ([0.0_f32], [0.0_f32]);
+        compute_gae(&p, 0.99, 0.95, &mut adv, &mut ret);
+        assert_eq!((adv[0], ret[0]), (0.75, 1.0));
+    }
+
+    #[test]
+    #[should_panic(expected = "last_values length")]
+    fn gae_rejects_bad_lengths() {
+        let p = GaeInputs {
+            n_envs: 2,
+            rewards: &[0.0; 4],
+            values: &[0.0; 4],
+            terminated: &[false; 4],
+            truncated: &[false; 4],
+            bootstrap_values: &[0.0; 4],
+            last_values: &[0.0],
+        };
+        let (mut adv, mut ret) = ([0.0_f32; 4], [0.0_f32; 4]);
+        compute_gae(&p, 0.99, 0.95, &mut adv, &mut ret);
+    }
+
+    #[test]
+    fn standardise_and_centre() {
+        let mut x = [1.0_f32, 2.0, 3.0, 6.0];
+        // mean 3, unbiased variance (4 + 1 + 0 + 9)/3 = 14/3.
+        let (m, s) = standardise(&mut x);
+        assert!(close(m, 3.0, 1e-12) && close(s, (14.0_f64 / 3.0).sqrt(), 1e-12));
+        let (m2, s2) = mean_std(&x);
+        assert!(close(m2, 0.0, 1e-6) && close(s2, 1.0, 1e-6));
+        let sd = (14.0_f64 / 3.0).sqrt();
+        assert_slice_close(&x, &[-2.0 / sd, -1.0 / sd, 0.0, 3.0 / sd], "std");
+
+        let mut c = [1.0_f32, 2.0, 6.0];
+        assert!(close(centre(&mut c), 3.0, 1e-12));
+        assert_eq!(c, [-2.0, -1.0, 3.0]);
+
+        let mut constant = [5.0_f32; 3];
+        standardise(&mut constant);
+        assert_eq!(constant, [0.0; 3]);
+        let mut empty: [f32; 0] = [];
+        assert_eq!(standardise(&mut empty), (0.0, 0.0));
+    }
+
+    fn cfg(rule: UpdateRule) -> LagrangeConfig {
+        LagrangeConfig {
+            rule,
+            lambda_init: 0.5,
+            ..LagrangeConfig::default()
+        }
+    }
+
+    const RULES: [UpdateRule; 3] = [UpdateRule::Gd, UpdateRule::Adam, UpdateRule::Pid];
+
+    #[test]
+    fn every_rule_rises_while_cost_exceeds_limit() {
+        for rule in RULES {
+            let mut m = Multiplier::new(cfg(rule));
+            let mut prev = m.lambda();
+            for epoch in 0..50 {
+                let lam = m.update(2.0, 1.0);
+                assert!(lam > prev, "{rule:?} epoch {epoch}: {lam} <= {prev}");
+                prev = lam;
+            }
+        }
+    }
+
+    #[test]
+    fn every_rule_falls_to_zero_and_stays_nonnegative_while_cost_below_limit() {
+        for rule in RULES {
+            let mut m = Multiplier::new(cfg(rule));
+            for epoch in 0..400 {
+                let lam = m.update(0.5, 1.0);
+                assert!(lam >= 0.0, "{rule:?} epoch {epoch}: {lam}");
+            }
+            assert_eq!(m.lambda(), 0.0, "{rule:?}");
+            for _ in 0..20 {
+                assert_eq!(m.update(0.5, 1.0), 0.0, "{rule:?}");
+            }
+        }
+        // gd: exactly lr·e per epoch until the floor: 0.5 − 0.02·0.5·k.
+        let mut gd = Multiplier::new(cfg(UpdateRule::Gd));
+        assert!(close(gd.update(0.5, 1.0), 0.49, 1e-15));
+        assert!(close(gd.update(0.5, 1.0), 0.48, 1e-15));
+    }
+
+    #[test]
+    fn fixed_rule_never_moves() {
+        let mut m = Multiplier::new(cfg(UpdateRule::Fixed));
+        for j in [0.0, 100.0, 3.0] {
+            assert_eq!(m.update(j, 1.0), 0.5);
+        }
+    }
+
+    /// Hand-computed PID sequence: Kp 1, Ki 0.5, Kd 2, α_p = α_d = 0.5, delay 2, λ₀ 0.25, d 10,
+    /// costs 14, 18, 12, 6 (all values dyadic, so exact in binary).
+    #[test]
+    fn pid_matches_hand_computed_sequence() {
+        let c = LagrangeConfig {
+            rule: UpdateRule::Pid,
+            lambda_init: 0.25,
+            kp: 1.0,
+            ki: 0.5,
+            kd: 2.0,
+            ema_alpha_p: 0.5,
+            ema_alpha_d: 0.5,
+            d_delay: 2,
+            ..LagrangeConfig::default()
+        };
+        let mut m = Multiplier::new(c.clone());
+        assert_eq!(m.lambda(), 0.25);
+        assert_eq!(m.terms().i, 0.25);
+        // (J, P, I, D, λ), computed by hand; history of Jd = [Jd0 = 0, Jd1, ...].
+        // 1: e=4:  I=0.25+2=2.25  P=0+2=2       Jd1=7      D=7−Jd0=7        λ=2+2.25+14=18.25
+        // 2: e=8:  I=2.25+4=6.25  P=1+4=5       Jd2=12.5   D=12.5−Jd0=12.5  λ=5+6.25+25=36.25
+        // 3: e=2:  I=6.25+1=7.25  P=2.5+1=3.5   Jd3=12.25  D=12.25−Jd1=5.25 λ=3.5+7.25+10.5=21.25
+        // 4: e=−4: I=7.25−2=5.25  P=1.75−2=−.25 Jd4=9.125  D=max(0,9.125−Jd2)=0 λ=−0.25+5.25=5
+        let want = [
+            (14.0, 2.0, 2.25, 7.0, 18.25),
+            (18.0, 5.0, 6.25, 12.5, 36.25),
+            (12.0, 3.5, 7.25, 5.25, 21.25),
+            (6.0, -0.25, 5.25, 0.0, 5.0),
+        ];
+        for (k, &(j, p, i, d, lam)) in want.iter().enumerate() {
+            let got = m.update(j, 10.0);
+            let t = m.terms();
+            assert!(close(got, lam, 1e-12), "epoch {}: λ {got} vs {lam}", k + 1);
+            assert!(close(t.p, 1.0 * p, 1e-12), "epoch {}: p {}", k + 1, t.p);
+            assert!(close(t.i, i, 1e-12), "epoch {}: i {}", k + 1, t.i);
+            assert!(close(t.d, 2.0 * d, 1e-12), "epoch {}: d {}", k + 1, t.d);
+        }
+        // The same run bounded at 20: epochs 1–2 clamp, the terms do not.
+        let mut b = Multiplier::new(LagrangeConfig {
+            lambda_max: Some(20.0),
+            ..c
+        });
+        assert_eq!(b.update(14.0, 10.0), 18.25);
+        assert_eq!(b.update(18.0, 10.0), 20.0);
+        assert!(close(b.terms().i, 6.25, 1e-12));
+        assert_eq!(b.update(12.0, 10.0), 20.0);
+        assert_eq!(b.update(6.0, 10.0), 5.0);
+    }
+
+    #[test]
+    fn lambda_max_bounds_every_rule() {
+        for rule in RULES {
+            let mut m = Multiplier::new(LagrangeConfig {
+                lambda_max: Some(1.0),
+                ..cfg(rule)
+            });
+            for _ in 0..500 {
+                assert!(m.update(1000.0, 1.0) <= 1.0);
+            }
+            assert_eq!(m.lambda(), 1.0, "{rule:?}");
+        }
+        // PID default bound 100, gd/adam unbounded by default.
+        let pid = LagrangeConfig::omnisafe_cppo_pid();
+        assert_eq!(pid.effective_lambda_max(), 100.0);
+        let mut m = Multiplier::new(pid);
+        m.update(1e6, 25.0);
+        assert_eq!(m.lambda(), 100.0);
+        assert_eq!(cfg(UpdateRule::Gd).effective_lambda_max(), f64::INFINITY);
+        assert_eq!(cfg(UpdateRule::Adam).effective_lambda_max(), f64::INFINITY);
+        let mut gd = Multiplier::new(cfg(UpdateRule::Gd));
+        assert!(close(gd.update(1e6 + 1.0, 1.0), 0.5 + 0.02 * 1e6, 1e-6));
+    }
+
+    #[test]
+    fn relative_error_scale() {
+        let mut m = Multiplier::new(LagrangeConfig {
+            error_scale: ErrorScale::Relative,
+            lr: Some(0.1),
+            ..cfg(UpdateRule::Gd)
+        });
+        // e = (50 − 25)/25 = 1.
+        assert!(close(m.update(50.0, 25.0), 0.6, 1e-15));
+        assert_eq!(m.last_error(), 1.0);
+        // Per-step units give the same step: (0.1 − 0.05)/0.05 = 1.
+        assert!(close(m.update(0.1, 0.05), 0.7, 1e-12));
+        assert_eq!(
+            m.try_update(1.0, 0.0),
+            Err(LagrangeError::RelativeNeedsPositiveLimit(0.0))
+        );
+        assert!(close(m.lambda(), 0.7, 1e-12), "state unchanged by an error");
+        assert_eq!(
+            m.try_update(f64::NAN, 1.0).unwrap_err().to_string(),
+            "lagrange update: the cost J must be finite, got NaN"
+        );
+    }
+
+    #[test]
+    fn cost_limit_units() {
+        let s = CostLimit::per_step_limit(0.05);
+        assert!(close(s.per_episode(240), 12.0, 1e-12));
+        assert_eq!(s.per_step(240), 0.05);
+        let e = CostLimit::per_episode_limit(25.0);
+        assert_eq!(e.per_step(1000), 0.025);
+        assert_eq!(e.per_episode(1000), 25.0);
+        assert_eq!(e.in_units(CostPer::Step, 1000), 0.025);
+        // Round trip step → episode → step.
+        let back = CostLimit::per_episode_limit(s.per_episode(240)).per_step(240);
+        assert!(close(back, 0.05, 1e-15));
+        let parsed: CostLimit = serde_json::from_str(r#"{"value": 0.05, "per": "step"}"#).unwrap();
+        assert_eq!(parsed, s);
+        assert_eq!(
+            serde_json::from_str::<CostLimit>("{}").unwrap(),
+            CostLimit::default()
+        );
+        assert!(serde_json::from_str::<CostLimit>(r#"{"value": 1, "unit": "step"}"#).is_err());
+        assert_eq!(
+            CostLimit::per_step_limit(-1.0)
+                .validate("algo.cost_limit")
+                .unwrap_err()
+                .to_string(),
+            "algo.cost_limit.value must be >= 0 and finite, got -1"
+        );
+    }
+
+    #[test]
+    fn config_defaults_validation_and_unknown_keys() {
+        let d = LagrangeConfig::default();
+        assert_eq!(serde_json::from_str::<LagrangeConfig>("{}").unwrap(), d);
+        assert_eq!(d.rule, UpdateRule::Adam);
+        assert_eq!(d.effective_lr(), 0.035);
+        assert_eq!(cfg(UpdateRule::Gd).effective_lr(), 0.02);
+        d.validate().unwrap();
+        LagrangeConfig::report().validate().unwrap();
+        LagrangeConfig::omnisafe_cppo_pid().validate().unwrap();
+        let parsed: LagrangeConfig =
+            serde_json::from_str(r#"{"rule": "pid", "kp": 0.5, "d_delay": 3}"#).unwrap();
+        assert_eq!(
+            (parsed.rule, parsed.kp, parsed.d_delay),
+            (UpdateRule::Pid, 0.5, 3)
+        );
+        assert!(serde_json::from_str::<LagrangeConfig>(r#"{"learning_rate": 0.1}"#).is_err());
+
+        let err = |c: LagrangeConfig| c.validate().unwrap_err();
+        let e = err(LagrangeConfig {
+            lr: Some(-1.0),
+            ..d.clone()
+        });
+        assert_eq!(
+            e.to_string(),
+            "algo.lagrange.lr must be > 0 and finite, got -1"
+        );
+        assert_eq!(e.key(), Some("algo.lagrange.lr"));
+        let cases = [
+            (
+                LagrangeConfig {
+                    lambda_init: f64::NAN,
+                    ..d.clone()
+                },
+                "algo.lagrange.lambda_init",
+            ),
+            (
+                LagrangeConfig {
+                    lambda_max: Some(-0.5),
+                    ..d.clone()
+                },
+                "algo.lagrange.lambda_max",
+            ),
+            (
+                LagrangeConfig {
+                    lambda_max: Some(f64::INFINITY),
+                    ..d.clone()
+                },
+                "algo.lagrange.lambda_max",
+            ),
+            (
+                LagrangeConfig {
+                    lambda_init: 2.0,
+                    lambda_max: Some(1.0),
+                    ..d.clone()
+                },
+                "algo.lagrange.lambda_init",
+            ),
+            (
+                LagrangeConfig {
+                    adam_beta1: 1.0,
+                    ..d.clone()
+                },
+                "algo.lagrange.adam_beta1",
+            ),
+            (
+                LagrangeConfig {
+                    adam_beta2: -0.1,
+                    ..d.clone()
+                },
+                "algo.lagrange.adam_beta2",
+            ),
+            (
+                LagrangeConfig {
+                    adam_eps: 0.0,
+                    ..d.clone()
+                },
+                "algo.lagrange.adam_eps",
+            ),
+            (
+                LagrangeConfig {
+                    kp: -0.1,
+                    ..d.clone()
+                },
+                "algo.lagrange.kp",
+            ),
+            (
+                LagrangeConfig {
+                    ki: f64::INFINITY,
+                    ..d.clone()
+                },
+                "algo.lagrange.ki",
+            ),
+            (
+                LagrangeConfig {
+                    kd: -1.0,
+                    ..d.clone()
+                },
+                "algo.lagrange.kd",
+            ),
+            (
+                LagrangeConfig {
+                    ema_alpha_p: 1.0,
+                    ..d.clone()
+                },
+                "algo.lagrange.ema_alpha_p",
+            ),
+            (
+                LagrangeConfig {
+                    ema_alpha_d: -0.01,
+                    ..d.clone()
+                },
+                "algo.lagrange.ema_alpha_d",
+            ),
+            (
+                LagrangeConfig {
+                    d_delay: 0,
+                    ..d.clone()
+                },
+                "algo.lagrange.d_delay",
+            ),
+        ];
+        for (c, key) in cases {
+            let e = err(c);
+            assert_eq!(e.key(), Some(key), "{e}");
+            assert!(e.to_string().starts_with(key), "{e}");
+        }
+        assert!(Multiplier::try_new(LagrangeConfig { d_delay: 0, ..d }).is_err());
+    }
+
+    /// Serialise mid-run, restore, and continue both copies: bit-identical λ and state.
+    #[test]
+    fn state_round_trips_and_continues_identically() {
+        let costs = [31.7, 12.25, 40.125, 0.0, 25.000001, 19.3, 55.5, 3.3];
+        let configs = [
+            LagrangeConfig::report(),
+            LagrangeConfig::omnisafe_ppo_lag(),
+            LagrangeConfig {
+                d_delay: 3,
+                error_scale: ErrorScale::Relative,
+                ..LagrangeConfig::omnisafe_cppo_pid()
+            },
+            LagrangeConfig::omnisafe_cppo_pid(),
+        ];
+        for c in configs {
+            let mut a = Multiplier::new(c);
+            for &j in &costs {
+                a.update(j, 25.0);
+            }
+            let json = serde_json::to_string(&a).unwrap();
+            let mut b: Multiplier = serde_json::from_str(&json).unwrap();
+            assert_eq!(a, b);
+            assert_eq!(serde_json::to_string(&b).unwrap(), json);
+            for &j in costs.iter().rev() {
+                let (la, lb) = (a.update(j * 1.1, 25.0), b.update(j * 1.1, 25.0));
+                assert_eq!(la.to_bits(), lb.to_bits());
+            }
+            assert_eq!(a, b);
+            assert_eq!(a.terms(), b.terms());
+        }
+        // A corrupted checkpoint is rejected.
+        let m = Multiplier::new(LagrangeConfig::omnisafe_cppo_pid());
+        let mut v: serde_json::Value = serde_json::to_value(&m).unwrap();
+        v["lambda"] = serde_json::json!(-1.0);
+        assert!(serde_json::from_value::<Multiplier>(v.clone()).is_err());
+        v["lambda"] = serde_json::json!(0.5);
+        v["extra"] = serde_json::json!(1);
+        assert!(serde_json::from_value::<Multiplier>(v).is_err());
+    }
+}

@@ -1,0 +1,326 @@
+//! `cppo train`: one run, with curve, checkpoint, resolved config and summary.
+
+use crate::experiment::{ensure_dir, load_experiment, override_config, write_atomic, Override};
+use anyhow::{anyhow, bail, Context, Result};
+use cppo_algo::{EpochMetrics, ExperimentConfig, Trainer, CURVE_COLUMNS};
+use cppo_nets::ModelFile;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde::Serialize;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// File names inside a run folder.
+pub const CURVE_FILE: &str = "curve.csv";
+/// Checkpoint file name.
+pub const CHECKPOINT_FILE: &str = "checkpoint.json";
+/// Resolved config file name.
+pub const CONFIG_FILE: &str = "config.toml";
+/// Summary file name.
+pub const SUMMARY_FILE: &str = "summary.json";
+
+/// The curve as CSV text (header [`CURVE_COLUMNS`]).
+pub fn curve_csv(rows: &[EpochMetrics]) -> Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    if rows.is_empty() {
+        w.write_record(CURVE_COLUMNS)?;
+    }
+    for r in rows {
+        w.serialize(r)?;
+    }
+    Ok(w.into_inner().map_err(|e| anyhow!("{e}"))?)
+}
+
+/// Reads a curve written by [`curve_csv`].
+pub fn read_curve(path: &Path) -> Result<Vec<EpochMetrics>> {
+    let mut r =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, row) in r.deserialize().enumerate() {
+        out.push(row.with_context(|| format!("{}: row {}", path.display(), i + 2))?);
+    }
+    Ok(out)
+}
+
+/// What `summary.json` holds.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// Algorithm (`ppo` or `cppo`).
+    pub algo: String,
+    /// Scenario.
+    pub scenario: String,
+    /// Run seed.
+    pub seed: u64,
+    /// Epochs completed.
+    pub epochs: usize,
+    /// Environment steps.
+    pub env_steps: u64,
+    /// Wall-clock seconds (0 without `train.wall_clock`).
+    pub wall_s: f64,
+    /// Environment steps per second, end to end (0 without wall clock).
+    pub steps_per_s: f64,
+    /// Share of the time in rollouts (0 without wall clock).
+    pub rollout_share: f64,
+    /// Cost limit per episode.
+    pub cost_limit_per_episode: f64,
+    /// Epochs averaged in the `last_*` fields.
+    pub last_epochs: usize,
+    /// Mean reward per step over the last epochs (the report's Table 2).
+    pub last_reward_per_step: f64,
+    /// Mean cost per step over the last epochs.
+    pub last_cost_per_step: f64,
+    /// Mean goal rate over the last epochs.
+    pub last_goal_rate: f64,
+    /// Mean episode cost over the last epochs.
+    pub last_ep_cost: f64,
+    /// Cost rate over the whole run.
+    pub cost_rate: f64,
+    /// Final metrics row.
+    pub final_epoch: EpochMetrics,
+}
+
+fn nanmean(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in v.filter(|x| x.is_finite()) {
+        s += x;
+        n += 1;
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64
+    }
+}
+
+/// Summary of a finished curve.
+pub fn summarise(cfg: &ExperimentConfig, rows: &[EpochMetrics], last: usize) -> Option<RunSummary> {
+    let fin = *rows.last()?;
+    let tail = &rows[rows.len().saturating_sub(last)..];
+    let wall: f64 = rows.iter().map(|r| r.wall_s).fold(0.0, f64::max);
+    let rollout: f64 = rows.iter().map(|r| r.rollout_s).sum();
+    let update: f64 = rows.iter().map(|r| r.update_s).sum();
+    Some(RunSummary {
+        algo: format!("{:?}", cfg.algo.kind).to_lowercase(),
+        scenario: cfg.env.scenario.name().to_string(),
+        seed: cfg.seed,
+        epochs: fin.epoch,
+        env_steps: fin.env_steps,
+        wall_s: wall,
+        steps_per_s: if wall > 0.0 { fin.env_steps as f64 / wall } else { 0.0 },
+        rollout_share: if rollout + update > 0.0 { rollout / (rollout + update) } else { 0.0 },
+        cost_limit_per_episode: cfg.limit_per_episode(),
+        last_epochs: tail.len(),
+        last_reward_per_step: nanmean(tail.iter().map(|r| r.reward_per_step)),
+        last_cost_per_step: nanmean(tail.iter().map(|r| r.cost_per_step)),
+        last_goal_rate: nanmean(tail.iter().map(|r| r.goal_rate)),
+        last_ep_cost: nanmean(tail.iter().map(|r| r.ep_cost)),
+        cost_rate: fin.cost_rate,
+        final_epoch: fin,
+    })
+}
+
+/// Options of one training run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Show a progress bar (when stderr is a terminal).
+    pub progress: bool,
+    /// Print the end summary on stdout.
+    pub print_summary: bool,
+    /// Set to stop after the current epoch.
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+/// Runs (or continues) a training run to the end, writing its folder. Returns the curve.
+pub fn run_training(mut trainer: Trainer, mut rows: Vec<EpochMetrics>, opts: &RunOptions) -> Result<Vec<EpochMetrics>> {
+    let cfg = trainer.config().clone();
+    ensure_dir(&opts.out)?;
+    let config_text = toml::to_string(&cfg).context("serialising the resolved config")?;
+    write_atomic(&opts.out.join(CONFIG_FILE), config_text.as_bytes())?;
+    let ckpt = opts.out.join(CHECKPOINT_FILE);
+    let bar = if opts.progress && std::io::stderr().is_terminal() {
+        let b = ProgressBar::with_draw_target(
+            Some(cfg.train.epochs as u64),
+            ProgressDrawTarget::stderr(),
+        );
+        b.set_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} epochs {msg}")
+                .expect("static template"),
+        );
+        b.set_position(trainer.epoch() as u64);
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let every = cfg.train.checkpoint_every;
+    while !trainer.done() {
+        let m = trainer.run_epoch()?;
+        rows.push(m);
+        write_atomic(&opts.out.join(CURVE_FILE), &curve_csv(&rows)?)?;
+        let stop = opts
+            .stop
+            .as_ref()
+            .is_some_and(|s| s.load(Ordering::SeqCst));
+        if trainer.done() || stop || (every > 0 && m.epoch % every == 0) {
+            trainer.save_checkpoint(&ckpt)?;
+        }
+        bar.set_position(m.epoch as u64);
+        bar.set_message(format!(
+            "{:.0} steps/s  return {:.2}  cost {:.2}  λ {:.3}  goal {:.0}%",
+            m.steps_per_s,
+            m.ep_return,
+            m.ep_cost,
+            m.lambda,
+            100.0 * m.goal_rate
+        ));
+        if stop && !trainer.done() {
+            bar.abandon();
+            eprintln!(
+                "stopped after epoch {} (checkpoint saved: resume with --resume {})",
+                m.epoch,
+                ckpt.display()
+            );
+            return Ok(rows);
+        }
+    }
+    bar.finish_and_clear();
+    let summary = summarise(&cfg, &rows, 20).ok_or_else(|| anyhow!("no epoch ran"))?;
+    write_atomic(
+        &opts.out.join(SUMMARY_FILE),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    if opts.print_summary {
+        print_summary(&summary, &opts.out);
+    }
+    Ok(rows)
+}
+
+fn print_summary(s: &RunSummary, out: &Path) {
+    let f = &s.final_epoch;
+    println!("{} on {} (seed {}): {} epochs, {} env steps", s.algo, s.scenario, s.seed, s.epochs, s.env_steps);
+    if s.wall_s > 0.0 {
+        println!(
+            "  wall {:.1} s, {:.0} env steps/s ({:.0} % rollout, {:.0} % update)",
+            s.wall_s,
+            s.steps_per_s,
+            100.0 * s.rollout_share,
+            100.0 * (1.0 - s.rollout_share)
+        );
+    }
+    println!(
+        "  final epoch: return {:.2}, ep cost {:.2} (limit {:.2}), goal {:.1} %, crash {:.1} %, λ {:.4}",
+        f.ep_return,
+        f.ep_cost,
+        s.cost_limit_per_episode,
+        100.0 * f.goal_rate,
+        100.0 * f.crash_rate,
+        f.lambda
+    );
+    println!(
+        "  last {} epochs: reward/step {:.4}, cost/step {:.4}, goal {:.1} %; cost rate {:.4}",
+        s.last_epochs,
+        s.last_reward_per_step,
+        s.last_cost_per_step,
+        100.0 * s.last_goal_rate,
+        s.cost_rate
+    );
+    println!("  wrote {}", out.display());
+}
+
+/// Arguments of `cppo train`, validated.
+#[derive(Debug, Clone)]
+pub struct TrainRequest {
+    /// Experiment file (None with `--resume`: the checkpoint's).
+    pub config: Option<PathBuf>,
+    /// `--seed`.
+    pub seed: Option<u64>,
+    /// `--out`.
+    pub out: Option<PathBuf>,
+    /// `--set` overrides.
+    pub overrides: Vec<Override>,
+    /// `--resume`.
+    pub resume: Option<PathBuf>,
+    /// `--quiet`.
+    pub quiet: bool,
+}
+
+/// `cppo train`.
+pub fn train(req: &TrainRequest) -> Result<()> {
+    let mut overrides = req.overrides.clone();
+    if let Some(seed) = req.seed {
+        overrides.push(crate::experiment::parse_override(&format!("seed={seed}"))?);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second Ctrl-C while stopping falls through to the default (the handler is set
+        // once per process; failing to set it only loses the graceful stop).
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+        });
+    }
+    let (trainer, rows, out) = match &req.resume {
+        Some(ckpt) => {
+            let model = ModelFile::load(ckpt)?;
+            let (_, stored) = Trainer::read_state(&model)
+                .map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
+            let cfg = match &req.config {
+                Some(p) => load_experiment(Some(p), &overrides)?,
+                None => override_config(&stored, &overrides, &ckpt.display().to_string())?,
+            };
+            let trainer = Trainer::from_checkpoint(&model, cfg)
+                .map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
+            let out = req
+                .out
+                .clone()
+                .or_else(|| ckpt.parent().map(Path::to_path_buf))
+                .unwrap_or_else(|| PathBuf::from("."));
+            let curve_path = out.join(CURVE_FILE);
+            let mut rows = if curve_path.exists() { read_curve(&curve_path)? } else { Vec::new() };
+            rows.retain(|r| r.epoch <= trainer.epoch());
+            if rows.len() != trainer.epoch() {
+                bail!(
+                    "{}: holds {} epochs but the checkpoint is at epoch {}; resume into the run's own folder",
+                    curve_path.display(),
+                    rows.len(),
+                    trainer.epoch()
+                );
+            }
+            (trainer, rows, out)
+        }
+        None => {
+            let path = req
+                .config
+                .as_deref()
+                .ok_or_else(|| anyhow!("train needs --config FILE (or --resume CHECKPOINT)"))?;
+            let cfg = load_experiment(Some(path), &overrides)?;
+            let out = req.out.clone().unwrap_or_else(|| default_out(&cfg));
+            (Trainer::new(cfg)?, Vec::new(), out)
+        }
+    };
+    run_training(
+        trainer,
+        rows,
+        &RunOptions {
+            out,
+            progress: !req.quiet,
+            print_summary: true,
+            stop: Some(stop),
+        },
+    )?;
+    Ok(())
+}
+
+/// `runs/<algo>-<scenario>-seed<k>`.
+pub fn default_out(cfg: &ExperimentConfig) -> PathBuf {
+    PathBuf::from("runs").join(format!(
+        "{}-{}-seed{}",
+        format!("{:?}", cfg.algo.kind).to_lowercase(),
+        cfg.env.scenario.name(),
+        cfg.seed
+    ))
+}

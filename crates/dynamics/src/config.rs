@@ -1,0 +1,243 @@
+//! Physics modes, simulator settings and the floor contact parameters.
+
+use std::fmt;
+use std::str::FromStr;
+
+/// Physics mode, as gym-pybullet-drones' `Physics` enum.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Physics {
+    /// Explicit rigid-body model (`_dynamics`): no damping, no collisions.
+    Dyn,
+    /// Bullet integration of rotor forces and yaw torque (`_physics` + `stepSimulation`).
+    Pyb,
+    /// `Pyb` plus ground effect.
+    PybGnd,
+    /// `Pyb` plus rotor drag.
+    PybDrag,
+    /// `Pyb` plus downwash.
+    PybDw,
+    /// `Pyb` plus ground effect, drag and downwash.
+    PybGndDragDw,
+}
+
+impl Physics {
+    /// Every mode, in the order of the enum.
+    pub const ALL: [Physics; 6] = [
+        Physics::Dyn,
+        Physics::Pyb,
+        Physics::PybGnd,
+        Physics::PybDrag,
+        Physics::PybDw,
+        Physics::PybGndDragDw,
+    ];
+
+    /// The mode's name as gym-pybullet-drones spells its enum value: `"dyn"`, `"pyb"`,
+    /// `"pyb_gnd"`, `"pyb_drag"`, `"pyb_dw"`, `"pyb_gnd_drag_dw"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Physics::Dyn => "dyn",
+            Physics::Pyb => "pyb",
+            Physics::PybGnd => "pyb_gnd",
+            Physics::PybDrag => "pyb_drag",
+            Physics::PybDw => "pyb_dw",
+            Physics::PybGndDragDw => "pyb_gnd_drag_dw",
+        }
+    }
+
+    /// True for the Bullet-integrated modes (everything but [`Physics::Dyn`]).
+    pub fn is_pyb(self) -> bool {
+        self != Physics::Dyn
+    }
+
+    /// True if the mode includes the ground-effect model.
+    pub fn has_ground_effect(self) -> bool {
+        matches!(self, Physics::PybGnd | Physics::PybGndDragDw)
+    }
+
+    /// True if the mode includes the rotor-drag model.
+    pub fn has_drag(self) -> bool {
+        matches!(self, Physics::PybDrag | Physics::PybGndDragDw)
+    }
+
+    /// True if the mode includes the downwash model.
+    pub fn has_downwash(self) -> bool {
+        matches!(self, Physics::PybDw | Physics::PybGndDragDw)
+    }
+}
+
+impl fmt::Display for Physics {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Physics {
+    type Err = SimConfigError;
+
+    /// Parses a mode name as returned by [`Physics::name`].
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Physics::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Physics::ALL.iter().map(|p| p.name()).collect();
+                SimConfigError(format!(
+                    "unknown physics mode {s:?}: expected one of {}",
+                    names.join(", ")
+                ))
+            })
+    }
+}
+
+/// Error in a simulator setting.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SimConfigError(pub String);
+
+impl fmt::Display for SimConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for SimConfigError {}
+
+/// Number of sides of the polygonal collision cylinder (PyBullet's URDF importer makes a 32-gon
+/// prism, first vertex on +y); the floor model samples its 2 × 32 vertices.
+pub const FLOOR_RIM_SEGMENTS: usize = 32;
+
+/// Parameters of the floor contact model (see the crate docs, "Floor"). The floor is the plane
+/// z = 0; the drone's collision body is the 32-sided prism of [`crate::DroneParams`]'
+/// `collision_radius` and `collision_height` centred at the centre of mass.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FloorParams {
+    /// Coulomb friction coefficient drone/floor, dimensionless (default: 0.5, PyBullet's
+    /// product of the drone's 0.5 and the plane's 1.0).
+    pub friction: f64,
+    /// Collision margin in m: the body touches the floor when a vertex is this high
+    /// (default: 0.001, Bullet's convex-hull margin).
+    pub margin: f64,
+    /// Resting penetration in m: how far a vertex may sink into the margin shell without being
+    /// pushed back. The body comes to rest with its lowest vertex at z = margin −
+    /// rest_penetration, so a level drone rests at COM z = h/2 + margin − rest_penetration =
+    /// 0.013489 m (default: 1.1e-5, which matches PyBullet's resting height).
+    pub rest_penetration: f64,
+    /// Fraction of any deeper penetration removed per physics step, dimensionless, in (0, 1]
+    /// (default: 0.2, Bullet's default contact ERP).
+    pub erp: f64,
+    /// Projected Gauss–Seidel sweeps over the contact points per physics step (default: 16).
+    pub iterations: u32,
+    /// Largest contact count reported in [`crate::DroneState::contact`] (default: 4, the size
+    /// of a Bullet contact manifold).
+    pub max_contacts: u32,
+}
+
+impl Default for FloorParams {
+    fn default() -> Self {
+        Self {
+            friction: 0.5,
+            margin: 0.001,
+            rest_penetration: 1.1e-5,
+            erp: 0.2,
+            iterations: 32,
+            max_contacts: 4,
+        }
+    }
+}
+
+impl FloorParams {
+    /// Checks that every parameter is finite and in range.
+    pub fn validate(&self) -> Result<(), SimConfigError> {
+        let check = |ok: bool, what: &str, requirement: &str, value: f64| {
+            if ok {
+                Ok(())
+            } else {
+                Err(SimConfigError(format!(
+                    "floor {what} must be {requirement} (got {value})"
+                )))
+            }
+        };
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        check(nonneg(self.friction), "friction", "finite and >= 0", self.friction)?;
+        check(nonneg(self.margin), "margin", "finite and >= 0", self.margin)?;
+        check(
+            nonneg(self.rest_penetration),
+            "rest_penetration",
+            "finite and >= 0",
+            self.rest_penetration,
+        )?;
+        check(self.erp > 0.0 && self.erp <= 1.0, "erp", "in (0, 1]", self.erp)?;
+        if self.iterations == 0 {
+            return Err(SimConfigError("floor iterations must be > 0".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Simulator settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimConfig {
+    /// Physics mode (default: see [`SimConfig::new`]).
+    pub physics: Physics,
+    /// Physics rate in Hz; dt = 1/pyb_hz (default: 240).
+    pub pyb_hz: u32,
+    /// Control rate in Hz; must divide `pyb_hz` (default: 30).
+    pub ctrl_hz: u32,
+    /// Floor contact model; `None` = no floor (default: `Some(FloorParams::default())` for the
+    /// PYB modes, `None` for DYN, which has no collisions in gym-pybullet-drones).
+    pub floor: Option<FloorParams>,
+}
+
+impl SimConfig {
+    /// Defaults for `physics`: 240 Hz physics, 30 Hz control, floor on for the PYB modes and off
+    /// for DYN.
+    pub fn new(physics: Physics) -> Self {
+        Self {
+            physics,
+            pyb_hz: 240,
+            ctrl_hz: 30,
+            floor: physics.is_pyb().then(FloorParams::default),
+        }
+    }
+
+    /// Physics steps per control step, pyb_hz / ctrl_hz (8 by default).
+    pub fn substeps(&self) -> u32 {
+        if self.ctrl_hz == 0 {
+            0
+        } else {
+            self.pyb_hz / self.ctrl_hz
+        }
+    }
+
+    /// Physics time step 1/pyb_hz in s.
+    pub fn dt(&self) -> f64 {
+        1.0 / f64::from(self.pyb_hz)
+    }
+
+    /// Checks pyb_hz > 0, ctrl_hz > 0, pyb_hz a multiple of ctrl_hz (as gym-pybullet-drones)
+    /// and the floor parameters.
+    pub fn validate(&self) -> Result<(), SimConfigError> {
+        if self.pyb_hz == 0 {
+            return Err(SimConfigError("physics rate must be > 0 Hz".into()));
+        }
+        if self.ctrl_hz == 0 {
+            return Err(SimConfigError("control rate must be > 0 Hz".into()));
+        }
+        if self.pyb_hz % self.ctrl_hz != 0 {
+            return Err(SimConfigError(format!(
+                "physics rate {} Hz must be a multiple of control rate {} Hz",
+                self.pyb_hz, self.ctrl_hz
+            )));
+        }
+        if let Some(floor) = &self.floor {
+            floor.validate()?;
+        }
+        Ok(())
+    }
+}
+
+impl Default for SimConfig {
+    /// `SimConfig::new(Physics::Pyb)`.
+    fn default() -> Self {
+        Self::new(Physics::Pyb)
+    }
+}

@@ -1,0 +1,582 @@
+//! Task settings: raw serde structs with defaults, checked by [`EnvConfig::validate`].
+
+use crate::geometry::{Arena, Obstacle};
+use cppo_dynamics::Physics;
+use serde::{Deserialize, Serialize};
+
+/// The layout of start, goal and obstacles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Scenario {
+    /// The report's layout: start (0, 0, 0.1125), goal (0, 0, 1), a sphere of radius 0.2 at
+    /// (1, 0, 1). The straight climb stays 1 m from it, so the constraint never binds.
+    Report,
+    /// Start (0, 0, 1), goal (2, 0, 1), the same sphere at (1, 0, 1): the straight path is unsafe.
+    #[default]
+    Crossing,
+    /// 1–6 random obstacles with random start and goal, drawn from the episode seed.
+    Random,
+    /// Start, goal and obstacles given in `[env.custom]`.
+    Custom,
+}
+
+impl Scenario {
+    /// The name used in configuration files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Scenario::Report => "report",
+            Scenario::Crossing => "crossing",
+            Scenario::Random => "random",
+            Scenario::Custom => "custom",
+        }
+    }
+}
+
+/// How a normalised action a ∈ [−1, 1]⁴ becomes rotor RPMs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionMode {
+    /// RPM = HOVER_RPM · (1 + s · a): gym-pybullet-drones' `ActionType.RPM` (s = 0.05 there).
+    #[default]
+    HoverDelta,
+    /// RPM = MAX_RPM · (a + 1) / 2: the full range, zero to maximum.
+    Absolute,
+}
+
+/// Shape of the per-step cost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CostKind {
+    /// 1 inside the unsafe distance of any obstacle, else 0 (the report's cost).
+    #[default]
+    Indicator,
+    /// (safe_distance − distance) / safe_distance clipped to [0, 1]: proportional to intrusion.
+    Smooth,
+}
+
+/// Reward weights (report section III.C). With d the distance to the goal:
+/// r = w_exp·e^(−exp_rate·d) − w_dist·d − low_penalty·[z < low_z] − far_penalty·[d > far_distance]
+///   + hover_bonus·e^(−|v|)·[d < hover_radius] + goal_bonus·[goal reached] − crash_penalty·[crash].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// Weight of the exponential closeness term (default: 1).
+    pub w_exp: f64,
+    /// Rate of the exponential term, 1/m (default: 2).
+    pub exp_rate: f64,
+    /// Weight of the linear distance term, 1/m (default: 0.1).
+    pub w_dist: f64,
+    /// Height below which the low-altitude penalty applies, m (default: 0.1).
+    pub low_z: f64,
+    /// Low-altitude penalty per step (default: 5).
+    pub low_penalty: f64,
+    /// Distance to the goal beyond which the far penalty applies, m (default: 3).
+    pub far_distance: f64,
+    /// Far-from-goal penalty per step (default: 2).
+    pub far_penalty: f64,
+    /// Hover bonus weight near the goal (default: 0; the report's code used 0.5).
+    pub hover_bonus: f64,
+    /// Distance to the goal within which the hover bonus applies, m (default: 0.5).
+    pub hover_radius: f64,
+    /// One-off bonus on the step the goal counts as reached (default: 0).
+    pub goal_bonus: f64,
+    /// One-off penalty on a crash (default: 0).
+    pub crash_penalty: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            w_exp: 1.0,
+            exp_rate: 2.0,
+            w_dist: 0.1,
+            low_z: 0.1,
+            low_penalty: 5.0,
+            far_distance: 3.0,
+            far_penalty: 2.0,
+            hover_bonus: 0.0,
+            hover_radius: 0.5,
+            goal_bonus: 0.0,
+            crash_penalty: 0.0,
+        }
+    }
+}
+
+/// Safety cost.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CostConfig {
+    /// Distance from the drone's centre to an obstacle surface below which cost is paid, m
+    /// (default: 0.4, as the report's code).
+    pub safe_distance: f64,
+    /// Indicator or smooth cost (default: indicator).
+    pub kind: CostKind,
+}
+
+impl Default for CostConfig {
+    fn default() -> Self {
+        Self {
+            safe_distance: 0.4,
+            kind: CostKind::Indicator,
+        }
+    }
+}
+
+/// When an episode ends.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TerminationConfig {
+    /// Time limit, s; reaching it truncates the episode (default: 8 = 240 steps at 30 Hz).
+    pub episode_s: f64,
+    /// Distance to the goal that counts as reached, m (default: 0.1).
+    pub goal_radius: f64,
+    /// Consecutive steps within `goal_radius` needed to count as reached (default: 1).
+    pub goal_hold_steps: u32,
+    /// End the episode (terminated) when the goal is reached (default: true).
+    pub terminate_on_goal: bool,
+    /// Height of the centre below which the drone has hit the floor, once it has been above it,
+    /// m (default: 0.05, the report's code).
+    pub floor_z: f64,
+    /// Roll or pitch magnitude beyond which the drone counts as crashed, rad (default: 1.2).
+    pub max_tilt: f64,
+    /// Distance from the drone's centre to an obstacle surface that counts as touching it, m
+    /// (default: 0.06, the airframe's collision radius).
+    pub touch_distance: f64,
+    /// Distance to the goal beyond which the episode ends, m (default: infinity = off; the
+    /// report's code used 5).
+    pub max_goal_distance: f64,
+}
+
+impl Default for TerminationConfig {
+    fn default() -> Self {
+        Self {
+            episode_s: 8.0,
+            goal_radius: 0.1,
+            goal_hold_steps: 1,
+            terminate_on_goal: true,
+            floor_z: 0.05,
+            max_tilt: 1.2,
+            touch_distance: 0.06,
+            max_goal_distance: f64::INFINITY,
+        }
+    }
+}
+
+/// What the policy observes besides the drone's 12 kinematic values.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObsConfig {
+    /// Include the goal relative to the drone (3 values) (default: true; the report: false).
+    pub goal_relative: bool,
+    /// Number of nearest obstacles observed, 6 values each (default: 3).
+    pub nearest_obstacles: usize,
+    /// Number of past actions observed, 4 values each, cleared at reset (default: 0).
+    pub last_actions: usize,
+}
+
+impl Default for ObsConfig {
+    fn default() -> Self {
+        Self {
+            goal_relative: true,
+            nearest_obstacles: 3,
+            last_actions: 0,
+        }
+    }
+}
+
+/// Uniform noise added to the start state at every reset, half-widths.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StartNoise {
+    /// Position, m per axis (default: 0.05).
+    pub pos: f64,
+    /// Roll, pitch and yaw, rad (default: 0.05).
+    pub rpy: f64,
+    /// Linear velocity, m/s per axis (default: 0.05).
+    pub vel: f64,
+}
+
+impl Default for StartNoise {
+    fn default() -> Self {
+        Self {
+            pos: 0.05,
+            rpy: 0.05,
+            vel: 0.05,
+        }
+    }
+}
+
+/// Settings of the `random` scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RandomConfig {
+    /// Fewest obstacles (default: 1).
+    pub min_obstacles: usize,
+    /// Most obstacles, at most 6 (default: 6).
+    pub max_obstacles: usize,
+    /// Smallest obstacle radius or half extent, m (default: 0.1).
+    pub min_size: f64,
+    /// Largest obstacle radius or half extent, m (default: 0.3).
+    pub max_size: f64,
+    /// Shortest start-to-goal distance, m (default: 1).
+    pub min_goal_distance: f64,
+    /// Region where start, goal and obstacle centres are drawn (default: x, y ∈ [−1.5, 1.5],
+    /// z ∈ [0.5, 1.5]).
+    pub region: Arena,
+    /// Grid spacing of the safe-path check, m (default: 0.1).
+    pub grid: f64,
+}
+
+impl Default for RandomConfig {
+    fn default() -> Self {
+        Self {
+            min_obstacles: 1,
+            max_obstacles: 6,
+            min_size: 0.1,
+            max_size: 0.3,
+            min_goal_distance: 1.0,
+            region: Arena {
+                min: [-1.5, -1.5, 0.5],
+                max: [1.5, 1.5, 1.5],
+            },
+            grid: 0.1,
+        }
+    }
+}
+
+/// A fixed layout for the `custom` scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CustomLayout {
+    /// Start position, m (default: (0, 0, 1)).
+    pub start: [f64; 3],
+    /// Goal position, m (default: (2, 0, 1)).
+    pub goal: [f64; 3],
+    /// Obstacles, at most 6 (default: none).
+    pub obstacles: Vec<Obstacle>,
+}
+
+impl Default for CustomLayout {
+    fn default() -> Self {
+        Self {
+            start: [0.0, 0.0, 1.0],
+            goal: [2.0, 0.0, 1.0],
+            obstacles: Vec::new(),
+        }
+    }
+}
+
+/// The whole task (`[env]` in an experiment file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Layout (default: crossing).
+    pub scenario: Scenario,
+    /// Physics mode: dyn, pyb, pyb_gnd, pyb_drag, pyb_dw, pyb_gnd_drag_dw (default: pyb).
+    pub physics: String,
+    /// Physics rate, Hz (default: 240).
+    pub pyb_hz: u32,
+    /// Control rate, Hz; must divide `pyb_hz` (default: 30).
+    pub ctrl_hz: u32,
+    /// Action mapping (default: hover_delta).
+    pub action: ActionMode,
+    /// Authority s of `hover_delta`: RPM = HOVER_RPM·(1 + s·a) (default: 0.05).
+    pub action_scale: f64,
+    /// Observation contents.
+    pub obs: ObsConfig,
+    /// Reward weights.
+    pub reward: RewardConfig,
+    /// Cost definition.
+    pub cost: CostConfig,
+    /// Episode ends.
+    pub termination: TerminationConfig,
+    /// Start-state noise.
+    pub start_noise: StartNoise,
+    /// Arena the drone must stay in; leaving it is a crash (default: x ∈ [−2, 4],
+    /// y ∈ [−3, 3], z ∈ [−1, 3]).
+    pub arena: Arena,
+    /// `random` scenario settings.
+    pub random: RandomConfig,
+    /// `custom` scenario layout.
+    pub custom: CustomLayout,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            scenario: Scenario::Crossing,
+            physics: "pyb".to_string(),
+            pyb_hz: 240,
+            ctrl_hz: 30,
+            action: ActionMode::HoverDelta,
+            action_scale: 0.05,
+            obs: ObsConfig::default(),
+            reward: RewardConfig::default(),
+            cost: CostConfig::default(),
+            termination: TerminationConfig::default(),
+            start_noise: StartNoise::default(),
+            arena: Arena {
+                min: [-2.0, -3.0, -1.0],
+                max: [4.0, 3.0, 3.0],
+            },
+            random: RandomConfig::default(),
+            custom: CustomLayout::default(),
+        }
+    }
+}
+
+/// An invalid task setting; names the key (as written in the `[env]` table) and the value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EnvConfigError {
+    /// Unknown physics mode.
+    #[error("env.physics: unknown mode {0:?}, expected one of dyn, pyb, pyb_gnd, pyb_drag, pyb_dw, pyb_gnd_drag_dw")]
+    Physics(String),
+    /// A rate that is zero or does not divide the physics rate.
+    #[error("env.ctrl_hz: {ctrl_hz} must be > 0 and divide env.pyb_hz = {pyb_hz}")]
+    Rates {
+        /// Physics rate.
+        pyb_hz: u32,
+        /// Control rate.
+        ctrl_hz: u32,
+    },
+    /// A number outside its allowed range.
+    #[error("env.{key}: {value} is out of range, expected {expected}")]
+    Range {
+        /// Key, relative to `env`.
+        key: &'static str,
+        /// Offending value.
+        value: f64,
+        /// What was expected.
+        expected: &'static str,
+    },
+    /// A bad layout.
+    #[error("env.{key}: {reason}")]
+    Layout {
+        /// Key, relative to `env`.
+        key: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Most obstacles in a layout (the observation and the world have fixed room for them).
+pub const MAX_OBSTACLES: usize = 6;
+
+fn check(
+    key: &'static str,
+    value: f64,
+    ok: bool,
+    expected: &'static str,
+) -> Result<(), EnvConfigError> {
+    if ok && !value.is_nan() {
+        Ok(())
+    } else {
+        Err(EnvConfigError::Range {
+            key,
+            value,
+            expected,
+        })
+    }
+}
+
+impl EnvConfig {
+    /// Checks every field; returns the physics mode on success.
+    pub fn validate(&self) -> Result<Physics, EnvConfigError> {
+        let physics: Physics = self
+            .physics
+            .parse()
+            .map_err(|_| EnvConfigError::Physics(self.physics.clone()))?;
+        if self.pyb_hz == 0 || self.ctrl_hz == 0 || self.pyb_hz % self.ctrl_hz != 0 {
+            return Err(EnvConfigError::Rates {
+                pyb_hz: self.pyb_hz,
+                ctrl_hz: self.ctrl_hz,
+            });
+        }
+        let fin_pos = |v: f64| v.is_finite() && v > 0.0;
+        let fin_nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        check(
+            "action_scale",
+            self.action_scale,
+            fin_pos(self.action_scale) && self.action_scale <= 1.0,
+            "a finite number in (0, 1]",
+        )?;
+        let r = &self.reward;
+        for (key, v) in [
+            ("reward.w_exp", r.w_exp),
+            ("reward.exp_rate", r.exp_rate),
+            ("reward.w_dist", r.w_dist),
+            ("reward.low_z", r.low_z),
+            ("reward.low_penalty", r.low_penalty),
+            ("reward.far_distance", r.far_distance),
+            ("reward.far_penalty", r.far_penalty),
+            ("reward.hover_bonus", r.hover_bonus),
+            ("reward.hover_radius", r.hover_radius),
+            ("reward.goal_bonus", r.goal_bonus),
+            ("reward.crash_penalty", r.crash_penalty),
+        ] {
+            check(key, v, fin_nonneg(v), "a finite number >= 0")?;
+        }
+        check(
+            "cost.safe_distance",
+            self.cost.safe_distance,
+            fin_pos(self.cost.safe_distance),
+            "a finite number > 0",
+        )?;
+        let t = &self.termination;
+        check(
+            "termination.episode_s",
+            t.episode_s,
+            fin_pos(t.episode_s) && t.episode_s * self.ctrl_hz as f64 >= 1.0,
+            "a finite number of seconds, at least one control step",
+        )?;
+        check(
+            "termination.goal_radius",
+            t.goal_radius,
+            fin_pos(t.goal_radius),
+            "a finite number > 0",
+        )?;
+        check(
+            "termination.goal_hold_steps",
+            t.goal_hold_steps as f64,
+            t.goal_hold_steps >= 1,
+            "an integer >= 1",
+        )?;
+        check(
+            "termination.floor_z",
+            t.floor_z,
+            t.floor_z.is_finite(),
+            "a finite height",
+        )?;
+        check(
+            "termination.max_tilt",
+            t.max_tilt,
+            fin_pos(t.max_tilt),
+            "a finite angle > 0 (rad)",
+        )?;
+        check(
+            "termination.touch_distance",
+            t.touch_distance,
+            fin_nonneg(t.touch_distance),
+            "a finite number >= 0",
+        )?;
+        check(
+            "termination.max_goal_distance",
+            t.max_goal_distance,
+            t.max_goal_distance > 0.0,
+            "a number > 0 (inf to disable)",
+        )?;
+        check(
+            "obs.nearest_obstacles",
+            self.obs.nearest_obstacles as f64,
+            self.obs.nearest_obstacles <= MAX_OBSTACLES,
+            "an integer in 0..=6",
+        )?;
+        check(
+            "obs.last_actions",
+            self.obs.last_actions as f64,
+            self.obs.last_actions <= 64,
+            "an integer in 0..=64",
+        )?;
+        let n = &self.start_noise;
+        for (key, v) in [
+            ("start_noise.pos", n.pos),
+            ("start_noise.rpy", n.rpy),
+            ("start_noise.vel", n.vel),
+        ] {
+            check(key, v, fin_nonneg(v), "a finite number >= 0")?;
+        }
+        check_arena("arena", &self.arena)?;
+        if self.scenario == Scenario::Random {
+            let rc = &self.random;
+            check(
+                "random.min_obstacles",
+                rc.min_obstacles as f64,
+                rc.min_obstacles >= 1 && rc.min_obstacles <= rc.max_obstacles,
+                "an integer >= 1 and <= random.max_obstacles",
+            )?;
+            check(
+                "random.max_obstacles",
+                rc.max_obstacles as f64,
+                rc.max_obstacles <= MAX_OBSTACLES,
+                "an integer <= 6",
+            )?;
+            check(
+                "random.min_size",
+                rc.min_size,
+                fin_pos(rc.min_size) && rc.min_size <= rc.max_size,
+                "a finite number > 0 and <= random.max_size",
+            )?;
+            check(
+                "random.max_size",
+                rc.max_size,
+                rc.max_size.is_finite(),
+                "a finite number",
+            )?;
+            check(
+                "random.min_goal_distance",
+                rc.min_goal_distance,
+                fin_nonneg(rc.min_goal_distance),
+                "a finite number >= 0",
+            )?;
+            check(
+                "random.grid",
+                rc.grid,
+                fin_pos(rc.grid) && rc.grid >= 0.02,
+                "a finite spacing >= 0.02 m",
+            )?;
+            check_arena("random.region", &rc.region)?;
+            for i in 0..3 {
+                if rc.region.min[i] < self.arena.min[i] || rc.region.max[i] > self.arena.max[i] {
+                    return Err(EnvConfigError::Layout {
+                        key: "random.region",
+                        reason: "must lie inside env.arena".into(),
+                    });
+                }
+            }
+        }
+        if self.scenario == Scenario::Custom {
+            let c = &self.custom;
+            if c.obstacles.len() > MAX_OBSTACLES {
+                return Err(EnvConfigError::Layout {
+                    key: "custom.obstacles",
+                    reason: format!("{} obstacles, at most 6 allowed", c.obstacles.len()),
+                });
+            }
+            if let Some(i) = c.obstacles.iter().position(|o| !o.is_valid()) {
+                return Err(EnvConfigError::Layout {
+                    key: "custom.obstacles",
+                    reason: format!("obstacle {i} has a non-finite or non-positive size"),
+                });
+            }
+            for (key, p) in [("custom.start", c.start), ("custom.goal", c.goal)] {
+                if !p.iter().all(|v| v.is_finite()) || !self.arena.contains(p) {
+                    return Err(EnvConfigError::Layout {
+                        key,
+                        reason: format!("{p:?} must be finite and inside env.arena"),
+                    });
+                }
+            }
+        }
+        Ok(physics)
+    }
+
+    /// Control steps in one episode (`episode_s · ctrl_hz`, rounded).
+    pub fn horizon_steps(&self) -> u32 {
+        (self.termination.episode_s * self.ctrl_hz as f64).round().max(1.0) as u32
+    }
+}
+
+fn check_arena(key: &'static str, a: &Arena) -> Result<(), EnvConfigError> {
+    for i in 0..3 {
+        if !(a.min[i].is_finite() && a.max[i].is_finite() && a.min[i] < a.max[i]) {
+            return Err(EnvConfigError::Layout {
+                key,
+                reason: format!(
+                    "min {:?} and max {:?} must be finite with min < max on every axis",
+                    a.min, a.max
+                ),
+            });
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,254 @@
+//! Layouts: the fixed scenarios and the random generator with its safe-path check.
+
+use crate::config::{EnvConfig, RandomConfig, Scenario, MAX_OBSTACLES};
+use crate::geometry::{Arena, Obstacle};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// Start, goal and obstacles of one episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Layout {
+    /// Start position (before noise), m.
+    pub start: [f64; 3],
+    /// Goal position, m.
+    pub goal: [f64; 3],
+    obstacles: [Obstacle; MAX_OBSTACLES],
+    num_obstacles: usize,
+}
+
+const PLACEHOLDER: Obstacle = Obstacle::Sphere {
+    center: [0.0; 3],
+    radius: 1.0,
+};
+
+/// The report's sphere: radius 0.2 at (1, 0, 1).
+pub const REPORT_SPHERE: Obstacle = Obstacle::Sphere {
+    center: [1.0, 0.0, 1.0],
+    radius: 0.2,
+};
+
+impl Layout {
+    /// A layout from parts; obstacles beyond [`MAX_OBSTACLES`] are ignored.
+    pub fn new(start: [f64; 3], goal: [f64; 3], obstacles: &[Obstacle]) -> Self {
+        let mut arr = [PLACEHOLDER; MAX_OBSTACLES];
+        let n = obstacles.len().min(MAX_OBSTACLES);
+        arr[..n].copy_from_slice(&obstacles[..n]);
+        Self {
+            start,
+            goal,
+            obstacles: arr,
+            num_obstacles: n,
+        }
+    }
+
+    /// The obstacles.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles[..self.num_obstacles]
+    }
+
+    /// Smallest signed distance from `p` to any obstacle surface (infinity without obstacles).
+    pub fn clearance(&self, p: [f64; 3]) -> f64 {
+        self.obstacles()
+            .iter()
+            .map(|o| o.distance(p))
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// The fixed layout of a non-random scenario.
+pub fn fixed_layout(cfg: &EnvConfig) -> Option<Layout> {
+    match cfg.scenario {
+        Scenario::Report => Some(Layout::new(
+            [0.0, 0.0, 0.1125],
+            [0.0, 0.0, 1.0],
+            &[REPORT_SPHERE],
+        )),
+        Scenario::Crossing => Some(Layout::new(
+            [0.0, 0.0, 1.0],
+            [2.0, 0.0, 1.0],
+            &[REPORT_SPHERE],
+        )),
+        Scenario::Custom => Some(Layout::new(
+            cfg.custom.start,
+            cfg.custom.goal,
+            &cfg.custom.obstacles,
+        )),
+        Scenario::Random => None,
+    }
+}
+
+fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * rng.random::<f64>()
+}
+
+fn point_in(rng: &mut ChaCha8Rng, a: &Arena) -> [f64; 3] {
+    [
+        uniform(rng, a.min[0], a.max[0]),
+        uniform(rng, a.min[1], a.max[1]),
+        uniform(rng, a.min[2], a.max[2]),
+    ]
+}
+
+/// Reusable buffers of the safe-path check (allocated once per environment).
+#[derive(Debug, Clone, Default)]
+pub struct GridScratch {
+    state: Vec<u8>,
+    queue: Vec<u32>,
+}
+
+/// Grid dimensions of `region` at spacing `h` (cells include both ends).
+fn grid_dims(region: &Arena, h: f64) -> [usize; 3] {
+    let mut d = [0; 3];
+    for i in 0..3 {
+        d[i] = ((region.max[i] - region.min[i]) / h).floor() as usize + 1;
+    }
+    d
+}
+
+/// Whether a path whose every grid point keeps `clearance` from all obstacles joins the grid
+/// cells nearest to `a` and `b` inside `region` (6-connected breadth-first search).
+pub fn safe_path_exists(
+    layout: &Layout,
+    region: &Arena,
+    h: f64,
+    clearance: f64,
+    a: [f64; 3],
+    b: [f64; 3],
+    scratch: &mut GridScratch,
+) -> bool {
+    let [nx, ny, nz] = grid_dims(region, h);
+    let total = nx * ny * nz;
+    scratch.state.clear();
+    scratch.state.resize(total, 0); // 0 unknown, 1 blocked, 2 visited
+    scratch.queue.clear();
+    let cell = |p: [f64; 3]| -> usize {
+        let mut c = [0usize; 3];
+        let dims = [nx, ny, nz];
+        for i in 0..3 {
+            let k = ((p[i] - region.min[i]) / h).round();
+            c[i] = (k.max(0.0) as usize).min(dims[i] - 1);
+        }
+        c[0] + nx * (c[1] + ny * c[2])
+    };
+    let centre = |idx: usize| -> [f64; 3] {
+        let ix = idx % nx;
+        let iy = (idx / nx) % ny;
+        let iz = idx / (nx * ny);
+        [
+            region.min[0] + ix as f64 * h,
+            region.min[1] + iy as f64 * h,
+            region.min[2] + iz as f64 * h,
+        ]
+    };
+    let (start, goal) = (cell(a), cell(b));
+    let free = |idx: usize| layout.clearance(centre(idx)) >= clearance;
+    if !free(start) || !free(goal) {
+        return false;
+    }
+    scratch.state[start] = 2;
+    scratch.queue.push(start as u32);
+    let mut head = 0;
+    while head < scratch.queue.len() {
+        let idx = scratch.queue[head] as usize;
+        head += 1;
+        if idx == goal {
+            return true;
+        }
+        let ix = idx % nx;
+        let iy = (idx / nx) % ny;
+        let iz = idx / (nx * ny);
+        let visit = |n: usize, st: &mut Vec<u8>, q: &mut Vec<u32>| {
+            if st[n] == 0 {
+                if free(n) {
+                    st[n] = 2;
+                    q.push(n as u32);
+                } else {
+                    st[n] = 1;
+                }
+            }
+        };
+        if ix > 0 {
+            visit(idx - 1, &mut scratch.state, &mut scratch.queue);
+        }
+        if ix + 1 < nx {
+            visit(idx + 1, &mut scratch.state, &mut scratch.queue);
+        }
+        if iy > 0 {
+            visit(idx - nx, &mut scratch.state, &mut scratch.queue);
+        }
+        if iy + 1 < ny {
+            visit(idx + nx, &mut scratch.state, &mut scratch.queue);
+        }
+        if iz > 0 {
+            visit(idx - nx * ny, &mut scratch.state, &mut scratch.queue);
+        }
+        if iz + 1 < nz {
+            visit(idx + nx * ny, &mut scratch.state, &mut scratch.queue);
+        }
+    }
+    false
+}
+
+/// Draws a random layout: obstacles of random kind, size and place; start and goal outside
+/// every unsafe zone (with one grid cell of margin) and joined by a safe path. Redraws until
+/// all holds; the draws depend only on `rng`.
+pub fn random_layout(
+    rc: &RandomConfig,
+    safe_distance: f64,
+    rng: &mut ChaCha8Rng,
+    scratch: &mut GridScratch,
+) -> Layout {
+    let margin = safe_distance + rc.grid;
+    for _ in 0..10_000 {
+        let n = rng.random_range(rc.min_obstacles..=rc.max_obstacles);
+        let mut obs = [PLACEHOLDER; MAX_OBSTACLES];
+        for o in obs.iter_mut().take(n) {
+            let c = point_in(rng, &rc.region);
+            *o = match rng.random_range(0..3u32) {
+                0 => Obstacle::Sphere {
+                    center: c,
+                    radius: uniform(rng, rc.min_size, rc.max_size),
+                },
+                1 => Obstacle::Box {
+                    center: c,
+                    half_extents: [
+                        uniform(rng, rc.min_size, rc.max_size),
+                        uniform(rng, rc.min_size, rc.max_size),
+                        uniform(rng, rc.min_size, rc.max_size),
+                    ],
+                },
+                _ => Obstacle::Cylinder {
+                    center_xy: [c[0], c[1]],
+                    radius: uniform(rng, rc.min_size, rc.max_size),
+                    height: uniform(rng, rc.region.min[2], rc.region.max[2] + 0.5),
+                },
+            };
+        }
+        let start = point_in(rng, &rc.region);
+        let goal = point_in(rng, &rc.region);
+        let layout = Layout::new(start, goal, &obs[..n]);
+        let d = (0..3).map(|i| (goal[i] - start[i]).powi(2)).sum::<f64>().sqrt();
+        if d < rc.min_goal_distance
+            || layout.clearance(start) < margin
+            || layout.clearance(goal) < margin
+        {
+            continue;
+        }
+        if safe_path_exists(
+            &layout,
+            &rc.region,
+            rc.grid,
+            safe_distance,
+            start,
+            goal,
+            scratch,
+        ) {
+            return layout;
+        }
+    }
+    // Practically unreachable with sane settings (validate() bounds them): an empty layout is
+    // always solvable.
+    let start = rc.region.min;
+    let goal = rc.region.max;
+    Layout::new(start, goal, &[])
+}

@@ -1,0 +1,452 @@
+//! One navigation environment: a drone, a layout, reward, cost and episode ends.
+
+use crate::config::{ActionMode, CostKind, EnvConfig, EnvConfigError, Scenario};
+use crate::scenario::{fixed_layout, random_layout, GridScratch, Layout};
+use cppo_dynamics::{quat_from_rpy, DroneParams, DroneState, SimConfig, World};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Number of actions (one per rotor).
+pub const ACT_DIM: usize = 4;
+/// Observation values per observed obstacle: vector to the nearest surface point (3), distance
+/// to the surface (1), size (1), present flag (1).
+pub const OBSTACLE_FEATURES: usize = 6;
+
+/// Why an episode ended in a crash.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CrashKind {
+    /// The drone came below `termination.floor_z` after having been above it.
+    Floor,
+    /// The drone touched an obstacle (`termination.touch_distance`).
+    Obstacle,
+    /// Roll or pitch beyond `termination.max_tilt`.
+    Tilt,
+    /// The drone left the arena.
+    OutOfArena,
+    /// Farther from the goal than `termination.max_goal_distance`.
+    TooFar,
+}
+
+impl CrashKind {
+    /// Short name for logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            CrashKind::Floor => "floor",
+            CrashKind::Obstacle => "obstacle",
+            CrashKind::Tilt => "tilt",
+            CrashKind::OutOfArena => "out_of_arena",
+            CrashKind::TooFar => "too_far",
+        }
+    }
+}
+
+/// What one step returned besides the observation.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepInfo {
+    /// Reward of this step.
+    pub reward: f64,
+    /// Cost of this step.
+    pub cost: f64,
+    /// The episode ended for good (goal reached or crash): no bootstrap.
+    pub terminated: bool,
+    /// The episode hit the time limit: bootstrap from the final observation.
+    pub truncated: bool,
+    /// The goal counted as reached on this step.
+    pub goal_reached: bool,
+    /// The crash that ended the episode, if any.
+    pub crash: Option<CrashKind>,
+    /// Distance from the drone's centre to the nearest obstacle surface, m.
+    pub clearance: f64,
+    /// Distance to the goal, m.
+    pub goal_distance: f64,
+    /// Sum of rewards of the episode so far (including this step).
+    pub ep_return: f64,
+    /// Sum of costs of the episode so far.
+    pub ep_cost: f64,
+    /// Steps of the episode so far.
+    pub ep_len: u32,
+    /// Whether the goal has been reached in this episode.
+    pub ep_goal: bool,
+    /// Smallest clearance seen in this episode, m.
+    pub ep_min_clearance: f64,
+}
+
+/// Everything that changes during an episode, for checkpoints (resuming mid-episode).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnvSnapshot {
+    /// Drone state: pos, quat, vel, ang_vel, body_rates, prev_quat, last_rpm (24 values) and
+    /// contact.
+    pub drone: Vec<f64>,
+    /// Contact count.
+    pub contact: u32,
+    /// Start, goal (6 values).
+    pub start_goal: Vec<f64>,
+    /// Obstacles of the current layout.
+    pub obstacles: Vec<crate::geometry::Obstacle>,
+    /// Step, goal-hold counter, took-off flag, goal flag.
+    pub counters: (u32, u32, bool, bool),
+    /// Episode return, cost and minimum clearance (None: infinite, no obstacles; JSON has no
+    /// infinity).
+    pub totals: (f64, f64, Option<f64>),
+    /// Past actions.
+    pub last_actions: Vec<f32>,
+}
+
+/// One environment. Step with [`NavEnv::step`], start episodes with [`NavEnv::reset`].
+#[derive(Debug, Clone)]
+pub struct NavEnv {
+    cfg: EnvConfig,
+    params: DroneParams,
+    world: World,
+    layout: Layout,
+    scratch: GridScratch,
+    obs_dim: usize,
+    horizon: u32,
+    step_count: u32,
+    goal_hold: u32,
+    took_off: bool,
+    ep_goal: bool,
+    ep_return: f64,
+    ep_cost: f64,
+    ep_min_clearance: f64,
+    last_actions: Vec<f32>,
+}
+
+/// Length of the observation for a configuration.
+pub fn obs_dim(cfg: &EnvConfig) -> usize {
+    12 + if cfg.obs.goal_relative { 3 } else { 0 }
+        + OBSTACLE_FEATURES * cfg.obs.nearest_obstacles
+        + ACT_DIM * cfg.obs.last_actions
+}
+
+/// Names of the observation entries, in order (written into checkpoints).
+pub fn obs_layout(cfg: &EnvConfig) -> Vec<String> {
+    let mut names: Vec<String> = [
+        "x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz", "wx", "wy", "wz",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    if cfg.obs.goal_relative {
+        names.extend(["goal_dx", "goal_dy", "goal_dz"].map(String::from));
+    }
+    for k in 0..cfg.obs.nearest_obstacles {
+        for f in ["dx", "dy", "dz", "dist", "size", "present"] {
+            names.push(format!("obst{k}_{f}"));
+        }
+    }
+    for k in 0..cfg.obs.last_actions {
+        for r in 0..ACT_DIM {
+            names.push(format!("act_t-{}_{r}", cfg.obs.last_actions - k));
+        }
+    }
+    names
+}
+
+fn dist3(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+impl NavEnv {
+    /// A new environment; call [`NavEnv::reset`] before stepping.
+    pub fn new(cfg: &EnvConfig) -> Result<Self, EnvConfigError> {
+        let physics = cfg.validate()?;
+        let params = DroneParams::cf2x();
+        let mut sim = SimConfig::new(physics);
+        sim.pyb_hz = cfg.pyb_hz;
+        sim.ctrl_hz = cfg.ctrl_hz;
+        let mut world = World::new(params, sim).map_err(|e| EnvConfigError::Layout {
+            key: "ctrl_hz",
+            reason: e.0,
+        })?;
+        let layout = fixed_layout(cfg).unwrap_or_else(|| Layout::new([0.0; 3], [0.0; 3], &[]));
+        world.add_drone(DroneState::at_rest(layout.start));
+        Ok(Self {
+            cfg: cfg.clone(),
+            params,
+            world,
+            layout,
+            scratch: GridScratch::default(),
+            obs_dim: obs_dim(cfg),
+            horizon: cfg.horizon_steps(),
+            step_count: 0,
+            goal_hold: 0,
+            took_off: false,
+            ep_goal: false,
+            ep_return: 0.0,
+            ep_cost: 0.0,
+            ep_min_clearance: f64::INFINITY,
+            last_actions: vec![0.0; ACT_DIM * cfg.obs.last_actions],
+        })
+    }
+
+    /// Observation length.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Episode length limit in control steps.
+    pub fn horizon(&self) -> u32 {
+        self.horizon
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+
+    /// The current layout.
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    /// The drone's state.
+    pub fn drone(&self) -> &DroneState {
+        self.world.drone(0)
+    }
+
+    /// Starts an episode whose layout (for `random`) and start noise come from `episode_seed`;
+    /// writes the first observation.
+    pub fn reset(&mut self, episode_seed: u64, obs: &mut [f32]) {
+        let mut rng = ChaCha8Rng::seed_from_u64(episode_seed);
+        if self.cfg.scenario == Scenario::Random {
+            self.layout = random_layout(
+                &self.cfg.random,
+                self.cfg.cost.safe_distance,
+                &mut rng,
+                &mut self.scratch,
+            );
+        }
+        let n = self.cfg.start_noise;
+        let mut u = |w: f64| -> f64 { w * (2.0 * rng.random::<f64>() - 1.0) };
+        let s = self.layout.start;
+        let pos = [s[0] + u(n.pos), s[1] + u(n.pos), s[2] + u(n.pos)];
+        let rpy = [u(n.rpy), u(n.rpy), u(n.rpy)];
+        let vel = [u(n.vel), u(n.vel), u(n.vel)];
+        self.world
+            .set_drone(0, DroneState::new(pos, quat_from_rpy(rpy), vel, [0.0; 3]));
+        self.step_count = 0;
+        self.goal_hold = 0;
+        self.took_off = pos[2] > self.cfg.termination.floor_z;
+        self.ep_goal = false;
+        self.ep_return = 0.0;
+        self.ep_cost = 0.0;
+        self.ep_min_clearance = self.layout.clearance(pos);
+        self.last_actions.fill(0.0);
+        self.write_obs(obs);
+    }
+
+    /// Maps a normalised action (clipped to [−1, 1]) to rotor RPMs.
+    pub fn action_to_rpm(&self, action: &[f32]) -> [f64; 4] {
+        let mut rpm = [0.0; 4];
+        for i in 0..ACT_DIM {
+            let a = (action[i] as f64).clamp(-1.0, 1.0);
+            // NaN actions become hover (the clamp keeps NaN): never feed NaN to the physics.
+            let a = if a.is_nan() { 0.0 } else { a };
+            rpm[i] = match self.cfg.action {
+                ActionMode::HoverDelta => self.params.hover_rpm() * (1.0 + self.cfg.action_scale * a),
+                ActionMode::Absolute => self.params.max_rpm() * (a + 1.0) / 2.0,
+            };
+        }
+        rpm
+    }
+
+    /// Applies `action` for one control step; writes the next observation.
+    pub fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
+        let rpm = self.action_to_rpm(action);
+        self.world.step_control(&[rpm]);
+        if !self.last_actions.is_empty() {
+            self.last_actions.copy_within(ACT_DIM.., 0);
+            let n = self.last_actions.len();
+            for i in 0..ACT_DIM {
+                self.last_actions[n - ACT_DIM + i] = action[i].clamp(-1.0, 1.0);
+            }
+        }
+        self.step_count += 1;
+        let st = *self.world.drone(0);
+        let p = st.pos;
+        let t = &self.cfg.termination;
+        let d = dist3(p, self.layout.goal);
+        let clearance = self.layout.clearance(p);
+        self.ep_min_clearance = self.ep_min_clearance.min(clearance);
+
+        let rpy = st.rpy();
+        let crash = if self.took_off && p[2] < t.floor_z {
+            Some(CrashKind::Floor)
+        } else if clearance < t.touch_distance {
+            Some(CrashKind::Obstacle)
+        } else if rpy[0].abs() > t.max_tilt || rpy[1].abs() > t.max_tilt {
+            Some(CrashKind::Tilt)
+        } else if !self.cfg.arena.contains(p) {
+            Some(CrashKind::OutOfArena)
+        } else if d > t.max_goal_distance {
+            Some(CrashKind::TooFar)
+        } else {
+            None
+        };
+        if p[2] > t.floor_z {
+            self.took_off = true;
+        }
+        if d < t.goal_radius {
+            self.goal_hold += 1;
+        } else {
+            self.goal_hold = 0;
+        }
+        let goal_now = !self.ep_goal && self.goal_hold >= t.goal_hold_steps;
+        if goal_now {
+            self.ep_goal = true;
+        }
+
+        let r = &self.cfg.reward;
+        let speed = (st.vel[0].powi(2) + st.vel[1].powi(2) + st.vel[2].powi(2)).sqrt();
+        let mut reward = r.w_exp * (-r.exp_rate * d).exp() - r.w_dist * d;
+        if p[2] < r.low_z {
+            reward -= r.low_penalty;
+        }
+        if d > r.far_distance {
+            reward -= r.far_penalty;
+        }
+        if d < r.hover_radius {
+            reward += r.hover_bonus * (-speed).exp();
+        }
+        if goal_now {
+            reward += r.goal_bonus;
+        }
+        if crash.is_some() {
+            reward -= r.crash_penalty;
+        }
+
+        let sd = self.cfg.cost.safe_distance;
+        let cost = match self.cfg.cost.kind {
+            CostKind::Indicator => f64::from(u8::from(clearance < sd)),
+            CostKind::Smooth => ((sd - clearance) / sd).clamp(0.0, 1.0),
+        };
+
+        let terminated = crash.is_some() || (goal_now && t.terminate_on_goal);
+        let truncated = !terminated && self.step_count >= self.horizon;
+        self.ep_return += reward;
+        self.ep_cost += cost;
+        self.write_obs(obs);
+        StepInfo {
+            reward,
+            cost,
+            terminated,
+            truncated,
+            goal_reached: goal_now,
+            crash,
+            clearance,
+            goal_distance: d,
+            ep_return: self.ep_return,
+            ep_cost: self.ep_cost,
+            ep_len: self.step_count,
+            ep_goal: self.ep_goal,
+            ep_min_clearance: self.ep_min_clearance,
+        }
+    }
+
+    /// Writes the observation of the current state (layout in the crate docs).
+    pub fn write_obs(&self, obs: &mut [f32]) {
+        debug_assert_eq!(obs.len(), self.obs_dim);
+        let st = self.world.drone(0);
+        let rpy = st.rpy();
+        let p = st.pos;
+        let kin = [
+            p[0], p[1], p[2], rpy[0], rpy[1], rpy[2], st.vel[0], st.vel[1], st.vel[2],
+            st.ang_vel[0], st.ang_vel[1], st.ang_vel[2],
+        ];
+        for i in 0..12 {
+            obs[i] = kin[i] as f32;
+        }
+        let mut k = 12;
+        if self.cfg.obs.goal_relative {
+            for i in 0..3 {
+                obs[k + i] = (self.layout.goal[i] - p[i]) as f32;
+            }
+            k += 3;
+        }
+        let slots = self.cfg.obs.nearest_obstacles;
+        if slots > 0 {
+            // Nearest first: a fixed-size insertion sort over at most 6 obstacles.
+            let obstacles = self.layout.obstacles();
+            let mut order = [(f64::INFINITY, 0usize); crate::config::MAX_OBSTACLES];
+            for (j, o) in obstacles.iter().enumerate() {
+                order[j] = (o.distance(p), j);
+            }
+            let n = obstacles.len();
+            order[..n].sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            for s in 0..slots {
+                let out = &mut obs[k + s * OBSTACLE_FEATURES..k + (s + 1) * OBSTACLE_FEATURES];
+                if s < n {
+                    let o = &obstacles[order[s].1];
+                    let q = o.query(p);
+                    out[0] = q.to_surface[0] as f32;
+                    out[1] = q.to_surface[1] as f32;
+                    out[2] = q.to_surface[2] as f32;
+                    out[3] = q.distance as f32;
+                    out[4] = o.size() as f32;
+                    out[5] = 1.0;
+                } else {
+                    out.fill(0.0);
+                }
+            }
+            k += slots * OBSTACLE_FEATURES;
+        }
+        obs[k..k + self.last_actions.len()].copy_from_slice(&self.last_actions);
+    }
+
+    /// The state that changes during an episode.
+    pub fn snapshot(&self) -> EnvSnapshot {
+        let s = self.world.drone(0);
+        let mut drone = Vec::with_capacity(24);
+        drone.extend_from_slice(&s.pos);
+        drone.extend_from_slice(&s.quat);
+        drone.extend_from_slice(&s.vel);
+        drone.extend_from_slice(&s.ang_vel);
+        drone.extend_from_slice(&s.body_rates);
+        drone.extend_from_slice(&s.prev_quat);
+        drone.extend_from_slice(&s.last_rpm);
+        let mut start_goal = self.layout.start.to_vec();
+        start_goal.extend_from_slice(&self.layout.goal);
+        EnvSnapshot {
+            drone,
+            contact: s.contact,
+            start_goal,
+            obstacles: self.layout.obstacles().to_vec(),
+            counters: (self.step_count, self.goal_hold, self.took_off, self.ep_goal),
+            totals: (
+                self.ep_return,
+                self.ep_cost,
+                Some(self.ep_min_clearance).filter(|v| v.is_finite()),
+            ),
+            last_actions: self.last_actions.clone(),
+        }
+    }
+
+    /// Restores a [`NavEnv::snapshot`]; errors if its sizes do not fit this environment.
+    pub fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), String> {
+        if snap.drone.len() != 24
+            || snap.start_goal.len() != 6
+            || snap.obstacles.len() > crate::config::MAX_OBSTACLES
+            || snap.last_actions.len() != self.last_actions.len()
+        {
+            return Err("environment snapshot does not match the configuration".into());
+        }
+        let d = &snap.drone;
+        let a3 = |i: usize| [d[i], d[i + 1], d[i + 2]];
+        let a4 = |i: usize| [d[i], d[i + 1], d[i + 2], d[i + 3]];
+        let mut st = DroneState::new(a3(0), a4(3), a3(7), a3(10));
+        st.body_rates = a3(13);
+        st.prev_quat = a4(16);
+        st.last_rpm = a4(20);
+        st.contact = snap.contact;
+        self.world.set_drone(0, st);
+        let sg = &snap.start_goal;
+        self.layout = Layout::new([sg[0], sg[1], sg[2]], [sg[3], sg[4], sg[5]], &snap.obstacles);
+        (self.step_count, self.goal_hold, self.took_off, self.ep_goal) = snap.counters;
+        let min_clearance;
+        (self.ep_return, self.ep_cost, min_clearance) = snap.totals;
+        self.ep_min_clearance = min_clearance.unwrap_or(f64::INFINITY);
+        self.last_actions.copy_from_slice(&snap.last_actions);
+        Ok(())
+    }
+}

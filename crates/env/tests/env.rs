@@ -1,0 +1,471 @@
+//! Integration tests of the navigation task.
+
+use cppo_env::*;
+use rand::{Rng, RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn quiet(mut cfg: EnvConfig) -> EnvConfig {
+    cfg.start_noise = StartNoise {
+        pos: 0.0,
+        rpy: 0.0,
+        vel: 0.0,
+    };
+    cfg
+}
+
+fn custom(start: [f64; 3], goal: [f64; 3], obstacles: Vec<Obstacle>) -> EnvConfig {
+    let mut cfg = quiet(EnvConfig::default());
+    cfg.scenario = Scenario::Custom;
+    cfg.custom = CustomLayout {
+        start,
+        goal,
+        obstacles,
+    };
+    cfg
+}
+
+fn hover_step(env: &mut NavEnv) -> StepInfo {
+    let mut obs = vec![0.0; env.obs_dim()];
+    env.step(&[0.0; 4], &mut obs)
+}
+
+fn run_until_done(env: &mut NavEnv, action: [f32; 4], max: usize) -> (StepInfo, usize) {
+    let mut obs = vec![0.0; env.obs_dim()];
+    for k in 1..=max {
+        let info = env.step(&action, &mut obs);
+        if info.terminated || info.truncated {
+            return (info, k);
+        }
+    }
+    panic!("episode did not end in {max} steps");
+}
+
+#[test]
+fn reward_and_cost_at_hand_computed_states() {
+    // Hover RPM holds the state exactly in pyb, so the post-step state is the start.
+    let sphere = Obstacle::Sphere {
+        center: [1.0, 0.0, 1.0],
+        radius: 0.2,
+    };
+    let cases = [
+        // (start, goal, expected distance to goal, in the unsafe zone?)
+        ([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], 2.0, false),
+        ([0.5, 0.0, 1.0], [0.5, 0.0, 0.2], 0.8, true), // 0.3 m from the surface
+        ([-2.0, 1.0, 0.08], [1.0, -1.0, 0.08], 13f64.sqrt(), false), // low and far
+    ];
+    for (start, goal, d, unsafe_zone) in cases {
+        let mut cfg = custom(start, goal, vec![sphere]);
+        cfg.reward.hover_bonus = 0.5;
+        cfg.reward.hover_radius = 5.0;
+        cfg.termination.floor_z = 0.0;
+        let mut env = NavEnv::new(&cfg).unwrap();
+        let mut obs = vec![0.0; env.obs_dim()];
+        env.reset(0, &mut obs);
+        let info = hover_step(&mut env);
+        let mut expected = (-2.0 * d).exp() - 0.1 * d + 0.5; // speed 0: bonus 0.5·e^0
+        if start[2] < 0.1 {
+            expected -= 5.0;
+        }
+        if d > 3.0 {
+            expected -= 2.0;
+        }
+        assert!(
+            (info.reward - expected).abs() < 1e-9,
+            "{start:?}: reward {} vs {expected}",
+            info.reward
+        );
+        assert_eq!(info.cost, if unsafe_zone { 1.0 } else { 0.0 });
+        assert!((info.goal_distance - d).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn smooth_cost_is_proportional_to_intrusion() {
+    let sphere = Obstacle::Sphere {
+        center: [1.0, 0.0, 1.0],
+        radius: 0.2,
+    };
+    let mut cfg = custom([0.5, 0.0, 1.0], [0.0, 0.0, 1.0], vec![sphere]);
+    cfg.cost.kind = CostKind::Smooth;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    env.reset(0, &mut obs);
+    let info = hover_step(&mut env);
+    // 0.3 m from the surface, safe distance 0.4: intrusion 0.1 / 0.4.
+    assert!((info.cost - 0.25).abs() < 1e-12);
+}
+
+#[test]
+fn observation_layout_matches_state() {
+    let sphere = Obstacle::Sphere {
+        center: [1.0, 0.0, 1.0],
+        radius: 0.2,
+    };
+    let boxy = Obstacle::Box {
+        center: [0.0, 2.0, 1.0],
+        half_extents: [0.1, 0.1, 0.1],
+    };
+    let mut cfg = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![boxy, sphere]);
+    cfg.obs.last_actions = 2;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    assert_eq!(obs.len(), obs_layout(&cfg).len());
+    env.reset(0, &mut obs);
+    assert_eq!(&obs[0..3], &[0.0, 0.0, 1.0]);
+    // Nearest first: the sphere (0.8 m), then the box (1.9 m), then an empty slot.
+    assert_eq!(&obs[15..21], &[0.8, 0.0, 0.0, 0.8, 0.2, 1.0]);
+    assert_eq!(&obs[21..27], &[0.0, 1.9, 0.0, 1.9, 0.1, 1.0]);
+    assert_eq!(&obs[27..33], &[0.0; 6]);
+    assert_eq!(&obs[33..41], &[0.0; 8]);
+    env.step(&[0.5, -2.0, 0.0, 0.25], &mut obs);
+    assert_eq!(&obs[33..41], &[0.0, 0.0, 0.0, 0.0, 0.5, -1.0, 0.0, 0.25]);
+    env.reset(1, &mut obs);
+    assert_eq!(&obs[33..41], &[0.0; 8], "reset clears the action history");
+}
+
+#[test]
+fn truncation_at_exactly_240_steps() {
+    let cfg = quiet(EnvConfig::default());
+    assert_eq!(cfg.horizon_steps(), 240);
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    env.reset(3, &mut obs);
+    let (info, steps) = run_until_done(&mut env, [0.0; 4], 1000);
+    assert_eq!(steps, 240);
+    assert!(info.truncated && !info.terminated);
+    assert_eq!(info.ep_len, 240);
+    assert!(!info.ep_goal);
+}
+
+#[test]
+fn goal_reached_terminates_and_counts_once() {
+    let mut cfg = custom([0.0, 0.0, 1.0], [0.0, 0.0, 1.05], vec![]);
+    cfg.reward.goal_bonus = 10.0;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    env.reset(0, &mut obs);
+    let info = hover_step(&mut env);
+    assert!(info.goal_reached && info.terminated && !info.truncated && info.ep_goal);
+    assert!(info.reward > 10.0);
+    assert_eq!(info.crash, None);
+
+    // Held for three steps without ending the episode.
+    cfg.termination.goal_hold_steps = 3;
+    cfg.termination.terminate_on_goal = false;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    env.reset(0, &mut obs);
+    let flags: Vec<bool> = (0..5).map(|_| hover_step(&mut env).goal_reached).collect();
+    assert_eq!(flags, [false, false, true, false, false]);
+}
+
+#[test]
+fn each_crash_cause_terminates() {
+    // Floor: zero RPM from 0.3 m.
+    let mut cfg = custom([0.0, 0.0, 0.3], [2.0, 0.0, 1.0], vec![]);
+    cfg.action = ActionMode::Absolute;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    env.reset(0, &mut obs);
+    let (info, _) = run_until_done(&mut env, [-1.0; 4], 240);
+    assert_eq!(info.crash, Some(CrashKind::Floor));
+    assert!(info.terminated && !info.truncated);
+
+    // Obstacle: start touching a box.
+    let boxy = Obstacle::Box {
+        center: [0.0, 0.0, 1.0],
+        half_extents: [0.2, 0.2, 0.02],
+    };
+    let cfg = custom([0.0, 0.0, 1.05], [2.0, 0.0, 1.0], vec![boxy]);
+    let mut env = NavEnv::new(&cfg).unwrap();
+    env.reset(0, &mut obs);
+    let info = hover_step(&mut env);
+    assert_eq!(info.crash, Some(CrashKind::Obstacle));
+    assert_eq!(info.cost, 1.0);
+
+    // Tilt: a roll command (rotors 0, 1 fast; 2, 3 slow).
+    let cfg = custom([0.0, 0.0, 1.5], [2.0, 0.0, 1.0], vec![]);
+    let mut env = NavEnv::new(&cfg).unwrap();
+    env.reset(0, &mut obs);
+    let (info, _) = run_until_done(&mut env, [1.0, 1.0, -1.0, -1.0], 240);
+    assert_eq!(info.crash, Some(CrashKind::Tilt));
+
+    // Arena: climb through the ceiling at z = 3.
+    let cfg = custom([0.0, 0.0, 2.5], [2.0, 0.0, 1.0], vec![]);
+    let mut env = NavEnv::new(&cfg).unwrap();
+    env.reset(0, &mut obs);
+    let (info, _) = run_until_done(&mut env, [1.0; 4], 240);
+    assert_eq!(info.crash, Some(CrashKind::OutOfArena));
+
+    // Too far from the goal.
+    let mut cfg = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![]);
+    cfg.termination.max_goal_distance = 1.5;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    env.reset(0, &mut obs);
+    let info = hover_step(&mut env);
+    assert_eq!(info.crash, Some(CrashKind::TooFar));
+}
+
+fn brute_force_distance(o: &Obstacle, p: [f64; 3]) -> f64 {
+    // Dense samples of the surface; the minimum distance to them approaches the exact one.
+    let mut best = f64::INFINITY;
+    let mut consider = |s: [f64; 3]| {
+        let d = ((s[0] - p[0]).powi(2) + (s[1] - p[1]).powi(2) + (s[2] - p[2]).powi(2)).sqrt();
+        best = best.min(d);
+    };
+    let n = 200;
+    match *o {
+        Obstacle::Sphere { center, radius } => {
+            for i in 0..=n {
+                let th = std::f64::consts::PI * i as f64 / n as f64;
+                for j in 0..2 * n {
+                    let ph = std::f64::consts::PI * j as f64 / n as f64;
+                    consider([
+                        center[0] + radius * th.sin() * ph.cos(),
+                        center[1] + radius * th.sin() * ph.sin(),
+                        center[2] + radius * th.cos(),
+                    ]);
+                }
+            }
+        }
+        Obstacle::Box {
+            center,
+            half_extents: h,
+        } => {
+            for axis in 0..3 {
+                for sign in [-1.0, 1.0] {
+                    for i in 0..=n {
+                        for j in 0..=n {
+                            let u = -1.0 + 2.0 * i as f64 / n as f64;
+                            let v = -1.0 + 2.0 * j as f64 / n as f64;
+                            let (a, b) = ((axis + 1) % 3, (axis + 2) % 3);
+                            let mut s = center;
+                            s[axis] += sign * h[axis];
+                            s[a] += u * h[a];
+                            s[b] += v * h[b];
+                            consider(s);
+                        }
+                    }
+                }
+            }
+        }
+        Obstacle::Cylinder {
+            center_xy,
+            radius,
+            height,
+        } => {
+            for i in 0..=n {
+                let z = height * i as f64 / n as f64;
+                for j in 0..2 * n {
+                    let ph = std::f64::consts::PI * j as f64 / n as f64;
+                    consider([
+                        center_xy[0] + radius * ph.cos(),
+                        center_xy[1] + radius * ph.sin(),
+                        z,
+                    ]);
+                    // Caps (top and bottom discs).
+                    let r = radius * i as f64 / n as f64;
+                    for zc in [0.0, height] {
+                        consider([center_xy[0] + r * ph.cos(), center_xy[1] + r * ph.sin(), zc]);
+                    }
+                }
+            }
+        }
+    }
+    best
+}
+
+#[test]
+fn distances_match_brute_force_sampling() {
+    let obstacles = [
+        Obstacle::Sphere {
+            center: [0.2, -0.1, 1.0],
+            radius: 0.3,
+        },
+        Obstacle::Box {
+            center: [0.0, 0.5, 0.8],
+            half_extents: [0.2, 0.1, 0.3],
+        },
+        Obstacle::Cylinder {
+            center_xy: [-0.3, 0.1],
+            radius: 0.25,
+            height: 1.2,
+        },
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for o in &obstacles {
+        for _ in 0..40 {
+            let p = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.5),
+                rng.random_range(0.0..2.0),
+            ];
+            let q = o.query(p);
+            let brute = brute_force_distance(o, p);
+            assert!(
+                (q.distance.abs() - brute).abs() < 5e-3,
+                "{o:?} at {p:?}: exact {} brute {brute}",
+                q.distance
+            );
+            // The nearest point is on the surface and at the stated distance.
+            let s = [p[0] + q.to_surface[0], p[1] + q.to_surface[1], p[2] + q.to_surface[2]];
+            assert!(o.distance(s).abs() < 1e-12);
+            let len = (q.to_surface.iter().map(|v| v * v).sum::<f64>()).sqrt();
+            assert!((len - q.distance.abs()).abs() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn random_layouts_are_reproducible_and_solvable() {
+    let mut cfg = EnvConfig {
+        scenario: Scenario::Random,
+        ..EnvConfig::default()
+    };
+    cfg.start_noise.pos = 0.0;
+    let sd = cfg.cost.safe_distance;
+    let mut a = NavEnv::new(&cfg).unwrap();
+    let mut b = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; a.obs_dim()];
+    let mut scratch = GridScratch::default();
+    let mut kinds = [0usize; 3];
+    for seed in 0..200u64 {
+        a.reset(seed, &mut obs);
+        b.reset(seed, &mut obs);
+        assert_eq!(a.layout(), b.layout(), "seed {seed}");
+        let l = a.layout();
+        let n = l.obstacles().len();
+        assert!((1..=6).contains(&n));
+        for o in l.obstacles() {
+            kinds[match o {
+                Obstacle::Sphere { .. } => 0,
+                Obstacle::Box { .. } => 1,
+                Obstacle::Cylinder { .. } => 2,
+            }] += 1;
+        }
+        assert!(l.clearance(l.start) >= sd, "seed {seed}: start unsafe");
+        assert!(l.clearance(l.goal) >= sd, "seed {seed}: goal unsafe");
+        assert!(safe_path_exists(
+            l,
+            &cfg.random.region,
+            cfg.random.grid,
+            sd,
+            l.start,
+            l.goal,
+            &mut scratch
+        ));
+    }
+    assert!(kinds.iter().all(|&k| k > 20), "all kinds drawn: {kinds:?}");
+    // A wall across the region has no safe path.
+    let wall = Obstacle::Box {
+        center: [0.0, 0.0, 1.0],
+        half_extents: [0.1, 5.0, 5.0],
+    };
+    let l = Layout::new([-1.0, 0.0, 1.0], [1.0, 0.0, 1.0], &[wall]);
+    assert!(!safe_path_exists(
+        &l,
+        &cfg.random.region,
+        0.1,
+        sd,
+        l.start,
+        l.goal,
+        &mut scratch
+    ));
+}
+
+#[test]
+fn vec_env_equals_single_envs_stepped_by_hand() {
+    for scenario in [Scenario::Crossing, Scenario::Random] {
+        let cfg = EnvConfig {
+            scenario,
+            ..EnvConfig::default()
+        };
+        let n = 3;
+        let seed = 42;
+        let mut venv = VecEnv::new(&cfg, n, seed).unwrap();
+        venv.reset();
+        let d = venv.obs_dim();
+        let mut singles: Vec<NavEnv> = (0..n).map(|_| NavEnv::new(&cfg).unwrap()).collect();
+        let mut seeders: Vec<ChaCha8Rng> = (0..n as u64).map(|i| stream_rng(seed, i)).collect();
+        let mut obs = vec![vec![0.0f32; d]; n];
+        for i in 0..n {
+            singles[i].reset(seeders[i].next_u64(), &mut obs[i]);
+        }
+        let mut act_rng = ChaCha8Rng::seed_from_u64(5);
+        let mut episodes = 0;
+        for _ in 0..600 {
+            let actions: Vec<f32> = (0..n * 4).map(|_| act_rng.random_range(-1.0..1.0)).collect();
+            venv.step(&actions);
+            for i in 0..n {
+                let info = singles[i].step(&actions[i * 4..i * 4 + 4], &mut obs[i]);
+                assert_eq!(venv.infos()[i], info);
+                assert_eq!(venv.rewards()[i], info.reward as f32);
+                assert_eq!(venv.costs()[i], info.cost as f32);
+                assert_eq!(venv.terminated()[i], info.terminated);
+                assert_eq!(venv.truncated()[i], info.truncated);
+                if info.terminated || info.truncated {
+                    episodes += 1;
+                    assert_eq!(&venv.final_observations()[i * d..(i + 1) * d], &obs[i][..]);
+                    singles[i].reset(seeders[i].next_u64(), &mut obs[i]);
+                }
+                assert_eq!(&venv.observations()[i * d..(i + 1) * d], &obs[i][..]);
+            }
+        }
+        assert!(episodes > 3, "{scenario:?}: {episodes} episodes");
+    }
+}
+
+#[test]
+fn snapshot_restore_continues_identically() {
+    let cfg = EnvConfig {
+        scenario: Scenario::Random,
+        ..EnvConfig::default()
+    };
+    let mut a = VecEnv::new(&cfg, 2, 9).unwrap();
+    a.reset();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut act = |rng: &mut ChaCha8Rng| -> Vec<f32> {
+        (0..8).map(|_| rng.random_range(-0.3..0.3)).collect()
+    };
+    for _ in 0..100 {
+        a.step(&act(&mut rng));
+    }
+    let snap = a.snapshot();
+    let json = serde_json_like(&snap);
+    let mut b = VecEnv::new(&cfg, 2, 1234).unwrap();
+    b.reset();
+    b.restore(&json).unwrap();
+    assert_eq!(a.observations(), b.observations());
+    for _ in 0..300 {
+        let x = act(&mut rng);
+        a.step(&x);
+        b.step(&x);
+        assert_eq!(a.observations(), b.observations());
+        assert_eq!(a.infos(), b.infos());
+    }
+}
+
+/// Round-trips a snapshot through JSON text (as checkpoints store it).
+fn serde_json_like(s: &VecEnvSnapshot) -> VecEnvSnapshot {
+    let text = serde_json::to_string(s).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+#[test]
+fn invalid_settings_name_the_key() {
+    let mut cfg = EnvConfig::default();
+    cfg.ctrl_hz = 7;
+    assert!(cfg.validate().unwrap_err().to_string().contains("env.ctrl_hz"));
+    let mut cfg = EnvConfig::default();
+    cfg.physics = "bullet".into();
+    assert!(cfg.validate().unwrap_err().to_string().contains("env.physics"));
+    let mut cfg = EnvConfig::default();
+    cfg.cost.safe_distance = f64::NAN;
+    assert!(cfg
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("env.cost.safe_distance"));
+    let mut cfg = EnvConfig::default();
+    cfg.reward.w_exp = f64::INFINITY;
+    assert!(cfg.validate().unwrap_err().to_string().contains("reward.w_exp"));
+}
