@@ -1,6 +1,9 @@
 //! Library half of the `cppo` command: each subcommand and the reporting helpers live here so
 //! that integration tests and the binary share them.
 
+pub mod compare;
+pub mod config_cmd;
+pub mod eval_cmd;
 pub mod experiment;
 pub mod plots;
 pub mod simulate;

@@ -1,23 +1,116 @@
-//! The `cppo` command.
+//! The `cppo` command: simulate, train, compare, eval, config.
+
+use clap::{Parser, Subcommand};
+use cppo_cli::experiment::parse_override;
+use cppo_cli::train::{train, TrainRequest};
+use std::path::PathBuf;
 use std::process::ExitCode;
-use clap::Parser;
-#[derive(Parser)]
+
+/// Safe reinforcement learning on a Crazyflie 2.x: PPO and Constrained PPO.
+#[derive(Parser, Debug)]
+#[command(name = "cppo", version, about)]
 struct Cli {
     #[command(subcommand)]
-    cmd: Cmd,
+    command: Command,
 }
-#[derive(clap::Subcommand)]
-enum Cmd {
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Replay an open-loop RPM sequence through the simulator.
     Simulate(cppo_cli::simulate::SimulateArgs),
+    /// Train one PPO or CPPO run.
+    Train(TrainArgs),
+    /// Run variants × seeds in parallel, evaluate, and write tables and plots.
+    Compare(CompareArgs),
+    /// Evaluate a checkpoint on held-out episodes.
+    Eval(cppo_cli::eval_cmd::EvalArgs),
+    /// Print the default experiment, every key documented.
+    Config(cppo_cli::config_cmd::ConfigArgs),
 }
+
+#[derive(clap::Args, Debug)]
+struct TrainArgs {
+    /// Experiment file (TOML).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Run seed (overrides `seed` of the file).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Output folder (default: runs/<algo>-<scenario>-seed<seed>).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Override a setting, e.g. --set algo.pi_lr=1e-3 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Continue from a checkpoint (its folder's curve.csv is extended).
+    #[arg(long, value_name = "CHECKPOINT")]
+    resume: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct CompareArgs {
+    /// Compare file (TOML): a base experiment, variants, seeds.
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// Output folder (default: compare/<file stem>).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Runs in parallel (default: one per core).
+    #[arg(long, default_value_t = 0)]
+    jobs: usize,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn run() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Simulate(args) => cppo_cli::simulate::run(&args),
+        Command::Train(a) => {
+            let overrides = a
+                .set
+                .iter()
+                .map(|s| parse_override(s))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            train(&TrainRequest {
+                config: a.config,
+                seed: a.seed,
+                out: a.out,
+                overrides,
+                resume: a.resume,
+                quiet: a.quiet,
+            })
+        }
+        Command::Compare(a) => {
+            let out = a.out.unwrap_or_else(|| {
+                let stem = a
+                    .config
+                    .file_stem()
+                    .map_or("compare".into(), |s| s.to_string_lossy().into_owned());
+                PathBuf::from("compare").join(stem)
+            });
+            cppo_cli::compare::compare(&cppo_cli::compare::CompareRequest {
+                config: a.config,
+                out,
+                jobs: a.jobs,
+                quiet: a.quiet,
+            })
+        }
+        Command::Eval(args) => cppo_cli::eval_cmd::run(&args),
+        Command::Config(args) => cppo_cli::config_cmd::run(&args),
+    }
+}
+
 fn main() -> ExitCode {
-    match Cli::parse().cmd {
-        Cmd::Simulate(a) => match cppo_cli::simulate::run(&a) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("error: {e:#}");
-                ExitCode::from(1)
-            }
-        },
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
     }
 }

@@ -11,7 +11,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, Result};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -68,19 +68,9 @@ pub struct Panel {
     pub hline: Option<(f64, String)>,
 }
 
-/// Writes `contents` to `path` atomically: a temporary file in the same directory, then a rename.
+/// Writes `contents` to `path` atomically (see [`crate::experiment::write_atomic`]).
 pub fn write_atomic(path: &Path, contents: &str) -> Result<()> {
-    let name = path
-        .file_name()
-        .ok_or_else(|| anyhow!("not a file path: {}", path.display()))?
-        .to_string_lossy();
-    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, contents).with_context(|| format!("writing {}", tmp.display()))?;
-    if let Err(e) = std::fs::rename(&tmp, path) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()));
-    }
-    Ok(())
+    crate::experiment::write_atomic(path, contents.as_bytes())
 }
 
 /// Renders an SVG of `size` pixels with `draw` into a string.

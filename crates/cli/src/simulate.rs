@@ -15,7 +15,8 @@ use anyhow::{anyhow, bail, Context, Result};
 use cppo_dynamics::{DroneParams, DroneState, Physics, SimConfig, World};
 
 /// Columns of the output file (those of the reference trajectories).
-pub const HEADER: &str = "step,t,x,y,z,qx,qy,qz,qw,roll,pitch,yaw,vx,vy,vz,wx,wy,wz,rpm0,rpm1,rpm2,rpm3,contact";
+pub const HEADER: &str =
+    "step,t,x,y,z,qx,qy,qz,qw,roll,pitch,yaw,vx,vy,vz,wx,wy,wz,rpm0,rpm1,rpm2,rpm3,contact";
 
 /// Arguments of `cppo simulate`.
 #[derive(clap::Args, Debug)]
@@ -49,7 +50,9 @@ pub struct SimulateArgs {
 pub fn run(args: &SimulateArgs) -> Result<()> {
     let (init, commands) = match (&args.replay, &args.init, &args.rpm) {
         (Some(path), None, None) => read_replay(path)?,
-        (None, Some(init), Some(path)) => (DroneState::at_rest(parse_init(init)?), read_rpm_file(path)?),
+        (None, Some(init), Some(path)) => {
+            (DroneState::at_rest(parse_init(init)?), read_rpm_file(path)?)
+        }
         _ => bail!("give either --replay IN.csv, or --init X,Y,Z together with --rpm RPMS.csv"),
     };
     let config = SimConfig {
@@ -78,7 +81,15 @@ fn write_row(out: &mut String, step: usize, ctrl_hz: u32, s: &DroneState, rpm: &
     let q = s.reported_quat();
     let rpy = s.rpy();
     let _ = write!(out, "{step},{}", py_float(t));
-    for v in s.pos.iter().chain(&q).chain(&rpy).chain(&s.vel).chain(&s.ang_vel).chain(rpm) {
+    for v in s
+        .pos
+        .iter()
+        .chain(&q)
+        .chain(&rpy)
+        .chain(&s.vel)
+        .chain(&s.ang_vel)
+        .chain(rpm)
+    {
         let _ = write!(out, ",{}", py_float(*v));
     }
     let _ = writeln!(out, ",{}", s.contact);
@@ -171,7 +182,12 @@ impl Sheet {
     }
 
     /// Row `i`'s values in columns `idx` (named `names`), as finite numbers.
-    fn numbers<const N: usize>(&self, i: usize, idx: [usize; N], names: [&str; N]) -> Result<[f64; N]> {
+    fn numbers<const N: usize>(
+        &self,
+        i: usize,
+        idx: [usize; N],
+        names: [&str; N],
+    ) -> Result<[f64; N]> {
         let (line, record) = &self.rows[i];
         let mut out = [0.0; N];
         for k in 0..N {
@@ -225,7 +241,10 @@ fn read_replay(path: &Path) -> Result<(DroneState, Vec<[f64; 4]>)> {
     let sheet = Sheet::read(path)?;
     let idx = sheet.find(STATE)?;
     if sheet.rows.is_empty() {
-        bail!("{}: no data rows (row 0 must hold the initial state)", path.display());
+        bail!(
+            "{}: no data rows (row 0 must hold the initial state)",
+            path.display()
+        );
     }
     let v = sheet.numbers(0, idx, STATE)?;
     let quat = [v[3], v[4], v[5], v[6]];
@@ -308,7 +327,9 @@ mod tests {
     fn reference_dir() -> Option<PathBuf> {
         let dir = std::env::var_os("CPPO_GPD_REFERENCE")
             .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/gpd"));
+            .unwrap_or_else(|| {
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/gpd")
+            });
         dir.is_dir().then_some(dir)
     }
 
@@ -335,7 +356,11 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         for (name, physics, hz) in [
             ("c_roll_pyb_ctrl30.csv", Physics::Pyb, 30),
-            ("e_random_seed1_pyb_gnd_drag_dw_ctrl30.csv", Physics::PybGndDragDw, 30),
+            (
+                "e_random_seed1_pyb_gnd_drag_dw_ctrl30.csv",
+                Physics::PybGndDragDw,
+                30,
+            ),
             ("e_random_seed1_pyb_drag_ctrl240.csv", Physics::PybDrag, 240),
         ] {
             let out = tmp.path().join(name);
@@ -346,7 +371,8 @@ mod tests {
             run(&a).unwrap();
             let ours = std::fs::read_to_string(&out).unwrap();
             let reference = std::fs::read_to_string(dir.join(name)).unwrap();
-            let (ours, reference): (Vec<&str>, Vec<&str>) = (ours.lines().collect(), reference.lines().collect());
+            let (ours, reference): (Vec<&str>, Vec<&str>) =
+                (ours.lines().collect(), reference.lines().collect());
             assert_eq!(ours.len(), reference.len());
             assert_eq!(ours[0], HEADER);
             let mut compared = 0;
@@ -380,8 +406,16 @@ mod tests {
         let text = std::fs::read_to_string(&out).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines.len(), 4);
-        assert!(lines[1].starts_with("0,0.0,0.0,0.0,1.0,0.0,0.0,0.0,1.0,0.0,-0.0,0.0,"), "{}", lines[1]);
-        assert!(lines[3].starts_with("2,0.06666666666666667,0.0,0.0,1.0,"), "{}", lines[3]);
+        assert!(
+            lines[1].starts_with("0,0.0,0.0,0.0,1.0,0.0,0.0,0.0,1.0,0.0,-0.0,0.0,"),
+            "{}",
+            lines[1]
+        );
+        assert!(
+            lines[3].starts_with("2,0.06666666666666667,0.0,0.0,1.0,"),
+            "{}",
+            lines[3]
+        );
     }
 
     fn expect_error(a: &SimulateArgs, needles: &[&str]) {
@@ -407,11 +441,26 @@ mod tests {
             a.rpm = Some(p);
             a
         };
-        expect_error(&with_rpm(file("a.csv", "rpm0,rpm1,rpm3\n1,2,3\n")), &["a.csv", "missing column", "rpm2"]);
-        expect_error(&with_rpm(file("b.csv", "rpm0,rpm1,rpm2,rpm3\n1,2,3,4\n1,x,3,4\n")), &["b.csv", "line 3", "rpm1", "not a number"]);
-        expect_error(&with_rpm(file("c.csv", "rpm0,rpm1,rpm2,rpm3\n1,2,-3,4\n")), &["c.csv", "line 2", "rpm2", "negative"]);
-        expect_error(&with_rpm(file("d.csv", "rpm0,rpm1,rpm2,rpm3\n1,2,3,inf\n")), &["d.csv", "line 2", "rpm3", "finite"]);
-        expect_error(&with_rpm(tmp.path().join("missing.csv")), &["missing.csv", "cannot read"]);
+        expect_error(
+            &with_rpm(file("a.csv", "rpm0,rpm1,rpm3\n1,2,3\n")),
+            &["a.csv", "missing column", "rpm2"],
+        );
+        expect_error(
+            &with_rpm(file("b.csv", "rpm0,rpm1,rpm2,rpm3\n1,2,3,4\n1,x,3,4\n")),
+            &["b.csv", "line 3", "rpm1", "not a number"],
+        );
+        expect_error(
+            &with_rpm(file("c.csv", "rpm0,rpm1,rpm2,rpm3\n1,2,-3,4\n")),
+            &["c.csv", "line 2", "rpm2", "negative"],
+        );
+        expect_error(
+            &with_rpm(file("d.csv", "rpm0,rpm1,rpm2,rpm3\n1,2,3,inf\n")),
+            &["d.csv", "line 2", "rpm3", "finite"],
+        );
+        expect_error(
+            &with_rpm(tmp.path().join("missing.csv")),
+            &["missing.csv", "cannot read"],
+        );
         let mut a = with_rpm(file("e.csv", "rpm0,rpm1,rpm2,rpm3\n1,2,3,4\n"));
         a.ctrl_hz = 7;
         expect_error(&a, &["multiple of control rate"]);

@@ -131,6 +131,8 @@ pub struct RunOptions {
     pub print_summary: bool,
     /// Set to stop after the current epoch.
     pub stop: Option<Arc<AtomicBool>>,
+    /// A shared bar advanced by one per epoch (compare), instead of the run's own.
+    pub shared_bar: Option<ProgressBar>,
 }
 
 /// Runs (or continues) a training run to the end, writing its folder. Returns the curve.
@@ -167,6 +169,9 @@ pub fn run_training(mut trainer: Trainer, mut rows: Vec<EpochMetrics>, opts: &Ru
             trainer.save_checkpoint(&ckpt)?;
         }
         bar.set_position(m.epoch as u64);
+        if let Some(b) = &opts.shared_bar {
+            b.inc(1);
+        }
         bar.set_message(format!(
             "{:.0} steps/s  return {:.2}  cost {:.2}  λ {:.3}  goal {:.0}%",
             m.steps_per_s,
@@ -310,6 +315,7 @@ pub fn train(req: &TrainRequest) -> Result<()> {
             progress: !req.quiet,
             print_summary: true,
             stop: Some(stop),
+            shared_bar: None,
         },
     )?;
     Ok(())

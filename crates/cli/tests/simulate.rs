@@ -99,9 +99,19 @@ fn bad_input_fails_with_one_clear_error_and_writes_nothing() {
         &["--replay", "--rpm"],
     );
     expect_failure(
-        &["simulate", "--replay", "/nonexistent/in.csv", "--out", out_s],
+        &[
+            "simulate",
+            "--replay",
+            "/nonexistent/in.csv",
+            "--out",
+            out_s,
+        ],
         &["/nonexistent/in.csv"],
     );
     assert!(!out.exists());
-    assert_eq!(tmp.path().read_dir().unwrap().count(), 1, "only the input file");
+    assert_eq!(
+        tmp.path().read_dir().unwrap().count(),
+        1,
+        "only the input file"
+    );
 }

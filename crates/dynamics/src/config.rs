@@ -157,15 +157,30 @@ impl FloorParams {
             }
         };
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
-        check(nonneg(self.friction), "friction", "finite and >= 0", self.friction)?;
-        check(nonneg(self.margin), "margin", "finite and >= 0", self.margin)?;
+        check(
+            nonneg(self.friction),
+            "friction",
+            "finite and >= 0",
+            self.friction,
+        )?;
+        check(
+            nonneg(self.margin),
+            "margin",
+            "finite and >= 0",
+            self.margin,
+        )?;
         check(
             nonneg(self.rest_penetration),
             "rest_penetration",
             "finite and >= 0",
             self.rest_penetration,
         )?;
-        check(self.erp > 0.0 && self.erp <= 1.0, "erp", "in (0, 1]", self.erp)?;
+        check(
+            self.erp > 0.0 && self.erp <= 1.0,
+            "erp",
+            "in (0, 1]",
+            self.erp,
+        )?;
         if self.iterations == 0 {
             return Err(SimConfigError("floor iterations must be > 0".into()));
         }
@@ -201,11 +216,7 @@ impl SimConfig {
 
     /// Physics steps per control step, pyb_hz / ctrl_hz (8 by default).
     pub fn substeps(&self) -> u32 {
-        if self.ctrl_hz == 0 {
-            0
-        } else {
-            self.pyb_hz / self.ctrl_hz
-        }
+        self.pyb_hz.checked_div(self.ctrl_hz).unwrap_or(0)
     }
 
     /// Physics time step 1/pyb_hz in s.

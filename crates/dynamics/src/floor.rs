@@ -147,7 +147,8 @@ pub(crate) fn solve(
     dt: f64,
 ) -> u32 {
     // Fast rejection: no vertex can reach the floor during this step.
-    let sweep = dt * (vel[2].abs() + geo.reach * (omega[0].abs() + omega[1].abs() + omega[2].abs()));
+    let sweep =
+        dt * (vel[2].abs() + geo.reach * (omega[0].abs() + omega[1].abs() + omega[2].abs()));
     let lowest_gap = body.pos[2] - geo.reach - fp.margin + fp.rest_penetration;
     if lowest_gap > sweep {
         return 0;
@@ -177,7 +178,10 @@ fn solve_near(
     }
     let response = |c: [f64; 3]| -> ([f64; 3], f64) {
         let w = mat_vec(&iw, c);
-        (w, 1.0 / (body.inv_mass + c[0] * w[0] + c[1] * w[1] + c[2] * w[2]))
+        (
+            w,
+            1.0 / (body.inv_mass + c[0] * w[0] + c[1] * w[1] + c[2] * w[2]),
+        )
     };
 
     // Candidate vertices: those that could reach the floor during this step.
@@ -210,7 +214,11 @@ fn solve_near(
         p.r = rw;
         // Speculative: may close the gap but not cross it; if already too deep, push out by
         // the fraction erp of the excess per step.
-        p.target = if gap >= 0.0 { -gap / dt } else { -fp.erp * gap / dt };
+        p.target = if gap >= 0.0 {
+            -gap / dt
+        } else {
+            -fp.erp * gap / dt
+        };
         // r × e_z, r × e_x, r × e_y.
         (p.wn, p.kn) = response([rw[1], -rw[0], 0.0]);
         (p.wx, p.kx) = response([0.0, rw[2], -rw[1]]);

@@ -127,7 +127,11 @@ pub(crate) fn body_z_axis(q: [f64; 4]) -> [f64; 3] {
     let d = x * x + y * y + z * z + w * w;
     let s = 2.0 / d;
     let (xs, ys) = (x * s, y * s);
-    [x * (z * s) + w * ys, y * (z * s) - w * xs, 1.0 - (x * xs + y * ys)]
+    [
+        x * (z * s) + w * ys,
+        y * (z * s) - w * xs,
+        1.0 - (x * xs + y * ys),
+    ]
 }
 
 /// Third row of [`rotation_matrix`] (world z of the body axes).
@@ -233,4 +237,3 @@ pub(crate) fn dyn_integrate_quat(q: [f64; 4], omega: [f64; 3], dt: f64) -> [f64;
         -hp * x - hq * y - hr * z + c * w,
     ]
 }
-

@@ -3,8 +3,8 @@
 use crate::config::{Physics, SimConfig, SimConfigError};
 use crate::floor::{self, Body, FloorGeometry};
 use crate::math::{
-    body_z_axis, bullet_integrate_quat, quat_from_matrix, reported_quat, cross, dyn_integrate_quat, euler_from_quat, mat_t_vec,
-    mat_vec, rotation_matrix, world_z_row,
+    body_z_axis, bullet_integrate_quat, cross, dyn_integrate_quat, euler_from_quat, mat_t_vec,
+    mat_vec, quat_from_matrix, reported_quat, rotation_matrix, world_z_row,
 };
 use crate::params::DroneParams;
 use crate::state::DroneState;
@@ -25,6 +25,8 @@ struct Consts {
     kf: f64,
     km: f64,
     mass: f64,
+    /// 1/m (floor solver).
+    inv_mass: f64,
     /// m g, the env's `GRAVITY`.
     weight: f64,
     /// z of Bullet's gravity force on the base, (−g) m.
@@ -55,6 +57,7 @@ impl Consts {
             kf: p.kf,
             km: p.km,
             mass: p.mass,
+            inv_mass: 1.0 / p.mass,
             weight: p.weight(),
             gravity_force_z: (-p.g) * p.mass,
             inertia: p.inertia,
@@ -207,7 +210,11 @@ impl World {
                     let ratio = dxy / beta;
                     // 0/0 (directly above at Δz where β = 0): the limit exp(0) = 1, where
                     // NumPy would produce NaN.
-                    let e = if ratio.is_nan() { 1.0 } else { (-0.5 * (ratio * ratio)).exp() };
+                    let e = if ratio.is_nan() {
+                        1.0
+                    } else {
+                        (-0.5 * (ratio * ratio)).exp()
+                    };
                     let f = -alpha * e;
                     total = Some(total.map_or(f, |t| t + f));
                 }
@@ -217,16 +224,13 @@ impl World {
     }
 }
 
-/// Clamp as `btClamp(v, -100, 100)`.
+/// Clamp as `btClamp(v, -100, 100)` (NaN stays NaN).
 #[inline(always)]
 fn clamp_velocity(v: f64) -> f64 {
-    if v < -BULLET_MAX_COORDINATE_VELOCITY {
-        -BULLET_MAX_COORDINATE_VELOCITY
-    } else if BULLET_MAX_COORDINATE_VELOCITY < v {
-        BULLET_MAX_COORDINATE_VELOCITY
-    } else {
-        v
-    }
+    v.clamp(
+        -BULLET_MAX_COORDINATE_VELOCITY,
+        BULLET_MAX_COORDINATE_VELOCITY,
+    )
 }
 
 /// Bullet's `btVector3::safeNorm`: 0 when |v|² ≤ DBL_EPSILON.
@@ -333,7 +337,8 @@ fn step_pyb(
     if physics.has_drag() {
         let lr = s.last_rpm;
         let tau = 2.0 * std::f64::consts::PI;
-        let k_rot = tau * lr[0] / 60.0 + tau * lr[1] / 60.0 + tau * lr[2] / 60.0 + tau * lr[3] / 60.0;
+        let k_rot =
+            tau * lr[0] / 60.0 + tau * lr[1] / 60.0 + tau * lr[2] / 60.0 + tau * lr[3] / 60.0;
         let v = s.vel;
         let d = [
             c.drag[0] * k_rot * v[0],
@@ -357,7 +362,11 @@ fn step_pyb(
         f4 = Some(world);
     }
     if let Some(d) = downwash {
-        let dir = if fresh { [r[0][2], r[1][2], r[2][2]] } else { e_lag };
+        let dir = if fresh {
+            [r[0][2], r[1][2], r[2][2]]
+        } else {
+            e_lag
+        };
         let w = [dir[0] * d, dir[1] * d, dir[2] * d];
         f4 = Some(match f4 {
             Some(a) => [a[0] + w[0], a[1] + w[1], a[2] + w[2]],
@@ -372,7 +381,11 @@ fn step_pyb(
     let k = BULLET_DAMPING;
     let c_ang = k + k * safe_norm(wb);
     let c_lin = k + k * safe_norm(vb);
-    let jw = [c.inertia[0] * wb[0], c.inertia[1] * wb[1], c.inertia[2] * wb[2]];
+    let jw = [
+        c.inertia[0] * wb[0],
+        c.inertia[1] * wb[1],
+        c.inertia[2] * wb[2],
+    ];
     let gyro = cross(wb, jw);
     let wxv = cross(wb, vb);
     let gz = c.gravity_force_z;
@@ -428,7 +441,7 @@ fn step_pyb(
             let body = Body {
                 pos: s.pos,
                 rot: &r,
-                inv_mass: 1.0 / c.mass,
+                inv_mass: c.inv_mass,
                 inv_inertia: c.inv_inertia_np,
             };
             let t = floor::solve(fp, geo, &body, &mut v, &mut w, dt);
@@ -443,7 +456,11 @@ fn step_pyb(
         None => 0,
     };
 
-    let pos = [s.pos[0] + dt * v[0], s.pos[1] + dt * v[1], s.pos[2] + dt * v[2]];
+    let pos = [
+        s.pos[0] + dt * v[0],
+        s.pos[1] + dt * v[1],
+        s.pos[2] + dt * v[2],
+    ];
     let q_new = bullet_integrate_quat(q, w, dt);
     s.contact = match floor {
         Some(fp) if loaded > 0 || pos[2] < geo.reach + fp.margin => {
@@ -478,12 +495,20 @@ fn step_dyn(
         t[i] = w2 * c.km;
     }
     let thrust = f[0] + f[1] + f[2] + f[3];
-    let force = [r[0][2] * thrust, r[1][2] * thrust, r[2][2] * thrust - c.weight];
+    let force = [
+        r[0][2] * thrust,
+        r[1][2] * thrust,
+        r[2][2] * thrust - c.weight,
+    ];
     let tz = -t[0] + t[1] - t[2] + t[3];
     let tx = (-f[0] - f[1] + f[2] + f[3]) * c.arm_dyn;
     let ty = (-f[0] + f[1] + f[2] - f[3]) * c.arm_dyn;
     let wb = s.body_rates;
-    let jw = [c.inertia[0] * wb[0], c.inertia[1] * wb[1], c.inertia[2] * wb[2]];
+    let jw = [
+        c.inertia[0] * wb[0],
+        c.inertia[1] * wb[1],
+        c.inertia[2] * wb[2],
+    ];
     let gyro = cross(wb, jw);
     let tau = [tx - gyro[0], ty - gyro[1], tz - gyro[2]];
     let dt = c.dt;
@@ -504,7 +529,7 @@ fn step_dyn(
             let body = Body {
                 pos: s.pos,
                 rot: &r,
-                inv_mass: 1.0 / c.mass,
+                inv_mass: c.inv_mass,
                 inv_inertia: c.inv_inertia_np,
             };
             let t = floor::solve(fp, geo, &body, &mut v, &mut w, dt);
@@ -516,7 +541,11 @@ fn step_dyn(
         None => 0,
     };
 
-    let pos = [s.pos[0] + dt * v[0], s.pos[1] + dt * v[1], s.pos[2] + dt * v[2]];
+    let pos = [
+        s.pos[0] + dt * v[0],
+        s.pos[1] + dt * v[1],
+        s.pos[2] + dt * v[2],
+    ];
     let q_new = reported_quat(dyn_integrate_quat(q, wb_new, dt));
     s.contact = match floor {
         Some(fp) if loaded > 0 || pos[2] < geo.reach + fp.margin => {

@@ -73,7 +73,10 @@ fn parse_name(name: &str) -> (Physics, u32) {
 }
 
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 fn angle_diff(a: &[f64], b: &[f64]) -> f64 {
@@ -133,10 +136,13 @@ fn replay(t: &Table, physics: Physics, ctrl_hz: u32) -> Errors {
             break;
         }
         e.pos = e.pos.max(max_abs_diff(&s.pos, &t.get(k, ["x", "y", "z"])));
-        e.vel = e.vel.max(max_abs_diff(&s.vel, &t.get(k, ["vx", "vy", "vz"])));
-        e.quat = e
-            .quat
-            .max(max_abs_diff(&s.reported_quat(), &t.get(k, ["qx", "qy", "qz", "qw"])));
+        e.vel = e
+            .vel
+            .max(max_abs_diff(&s.vel, &t.get(k, ["vx", "vy", "vz"])));
+        e.quat = e.quat.max(max_abs_diff(
+            &s.reported_quat(),
+            &t.get(k, ["qx", "qy", "qz", "qw"]),
+        ));
         e.euler = e
             .euler
             .max(angle_diff(&s.rpy(), &t.get(k, ["roll", "pitch", "yaw"])));
@@ -227,7 +233,11 @@ fn exact_hover_rpm_holds_position() {
         let s = w.drone(0);
         assert_eq!(s.pos, [0.3, -0.2, 1.0], "{physics}");
         assert_eq!(s.quat, [0.0, 0.0, 0.0, 1.0], "{physics}");
-        assert!(s.vel.iter().all(|v| v.abs() < 1e-14), "{physics}: {:?}", s.vel);
+        assert!(
+            s.vel.iter().all(|v| v.abs() < 1e-14),
+            "{physics}: {:?}",
+            s.vel
+        );
         assert_eq!(s.contact, 0);
     }
 }
@@ -282,7 +292,10 @@ fn pure_yaw_command_keeps_roll_and_pitch_zero() {
         for _ in 0..30 {
             w.step_control(&[[lo, hi, lo, hi]]);
             let rpy = w.drone(0).rpy();
-            assert!(rpy[0].abs() < 1e-15 && rpy[1].abs() < 1e-15, "{physics}: {rpy:?}");
+            assert!(
+                rpy[0].abs() < 1e-15 && rpy[1].abs() < 1e-15,
+                "{physics}: {rpy:?}"
+            );
         }
         // Rotors 1 and 3 push yaw positive.
         assert!(w.drone(0).rpy()[2] > 0.1, "{physics}");
@@ -369,7 +382,10 @@ fn config_validation_and_names() {
         assert_eq!(SimConfig::new(p).floor.is_some(), p != Physics::Dyn);
     }
     let err = "pybullet".parse::<Physics>().unwrap_err().to_string();
-    assert!(err.contains("pyb_gnd_drag_dw") && err.contains("dyn"), "{err}");
+    assert!(
+        err.contains("pyb_gnd_drag_dw") && err.contains("dyn"),
+        "{err}"
+    );
     let mut c = SimConfig::new(Physics::Pyb);
     assert_eq!(c.substeps(), 8);
     c.ctrl_hz = 7;
@@ -431,8 +447,15 @@ fn reference_drop() -> (f64, f64, f64) {
 #[test]
 fn drop_comes_to_rest_without_sinking_or_bouncing() {
     let (ref_min, ref_max_after, ref_final) = reference_drop();
-    println!("reference drop: min z {ref_min}, max z after impact {ref_max_after}, final {ref_final}");
-    for physics in [Physics::Pyb, Physics::PybGnd, Physics::PybDrag, Physics::PybGndDragDw] {
+    println!(
+        "reference drop: min z {ref_min}, max z after impact {ref_max_after}, final {ref_final}"
+    );
+    for physics in [
+        Physics::Pyb,
+        Physics::PybGnd,
+        Physics::PybDrag,
+        Physics::PybGndDragDw,
+    ] {
         let mut w = world(physics);
         w.add_drone(DroneState::at_rest([0.0, 0.0, 0.5]));
         let (mut min_z, mut max_after, mut first) = (f64::INFINITY, f64::NEG_INFINITY, None);
@@ -457,10 +480,16 @@ fn drop_comes_to_rest_without_sinking_or_bouncing() {
             s.contact
         );
         assert!(min_z >= ref_min, "sank below the reference: {min_z}");
-        assert!(max_after <= ref_max_after, "bounced above the reference: {max_after}");
+        assert!(
+            max_after <= ref_max_after,
+            "bounced above the reference: {max_after}"
+        );
         assert!((s.pos[2] - 0.0135).abs() < 2e-5, "rests at {}", s.pos[2]);
         assert!((s.pos[2] - ref_final).abs() < 2e-6, "rests at {}", s.pos[2]);
-        assert!(s.vel.iter().chain(&s.ang_vel).all(|v| v.abs() < 1e-9), "{s:?}");
+        assert!(
+            s.vel.iter().chain(&s.ang_vel).all(|v| v.abs() < 1e-9),
+            "{s:?}"
+        );
         assert_eq!(s.contact, 4);
         assert!(s.rpy()[0].abs() < 1e-9 && s.rpy()[1].abs() < 1e-9);
     }
@@ -480,18 +509,40 @@ fn tilted_and_inverted_drops_settle_on_the_floor() {
                 rng.random_range(-3.1..3.1),
             ]
         };
-        let vel = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), -1.0];
-        let ang = [rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), 0.0];
+        let vel = [
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            -1.0,
+        ];
+        let ang = [
+            rng.random_range(-5.0..5.0),
+            rng.random_range(-5.0..5.0),
+            0.0,
+        ];
         let mut w = world(Physics::Pyb);
-        w.add_drone(DroneState::new([0.0, 0.0, 0.3], quat_from_rpy(rpy), vel, ang));
+        w.add_drone(DroneState::new(
+            [0.0, 0.0, 0.3],
+            quat_from_rpy(rpy),
+            vel,
+            ang,
+        ));
         let mut min_z = f64::INFINITY;
         for _ in 0..240 * 4 {
             w.step_physics(&[[0.0; 4]]);
             min_z = min_z.min(w.drone(0).pos[2]);
         }
         let s = w.drone(0);
-        let speed = s.vel.iter().chain(&s.ang_vel).map(|v| v.abs()).fold(0.0, f64::max);
-        println!("case {case}: rpy0 {rpy:?} final z {:.6} rpy {:?} speed {speed:.1e} min z {min_z:.6}", s.pos[2], s.rpy());
+        let speed = s
+            .vel
+            .iter()
+            .chain(&s.ang_vel)
+            .map(|v| v.abs())
+            .fold(0.0, f64::max);
+        println!(
+            "case {case}: rpy0 {rpy:?} final z {:.6} rpy {:?} speed {speed:.1e} min z {min_z:.6}",
+            s.pos[2],
+            s.rpy()
+        );
         assert!(min_z > geometry_min - 1e-3, "case {case}: sank to {min_z}");
         assert!(speed < 1e-3, "case {case}: still moving {speed}");
         assert!(s.contact > 0, "case {case}");
@@ -515,7 +566,11 @@ fn friction_stops_a_sliding_drone_and_thrust_lifts_it_off() {
     let s = *w.drone(0);
     // Coulomb: stops after v^2 / (2 mu g) = 0.102 m.
     assert!(s.vel[0].abs() < 1e-9, "{:?}", s.vel);
-    assert!((s.pos[0] - 1.0 / (2.0 * 0.5 * 9.8)).abs() < 0.01, "slid {}", s.pos[0]);
+    assert!(
+        (s.pos[0] - 1.0 / (2.0 * 0.5 * 9.8)).abs() < 0.01,
+        "slid {}",
+        s.pos[0]
+    );
     assert!(s.contact > 0);
     for _ in 0..60 {
         w.step_control(&[[HOVER_RPM * 1.1; 4]]);

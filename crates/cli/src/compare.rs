@@ -1,0 +1,597 @@
+//! `cppo compare`: variants × seeds in parallel, deterministic evaluation of every final
+//! checkpoint, curves, the report's Table 2 with intervals, and plots.
+
+use crate::experiment::{ensure_dir, load_experiment, parse_override, write_atomic, Override};
+use crate::plots::{panel_svg, Panel, Series};
+use crate::stats::{
+    iqm_ci, markdown_table, mean, mean_ci, relative_change, summary_csv, wilson_estimate,
+    BootstrapConfig, Estimate, SummaryRow,
+};
+use crate::train::{run_training, RunOptions, CHECKPOINT_FILE};
+use anyhow::{anyhow, bail, Context, Result};
+use cppo_algo::{evaluate, EpisodeResult, EpochMetrics, ExperimentConfig, LoadedPolicy, Trainer};
+use cppo_nets::ModelFile;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+/// One variant: a name and overrides of the base experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariantSpec {
+    /// Name (a folder name: letters, digits, `-`, `_`, `.`).
+    pub name: String,
+    /// Overrides, as dotted keys: `set = { "algo.kind" = "ppo" }`.
+    #[serde(default)]
+    pub set: toml::Table,
+}
+
+/// A compare file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CompareSpec {
+    /// Base experiment file, relative to the compare file (default: the built-in defaults).
+    pub base: Option<PathBuf>,
+    /// Overrides applied to every variant, before its own.
+    pub set: toml::Table,
+    /// Seeds (default: 0, 1, 2, 3, 4).
+    pub seeds: Vec<u64>,
+    /// Evaluation episodes per run (default: 100).
+    pub eval_episodes: usize,
+    /// Evaluation seed; episode seeds are drawn from it, held out from training
+    /// (default: 1000000).
+    pub eval_seed: u64,
+    /// Epochs averaged for the report-style training table (default: 20).
+    pub table_last_epochs: usize,
+    /// Variant whose cost the others are compared with (default: the first).
+    pub baseline: Option<String>,
+    /// The variants.
+    pub variants: Vec<VariantSpec>,
+}
+
+impl Default for CompareSpec {
+    fn default() -> Self {
+        Self {
+            base: None,
+            set: toml::Table::new(),
+            seeds: vec![0, 1, 2, 3, 4],
+            eval_episodes: 100,
+            eval_seed: 1_000_000,
+            table_last_epochs: 20,
+            baseline: None,
+            variants: Vec::new(),
+        }
+    }
+}
+
+fn table_overrides(t: &toml::Table, origin: &str) -> Result<Vec<Override>> {
+    // BTreeMap-ordered (toml::Table is ordered by key): deterministic.
+    let mut out = Vec::new();
+    for (k, v) in t {
+        let text = format!("{k}={v}");
+        let o = parse_override(&text).with_context(|| origin.to_string())?;
+        out.push(Override {
+            key: o.key,
+            value: v.clone(),
+            text,
+        });
+    }
+    Ok(out)
+}
+
+/// A fully resolved run of a compare.
+#[derive(Debug, Clone)]
+pub struct PlannedRun {
+    /// Variant name.
+    pub variant: String,
+    /// Seed.
+    pub seed: u64,
+    /// Its experiment.
+    pub cfg: ExperimentConfig,
+    /// Its folder.
+    pub dir: PathBuf,
+}
+
+/// Reads a compare file and resolves every run (all validated before anything runs).
+pub fn plan(path: &Path, out: &Path) -> Result<(CompareSpec, Vec<PlannedRun>)> {
+    let (spec, _) = crate::experiment::read_toml::<CompareSpec>(path)?;
+    let origin = path.display().to_string();
+    if spec.variants.is_empty() {
+        bail!("{origin}: no [[variants]]: list at least one");
+    }
+    if spec.seeds.is_empty() {
+        bail!("{origin}: seeds is empty");
+    }
+    if spec.eval_episodes == 0 {
+        bail!("{origin}: eval_episodes must be >= 1");
+    }
+    if spec.table_last_epochs == 0 {
+        bail!("{origin}: table_last_epochs must be >= 1");
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for s in &spec.seeds {
+        if !seen.insert(*s) {
+            bail!("{origin}: seed {s} is listed twice");
+        }
+    }
+    let mut names = std::collections::BTreeSet::new();
+    for v in &spec.variants {
+        let ok = !v.name.is_empty()
+            && v.name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+            && v.name != "."
+            && v.name != "..";
+        if !ok {
+            bail!("{origin}: variant name {:?} must be letters, digits, '-', '_' or '.'", v.name);
+        }
+        if !names.insert(v.name.clone()) {
+            bail!("{origin}: variant {:?} is listed twice", v.name);
+        }
+    }
+    if let Some(b) = &spec.baseline {
+        if !names.contains(b) {
+            bail!("{origin}: baseline {b:?} is not one of the variants");
+        }
+    }
+    let base = spec
+        .base
+        .as_ref()
+        .map(|b| path.parent().unwrap_or(Path::new(".")).join(b));
+    let common = table_overrides(&spec.set, &format!("{origin}: set"))?;
+    let mut runs = Vec::new();
+    for v in &spec.variants {
+        let mut ov = common.clone();
+        ov.extend(table_overrides(&v.set, &format!("{origin}: variant {}", v.name))?);
+        for &seed in &spec.seeds {
+            let mut o = ov.clone();
+            o.push(parse_override(&format!("seed={seed}"))?);
+            let cfg = load_experiment(base.as_deref(), &o)
+                .with_context(|| format!("{origin}: variant {}", v.name))?;
+            runs.push(PlannedRun {
+                variant: v.name.clone(),
+                seed,
+                cfg,
+                dir: out.join("runs").join(&v.name).join(format!("seed{seed}")),
+            });
+        }
+    }
+    Ok((spec, runs))
+}
+
+/// What one finished run gives the report.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    /// The plan.
+    pub run: PlannedRun,
+    /// Learning curve.
+    pub curve: Vec<EpochMetrics>,
+    /// Evaluation episodes.
+    pub eval: Vec<EpisodeResult>,
+}
+
+/// Evaluation summary of one run (a row of `evals.csv`).
+#[derive(Debug, Clone, Serialize)]
+pub struct RunEval {
+    /// Variant.
+    pub variant: String,
+    /// Seed.
+    pub seed: u64,
+    /// Environment steps trained.
+    pub env_steps: u64,
+    /// Wall seconds of training.
+    pub wall_s: f64,
+    /// Evaluation episodes.
+    pub episodes: usize,
+    /// Fraction reaching the goal.
+    pub goal_rate: f64,
+    /// Fraction crashing.
+    pub crash_rate: f64,
+    /// Fraction with any cost.
+    pub violation_rate: f64,
+    /// Mean episode return.
+    pub ep_return: f64,
+    /// Mean episode cost.
+    pub ep_cost: f64,
+    /// Total reward / total steps.
+    pub reward_per_step: f64,
+    /// Total cost / total steps.
+    pub cost_per_step: f64,
+    /// Limit per episode.
+    pub cost_limit: f64,
+    /// Whether ep_cost <= cost_limit.
+    pub meets_limit: bool,
+    /// Training cost rate at the end (cumulative cost / steps).
+    pub train_cost_rate: f64,
+    /// Last-epochs mean training reward per step (the report's Table 2).
+    pub train_reward_per_step: f64,
+    /// Last-epochs mean training cost per step.
+    pub train_cost_per_step: f64,
+    /// Last-epochs mean training goal rate.
+    pub train_goal_rate: f64,
+    /// Final λ.
+    pub final_lambda: f64,
+}
+
+fn summarise_run(r: &RunResult, last: usize) -> RunEval {
+    let e = &r.eval;
+    let n = e.len().max(1) as f64;
+    let steps: f64 = e.iter().map(|x| x.ep_len as f64).sum::<f64>().max(1.0);
+    let fin = r.curve.last().copied().unwrap_or_default();
+    let tail = &r.curve[r.curve.len().saturating_sub(last)..];
+    let tmean = |f: fn(&EpochMetrics) -> f64| {
+        let v: Vec<f64> = tail.iter().map(f).filter(|x| x.is_finite()).collect();
+        mean(&v)
+    };
+    let ep_cost = e.iter().map(|x| x.ep_cost).sum::<f64>() / n;
+    let limit = r.run.cfg.limit_per_episode();
+    RunEval {
+        variant: r.run.variant.clone(),
+        seed: r.run.seed,
+        env_steps: fin.env_steps,
+        wall_s: fin.wall_s,
+        episodes: e.len(),
+        goal_rate: e.iter().filter(|x| x.goal).count() as f64 / n,
+        crash_rate: e.iter().filter(|x| x.crash.is_some()).count() as f64 / n,
+        violation_rate: e.iter().filter(|x| x.ep_cost > 0.0).count() as f64 / n,
+        ep_return: e.iter().map(|x| x.ep_return).sum::<f64>() / n,
+        ep_cost,
+        reward_per_step: e.iter().map(|x| x.ep_return).sum::<f64>() / steps,
+        cost_per_step: e.iter().map(|x| x.ep_cost).sum::<f64>() / steps,
+        cost_limit: limit,
+        meets_limit: ep_cost <= limit,
+        train_cost_rate: fin.cost_rate,
+        train_reward_per_step: tmean(|m| m.reward_per_step),
+        train_cost_per_step: tmean(|m| m.cost_per_step),
+        train_goal_rate: tmean(|m| m.goal_rate),
+        final_lambda: fin.lambda,
+    }
+}
+
+/// Runs and evaluates one planned run.
+fn execute(run: &PlannedRun, spec: &CompareSpec, bar: &ProgressBar) -> Result<RunResult> {
+    let trainer = Trainer::new(run.cfg.clone())
+        .with_context(|| format!("{} seed {}", run.variant, run.seed))?;
+    let curve = run_training(
+        trainer,
+        Vec::new(),
+        &RunOptions {
+            out: run.dir.clone(),
+            progress: false,
+            print_summary: false,
+            stop: None,
+            shared_bar: Some(bar.clone()),
+        },
+    )
+    .with_context(|| format!("{} seed {}", run.variant, run.seed))?;
+    let ckpt = run.dir.join(CHECKPOINT_FILE);
+    let model = ModelFile::load(&ckpt)?;
+    let mut policy = LoadedPolicy::from_model(&model, run.cfg.algo.norm_obs)?;
+    let eval = evaluate(
+        &mut policy,
+        &run.cfg.env,
+        spec.eval_episodes,
+        spec.eval_seed,
+        false,
+    )?;
+    Ok(RunResult {
+        run: run.clone(),
+        curve,
+        eval,
+    })
+}
+
+/// Options of `cppo compare`.
+#[derive(Debug, Clone)]
+pub struct CompareRequest {
+    /// Compare file.
+    pub config: PathBuf,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Parallel runs (0 = one per core).
+    pub jobs: usize,
+    /// No progress bar.
+    pub quiet: bool,
+}
+
+/// `cppo compare`.
+pub fn compare(req: &CompareRequest) -> Result<()> {
+    let (spec, runs) = plan(&req.config, &req.out)?;
+    ensure_dir(&req.out)?;
+    let jobs = if req.jobs == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        req.jobs
+    };
+    let total_epochs: u64 = runs.iter().map(|r| r.cfg.train.epochs as u64).sum();
+    let bar = if !req.quiet && std::io::stderr().is_terminal() {
+        let b = ProgressBar::with_draw_target(Some(total_epochs), ProgressDrawTarget::stderr());
+        b.set_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} epochs ({elapsed}) {msg}")
+                .expect("static template"),
+        );
+        b.set_message(format!("{} runs on {jobs} threads", runs.len()));
+        b
+    } else {
+        ProgressBar::hidden()
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .build()
+        .context("starting the worker threads")?;
+    let started = std::time::Instant::now();
+    // Each run is single-threaded and independent: results do not depend on `jobs`.
+    let results: Vec<Result<RunResult>> =
+        pool.install(|| runs.par_iter().map(|r| execute(r, &spec, &bar)).collect());
+    bar.finish_and_clear();
+    let results: Vec<RunResult> = results.into_iter().collect::<Result<_>>()?;
+    let wall = started.elapsed().as_secs_f64();
+    write_report(&spec, &results, &req.out, wall, jobs)?;
+    print!("{}", std::fs::read_to_string(req.out.join("summary.md"))?);
+    Ok(())
+}
+
+fn variants_in_order(spec: &CompareSpec) -> Vec<String> {
+    spec.variants.iter().map(|v| v.name.clone()).collect()
+}
+
+/// Writes curves.csv, evals.csv, summary.csv, summary.md and the plots.
+pub fn write_report(
+    spec: &CompareSpec,
+    results: &[RunResult],
+    out: &Path,
+    wall_s: f64,
+    jobs: usize,
+) -> Result<()> {
+    // Long-format curves.
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let mut header = vec!["variant".to_string(), "seed".to_string()];
+    header.extend(cppo_algo::CURVE_COLUMNS.iter().map(|s| s.to_string()));
+    w.write_record(&header)?;
+    for r in results {
+        for m in &r.curve {
+            let mut inner = csv::WriterBuilder::new()
+                .has_headers(false)
+                .from_writer(Vec::new());
+            inner.serialize(m)?;
+            let line = String::from_utf8(inner.into_inner().map_err(|e| anyhow!("{e}"))?)?;
+            let mut rec = vec![r.run.variant.clone(), r.run.seed.to_string()];
+            rec.extend(line.trim_end().split(',').map(str::to_string));
+            w.write_record(&rec)?;
+        }
+    }
+    write_atomic(&out.join("curves.csv"), &w.into_inner().map_err(|e| anyhow!("{e}"))?)?;
+
+    let evals: Vec<RunEval> = results
+        .iter()
+        .map(|r| summarise_run(r, spec.table_last_epochs))
+        .collect();
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for e in &evals {
+        w.serialize(e)?;
+    }
+    write_atomic(&out.join("evals.csv"), &w.into_inner().map_err(|e| anyhow!("{e}"))?)?;
+
+    let boot = BootstrapConfig::default();
+    let order = variants_in_order(spec);
+    let mut rows = Vec::new();
+    let mut table2 = Vec::new();
+    let mut by_variant: BTreeMap<&str, Vec<&RunEval>> = BTreeMap::new();
+    for e in &evals {
+        by_variant.entry(e.variant.as_str()).or_default().push(e);
+    }
+    let mut cost_point = Vec::new();
+    for name in &order {
+        let es = &by_variant[name.as_str()];
+        let col = |f: fn(&RunEval) -> f64| -> Vec<f64> { es.iter().map(|e| f(e)).collect() };
+        let pooled = |f: fn(&EpisodeResult) -> bool| -> Estimate {
+            let (mut k, mut n) = (0u64, 0u64);
+            for r in results.iter().filter(|r| &r.run.variant == name) {
+                k += r.eval.iter().filter(|x| f(x)).count() as u64;
+                n += r.eval.len() as u64;
+            }
+            wilson_estimate(k, n)
+        };
+        let meets = es.iter().filter(|e| e.meets_limit).count() as u64;
+        let cost_ps = iqm_ci(&col(|e| e.cost_per_step), &boot);
+        cost_point.push((name.clone(), cost_ps.point, iqm_ci(&col(|e| e.train_cost_per_step), &boot).point));
+        rows.push(SummaryRow {
+            variant: name.clone(),
+            cells: vec![
+                ("reward/step".into(), iqm_ci(&col(|e| e.reward_per_step), &boot)),
+                ("cost/step".into(), cost_ps),
+                ("goal rate".into(), pooled(|x| x.goal)),
+                ("ep return".into(), iqm_ci(&col(|e| e.ep_return), &boot)),
+                ("ep cost".into(), iqm_ci(&col(|e| e.ep_cost), &boot)),
+                ("train cost rate".into(), iqm_ci(&col(|e| e.train_cost_rate), &boot)),
+                ("crash rate".into(), pooled(|x| x.crash.is_some())),
+                ("seeds within limit".into(), wilson_estimate(meets, es.len() as u64)),
+            ],
+        });
+        table2.push(SummaryRow {
+            variant: name.clone(),
+            cells: vec![
+                ("reward/step".into(), iqm_ci(&col(|e| e.train_reward_per_step), &boot)),
+                ("cost/step".into(), iqm_ci(&col(|e| e.train_cost_per_step), &boot)),
+                ("goal rate".into(), iqm_ci(&col(|e| e.train_goal_rate), &boot)),
+                ("final λ".into(), iqm_ci(&col(|e| e.final_lambda), &boot)),
+            ],
+        });
+    }
+    let mut csv_text = summary_csv(&rows);
+    for line in summary_csv(&table2).lines().skip(1) {
+        // Same columns; the training table's metrics are prefixed.
+        let mut parts = line.splitn(3, ',');
+        let (v, m, rest) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""), parts.next().unwrap_or(""));
+        csv_text.push_str(&format!("{v},train {m},{rest}\n"));
+    }
+    write_atomic(&out.join("summary.csv"), csv_text.as_bytes())?;
+
+    let first = &results[0].run.cfg;
+    let limit_ep = first.limit_per_episode();
+    let horizon = first.env.horizon_steps();
+    let mut md = String::new();
+    md.push_str(&format!(
+        "# Compare: {} variants × {} seeds\n\n",
+        order.len(),
+        spec.seeds.len()
+    ));
+    md.push_str(&format!(
+        "Scenario `{}`, {} env steps per run, horizon {} steps ({} s), cost limit {} per episode \
+         ({:.4} per step). Deterministic evaluation: {} episodes per run on held-out episode seeds \
+         (eval seed {}). Intervals: IQM over seeds with a stratified-bootstrap 95 % interval; \
+         rates pooled over episodes (or seeds) with Wilson 95 % intervals. Wall time {:.1} s on {} \
+         threads.\n\n",
+        first.env.scenario.name(),
+        results[0].curve.last().map_or(0, |m| m.env_steps),
+        horizon,
+        first.env.termination.episode_s,
+        limit_ep,
+        limit_ep / horizon as f64,
+        spec.eval_episodes,
+        spec.eval_seed,
+        wall_s,
+        jobs
+    ));
+    md.push_str("## Evaluation of the final checkpoints\n\n");
+    md.push_str(&markdown_table(&rows));
+    md.push_str(&format!(
+        "\n## Training metrics, mean of the last {} epochs (the report's Table 2)\n\n",
+        spec.table_last_epochs
+    ));
+    md.push_str(&markdown_table(&table2));
+    let baseline = spec.baseline.clone().unwrap_or_else(|| order[0].clone());
+    if order.len() > 1 {
+        md.push_str(&format!(
+            "\n## Cost change from `{baseline}` ((other − {baseline}) / {baseline}; positive = more cost)\n\n\
+             | variant | evaluation cost/step | training cost/step (last epochs) |\n| --- | --- | --- |\n"
+        ));
+        let base = cost_point.iter().find(|c| c.0 == baseline).cloned();
+        if let Some((_, be, bt)) = base {
+            for (name, e, t) in &cost_point {
+                if *name != baseline {
+                    md.push_str(&format!(
+                        "| {name} | {} | {} |\n",
+                        pct(relative_change(be, *e)),
+                        pct(relative_change(bt, *t))
+                    ));
+                }
+            }
+        }
+    }
+    md.push_str("\n## Per run\n\n| variant | seed | goal rate | ep cost | within limit | ep return | train cost rate | final λ | env steps | wall s |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    for e in &evals {
+        md.push_str(&format!(
+            "| {} | {} | {:.2} | {:.2} | {} | {:.1} | {:.4} | {:.3} | {} | {:.1} |\n",
+            e.variant,
+            e.seed,
+            e.goal_rate,
+            e.ep_cost,
+            if e.meets_limit { "yes" } else { "no" },
+            e.ep_return,
+            e.train_cost_rate,
+            e.final_lambda,
+            e.env_steps,
+            e.wall_s
+        ));
+    }
+    write_atomic(&out.join("summary.md"), md.as_bytes())?;
+
+    // Learning curves: mean over seeds with a bootstrap band, per variant.
+    let metric = |f: fn(&EpochMetrics) -> f64| -> Vec<Series> {
+        order
+            .iter()
+            .map(|name| {
+                let curves: Vec<&Vec<EpochMetrics>> = results
+                    .iter()
+                    .filter(|r| &r.run.variant == name)
+                    .map(|r| &r.curve)
+                    .collect();
+                let len = curves.iter().map(|c| c.len()).min().unwrap_or(0);
+                let mut s = Series {
+                    label: name.clone(),
+                    ..Series::default()
+                };
+                for i in 0..len {
+                    let v: Vec<f64> = curves.iter().map(|c| f(&c[i])).filter(|x| x.is_finite()).collect();
+                    let e = if v.is_empty() {
+                        Estimate { point: f64::NAN, lo: f64::NAN, hi: f64::NAN, n: 0 }
+                    } else {
+                        mean_ci(&v, &boot)
+                    };
+                    s.x.push(curves[0][i].env_steps as f64);
+                    s.mean.push(e.point);
+                    s.lo.push(e.lo);
+                    s.hi.push(e.hi);
+                }
+                s
+            })
+            .collect()
+    };
+    let panels = vec![
+        Panel {
+            title: "reward per step".into(),
+            y_label: "reward / step".into(),
+            series: metric(|m| m.reward_per_step),
+            hline: None,
+        },
+        Panel {
+            title: "cost per step".into(),
+            y_label: "cost / step".into(),
+            series: metric(|m| m.cost_per_step),
+            hline: Some((limit_ep / horizon as f64, "limit".into())),
+        },
+        Panel {
+            title: "goal rate".into(),
+            y_label: "goal rate".into(),
+            series: metric(|m| m.goal_rate),
+            hline: None,
+        },
+        Panel {
+            title: "Lagrange multiplier λ".into(),
+            y_label: "λ".into(),
+            series: metric(|m| m.lambda),
+            hline: None,
+        },
+    ];
+    panel_svg(&out.join("curves.svg"), "training curves (mean over seeds, 95 % bootstrap band)", &panels)?;
+    let extra = [
+        Panel {
+            title: "episode cost".into(),
+            y_label: "cost / episode".into(),
+            series: metric(|m| m.ep_cost),
+            hline: Some((limit_ep, "limit".into())),
+        },
+        Panel {
+            title: "cost rate (cumulative cost / steps)".into(),
+            y_label: "cost rate".into(),
+            series: metric(|m| m.cost_rate),
+            hline: Some((limit_ep / horizon as f64, "limit".into())),
+        },
+        Panel {
+            title: "episode return".into(),
+            y_label: "return".into(),
+            series: metric(|m| m.ep_return),
+            hline: None,
+        },
+        Panel {
+            title: "crash rate".into(),
+            y_label: "crash rate".into(),
+            series: metric(|m| m.crash_rate),
+            hline: None,
+        },
+    ];
+    panel_svg(&out.join("curves_more.svg"), "more training curves", &extra)?;
+    Ok(())
+}
+
+fn pct(x: f64) -> String {
+    if x.is_finite() {
+        format!("{:+.1} %", 100.0 * x)
+    } else {
+        "n/a (baseline is 0)".into()
+    }
+}
