@@ -118,9 +118,13 @@ pub fn obstacle_shape(o: &Obstacle) -> ObstacleShape {
 /// Axis-aligned bounding box of an obstacle, m.
 fn obstacle_box(o: &Obstacle) -> ([f64; 3], [f64; 3]) {
     match *o {
-        Obstacle::Sphere { center: c, radius: r } => {
-            ([c[0] - r, c[1] - r, c[2] - r], [c[0] + r, c[1] + r, c[2] + r])
-        }
+        Obstacle::Sphere {
+            center: c,
+            radius: r,
+        } => (
+            [c[0] - r, c[1] - r, c[2] - r],
+            [c[0] + r, c[1] + r, c[2] + r],
+        ),
         Obstacle::Box {
             center: c,
             half_extents: h,
@@ -295,8 +299,7 @@ pub fn summarise(ctx: &EvalContext<'_>, results: &[EpisodeResult]) -> EvalSummar
         wilson(count(&|r| r.ep_cost > 0.0), n, Z_95);
     let (over_limit_rate, over_limit_rate_lo, over_limit_rate_hi) =
         wilson(count(&|r| r.ep_cost > limit), n, Z_95);
-    let (crash_rate, crash_rate_lo, crash_rate_hi) =
-        wilson(count(&|r| r.crash.is_some()), n, Z_95);
+    let (crash_rate, crash_rate_lo, crash_rate_hi) = wilson(count(&|r| r.crash.is_some()), n, Z_95);
     let mut crash_causes: BTreeMap<String, u64> = CRASH_KINDS
         .iter()
         .map(|k| (k.name().to_string(), 0))
@@ -440,7 +443,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         &results,
     );
 
-    write_atomic(&out.join(TRAJ_CSV_FILE), trajectories_csv(&results).as_bytes())?;
+    write_atomic(
+        &out.join(TRAJ_CSV_FILE),
+        trajectories_csv(&results).as_bytes(),
+    )?;
     write_plot(&out.join(TRAJ_SVG_FILE), &cfg, &summary, &results)?;
     let json = serde_json::to_string_pretty(&summary).context("serialising the evaluation")?;
     write_atomic(&out.join(EVAL_FILE), format!("{json}\n").as_bytes())?;
@@ -455,7 +461,11 @@ fn write_plot(
     s: &EvalSummary,
     results: &[EpisodeResult],
 ) -> Result<()> {
-    let mode = if s.stochastic { "stochastic" } else { "deterministic" };
+    let mode = if s.stochastic {
+        "stochastic"
+    } else {
+        "deterministic"
+    };
     let (layout, paths, title) = match fixed_layout(&cfg.env) {
         Some(layout) => (
             layout,
@@ -497,7 +507,11 @@ fn interval(p: f64, lo: f64, hi: f64) -> String {
 
 /// The lines `cppo eval` prints.
 fn summary_text(s: &EvalSummary, out: &Path) -> String {
-    let mode = if s.stochastic { "stochastic" } else { "deterministic" };
+    let mode = if s.stochastic {
+        "stochastic"
+    } else {
+        "deterministic"
+    };
     let causes: Vec<String> = s
         .crash_causes
         .iter()
@@ -568,7 +582,10 @@ mod tests {
         assert_eq!(w.goal_radius, cfg.termination.goal_radius);
         let (lo, hi) = w.bounds;
         // Start (0, 0, 1), goal (2, 0, 1), sphere r 0.2 at (1, 0, 1), zone 0.4, margin 0.3.
-        assert!((lo[0] + 0.3).abs() < 1e-12 && (hi[0] - 2.3).abs() < 1e-12, "{lo:?} {hi:?}");
+        assert!(
+            (lo[0] + 0.3).abs() < 1e-12 && (hi[0] - 2.3).abs() < 1e-12,
+            "{lo:?} {hi:?}"
+        );
         assert!((lo[1] + 0.9).abs() < 1e-12 && (hi[1] - 0.9).abs() < 1e-12);
         assert!((lo[2] + 0.3).abs() < 1e-12 && (hi[2] - 1.9).abs() < 1e-12);
         for i in 0..3 {

@@ -36,7 +36,7 @@ struct TrainArgs {
     /// Run seed (overrides `seed` of the file).
     #[arg(long)]
     seed: Option<u64>,
-    /// Output folder (default: runs/<algo>-<scenario>-seed<seed>).
+    /// Output folder (default: `runs/<algo>-<scenario>-seed<seed>`).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// Override a setting, e.g. --set algo.pi_lr=1e-3 (repeatable).
@@ -55,7 +55,7 @@ struct CompareArgs {
     /// Compare file (TOML): a base experiment, variants, seeds.
     #[arg(long, value_name = "FILE")]
     config: PathBuf,
-    /// Output folder (default: compare/<file stem>).
+    /// Output folder (default: `compare/<file stem>`).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// Runs in parallel (default: one per core).

@@ -29,7 +29,7 @@ pub fn curve_csv(rows: &[EpochMetrics]) -> Result<Vec<u8>> {
     for r in rows {
         w.serialize(r)?;
     }
-    Ok(w.into_inner().map_err(|e| anyhow!("{e}"))?)
+    w.into_inner().map_err(|e| anyhow!("{e}"))
 }
 
 /// Reads a curve written by [`curve_csv`].

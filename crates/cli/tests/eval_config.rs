@@ -21,7 +21,9 @@ fn text(b: &[u8]) -> String {
 
 /// A folder under Cargo's scratch directory for integration tests, emptied.
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("eval_config").join(name);
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("eval_config")
+        .join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("scratch folder");
     dir
@@ -95,7 +97,10 @@ fn expect_failure(args: &[&str], out: &Path, needle: &str) {
     let lines: Vec<&str> = err.lines().collect();
     assert_eq!(lines.len(), 1, "{args:?}: expected one line, got {err:?}");
     assert!(lines[0].starts_with("error: "), "{err}");
-    assert!(lines[0].contains(needle), "{args:?}: {err:?} lacks {needle:?}");
+    assert!(
+        lines[0].contains(needle),
+        "{args:?}: {err:?} lacks {needle:?}"
+    );
     assert!(!out.join("eval.json").exists(), "{args:?} wrote eval.json");
 }
 
@@ -113,7 +118,10 @@ fn eval_writes_summary_trajectories_and_plot() {
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let stdout = text(&o.stdout);
-    assert!(stdout.contains("3 episodes") && stdout.contains("goal"), "{stdout}");
+    assert!(
+        stdout.contains("3 episodes") && stdout.contains("goal"),
+        "{stdout}"
+    );
 
     let v = read_json(&out.join("eval.json"));
     for key in [
@@ -157,7 +165,10 @@ fn eval_writes_summary_trajectories_and_plot() {
             num(&v, &format!("{rate}_hi")),
         );
         assert!((0.0..=1.0).contains(&p), "{rate} {p}");
-        assert!(lo <= p && p <= hi && lo >= 0.0 && hi <= 1.0, "{rate} {lo} {p} {hi}");
+        assert!(
+            lo <= p && p <= hi && lo >= 0.0 && hi <= 1.0,
+            "{rate} {lo} {p} {hi}"
+        );
         // Three episodes: the rate is a multiple of 1/3.
         assert!(((p * 3.0).round() - p * 3.0).abs() < 1e-9, "{rate} {p}");
     }
@@ -240,7 +251,10 @@ fn eval_on_random_plots_the_first_episode() {
     assert_eq!(v["trained_scenario"], "crossing");
     assert_eq!(v["stochastic"], true);
     let svg = std::fs::read_to_string(out.join("trajectories.svg")).unwrap();
-    assert!(svg.contains("first episode"), "the title should say what is drawn");
+    assert!(
+        svg.contains("first episode"),
+        "the title should say what is drawn"
+    );
 }
 
 #[test]
@@ -252,7 +266,13 @@ fn eval_errors_are_one_line_and_write_nothing() {
 
     let missing = dir.join("missing.json");
     expect_failure(
-        &["eval", "--checkpoint", missing.to_str().unwrap(), "--out", &out_s],
+        &[
+            "eval",
+            "--checkpoint",
+            missing.to_str().unwrap(),
+            "--out",
+            &out_s,
+        ],
         &out,
         "missing.json",
     );
@@ -261,7 +281,13 @@ fn eval_errors_are_one_line_and_write_nothing() {
     let damaged = dir.join("damaged.json");
     std::fs::write(&damaged, &full[..full.len() / 2]).unwrap();
     expect_failure(
-        &["eval", "--checkpoint", damaged.to_str().unwrap(), "--out", &out_s],
+        &[
+            "eval",
+            "--checkpoint",
+            damaged.to_str().unwrap(),
+            "--out",
+            &out_s,
+        ],
         &out,
         "damaged.json",
     );
@@ -272,18 +298,40 @@ fn eval_errors_are_one_line_and_write_nothing() {
     let policy_only = dir.join("policy_only.json");
     std::fs::write(&policy_only, serde_json::to_vec(&v).unwrap()).unwrap();
     expect_failure(
-        &["eval", "--checkpoint", policy_only.to_str().unwrap(), "--out", &out_s],
+        &[
+            "eval",
+            "--checkpoint",
+            policy_only.to_str().unwrap(),
+            "--out",
+            &out_s,
+        ],
         &out,
         "no trainer state",
     );
 
     expect_failure(
-        &["eval", "--checkpoint", &ck, "--episodes", "0", "--out", &out_s],
+        &[
+            "eval",
+            "--checkpoint",
+            &ck,
+            "--episodes",
+            "0",
+            "--out",
+            &out_s,
+        ],
         &out,
         "--episodes",
     );
     expect_failure(
-        &["eval", "--checkpoint", &ck, "--scenario", "nonsense", "--out", &out_s],
+        &[
+            "eval",
+            "--checkpoint",
+            &ck,
+            "--scenario",
+            "nonsense",
+            "--out",
+            &out_s,
+        ],
         &out,
         "nonsense",
     );
@@ -293,7 +341,15 @@ fn eval_errors_are_one_line_and_write_nothing() {
     std::fs::write(&file, b"x").unwrap();
     let bad_out = file.join("eval");
     expect_failure(
-        &["eval", "--checkpoint", &ck, "--episodes", "1", "--out", bad_out.to_str().unwrap()],
+        &[
+            "eval",
+            "--checkpoint",
+            &ck,
+            "--episodes",
+            "1",
+            "--out",
+            bad_out.to_str().unwrap(),
+        ],
         &bad_out,
         "a_file",
     );
@@ -333,11 +389,16 @@ fn reference_config_names_every_key() {
     let missing: Vec<&String> = want.iter().filter(|k| !have.contains(k)).collect();
     assert!(missing.is_empty(), "undocumented keys: {missing:?}");
     let extra: Vec<&String> = have.iter().filter(|k| !want.contains(k)).collect();
-    assert!(extra.is_empty(), "keys the default does not have: {extra:?}");
+    assert!(
+        extra.is_empty(),
+        "keys the default does not have: {extra:?}"
+    );
     // Unset options appear commented out.
     for key in ["lambda_max", "lr"] {
         assert!(
-            REFERENCE.lines().any(|l| l.starts_with(&format!("# {key} = "))),
+            REFERENCE
+                .lines()
+                .any(|l| l.starts_with(&format!("# {key} = "))),
             "algo.lagrange.{key} is not shown"
         );
     }

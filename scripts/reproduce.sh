@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# Regenerates everything in results/ from a clean checkout: builds the release binary, runs
+# every comparison, evaluates and plots. Usage: scripts/reproduce.sh [--quick]
+# (--quick: 2 seeds and a third of the epochs, to check the pipeline in a few minutes).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --locked
+bin=target/release/cppo
+out=results
+mkdir -p "$out"
+quick=()
+if [[ "${1:-}" == "--quick" ]]; then
+  out=results-quick
+  mkdir -p "$out"
+  quick=(quick)
+fi
+
+run_compare() { # name config
+  local name=$1 cfg=$2 file=$2
+  if [[ ${#quick[@]} -gt 0 ]]; then
+    file="$out/$name.quick.toml"
+    sed -e 's/^seeds = .*/seeds = [0, 1]/' "$cfg" > "$file"
+    sed -i "s#^base = \"\\(.*\\)\"#base = \"$(pwd)/configs/\\1\"#" "$file"
+  fi
+  local start=$SECONDS
+  "$bin" compare --config "$file" --out "$out/$name" --quiet > "$out/$name.stdout"
+  echo "$name: $((SECONDS - start)) s" | tee -a "$out/timings.txt"
+}
+
+: > "$out/timings.txt"
+run_compare crossing configs/compare-crossing.toml
+run_compare report-fixed configs/compare-report-fixed.toml
+run_compare random configs/compare-random.toml
+run_compare ablations configs/compare-ablations.toml
+run_compare report-as-it-was configs/compare-report.toml
+
+# Flight paths of the flagship's seed-0 policy (the report's Fig. 1).
+"$bin" eval --checkpoint "$out/crossing/runs/cppo/seed0/checkpoint.json" --episodes 20 \
+  --out "$out/crossing/eval-cppo-seed0" > "$out/crossing/eval-cppo-seed0.stdout"
+"$bin" eval --checkpoint "$out/crossing/runs/ppo/seed0/checkpoint.json" --episodes 20 \
+  --out "$out/crossing/eval-ppo-seed0" > "$out/crossing/eval-ppo-seed0.stdout"
+
+nproc > "$out/machine.txt"; uname -m >> "$out/machine.txt"
+grep -m1 'model name' /proc/cpuinfo >> "$out/machine.txt" || true
+echo "done: see $out/"
