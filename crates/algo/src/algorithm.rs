@@ -323,8 +323,10 @@ impl Trainer {
         self.check_finite(epoch, &up)?;
         self.epoch = epoch;
         let epoch_s = started.elapsed().as_secs_f64();
-        self.wall_s += epoch_s;
         let wall = self.cfg.train.wall_clock;
+        if wall {
+            self.wall_s += epoch_s;
+        }
         let ep = totals.episodes as f64;
         let per_ep = |v: f64| if totals.episodes > 0 { v / ep } else { f64::NAN };
         let pid = matches!(a.lagrange.rule, crate::lagrange::UpdateRule::Pid)
@@ -559,6 +561,11 @@ impl Trainer {
         let mut vc_n = 0usize;
         let mut policy_stopped = false;
         let b = &mut self.buf;
+        // The permutation starts from the identity every epoch, so that the order depends only
+        // on the shuffle stream (and a resumed run shuffles like an uninterrupted one).
+        for (i, p) in b.perm.iter_mut().enumerate() {
+            *p = i;
+        }
         'epochs: for _ in 0..a.update_epochs {
             // Fisher–Yates with the shuffle stream.
             for i in (1..total).rev() {

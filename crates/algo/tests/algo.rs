@@ -492,3 +492,169 @@ mod gae_and_lagrange {
         assert!(serde_json::from_value::<Multiplier>(v).is_err());
     }
 }
+
+mod trainer {
+    use cppo_algo::{AlgoKind, EpochMetrics, ExperimentConfig, Trainer};
+    use cppo_env::{CustomLayout, Obstacle, Scenario};
+
+    /// Hover at (0, 0, 1) from a noisy start; 2 s episodes; small budget.
+    fn hover_task(kind: AlgoKind, seed: u64, epochs: usize) -> ExperimentConfig {
+        let mut cfg = ExperimentConfig {
+            seed,
+            ..ExperimentConfig::default()
+        };
+        cfg.train.epochs = epochs;
+        cfg.train.steps_per_epoch = 2048;
+        cfg.train.num_envs = 8;
+        cfg.train.wall_clock = false;
+        cfg.algo.kind = kind;
+        cfg.algo.vf_lr = 1e-3;
+        cfg.env.scenario = Scenario::Custom;
+        cfg.env.custom = CustomLayout {
+            start: [0.0, 0.0, 1.0],
+            goal: [0.0, 0.0, 1.0],
+            obstacles: vec![],
+        };
+        cfg.env.termination.episode_s = 2.0;
+        cfg.env.termination.terminate_on_goal = false;
+        cfg.env.reward.crash_penalty = 50.0;
+        cfg.env.start_noise.pos = 0.1;
+        cfg
+    }
+
+    fn train(cfg: ExperimentConfig) -> (Trainer, Vec<EpochMetrics>) {
+        let mut tr = Trainer::new(cfg).unwrap();
+        let mut rows = Vec::new();
+        while !tr.done() {
+            rows.push(tr.run_epoch().unwrap());
+        }
+        (tr, rows)
+    }
+
+    fn mean_last(rows: &[EpochMetrics], k: usize, f: fn(&EpochMetrics) -> f64) -> f64 {
+        let tail = &rows[rows.len() - k..];
+        tail.iter().map(f).sum::<f64>() / k as f64
+    }
+
+    #[test]
+    fn ppo_learns_to_hover() {
+        let (_, rows) = train(hover_task(AlgoKind::Ppo, 1, 40));
+        let first = rows[0].ep_return;
+        let last = mean_last(&rows, 5, |m| m.ep_return);
+        println!("hover: first-epoch return {first:.2}, last-5-epoch return {last:.2}");
+        // Untrained: tumbles and crashes (return ≈ −50); trained: hovers for the full 2 s.
+        assert!(first < -30.0, "untrained return {first}");
+        assert!(last > first + 40.0, "return {first} -> {last}");
+        assert!(mean_last(&rows, 5, |m| m.crash_rate) < 0.5);
+    }
+
+    #[test]
+    fn cppo_pays_less_cost_than_ppo_where_the_constraint_binds() {
+        // The goal lies 0.3 m from a small sphere's surface, inside the 0.4 m safe distance:
+        // hovering on the goal costs 1 per step, staying 0.1 m further away costs nothing.
+        let with_obstacle = |kind| {
+            let mut cfg = hover_task(kind, 2, 40);
+            cfg.env.custom.obstacles = vec![Obstacle::Sphere {
+                center: [0.35, 0.0, 1.0],
+                radius: 0.05,
+            }];
+            cfg.env.start_noise.pos = 0.05;
+            cfg.algo.cost_limit = cppo_algo::lagrange::CostLimit::per_episode_limit(5.0);
+            cfg.algo.lagrange.rule = cppo_algo::lagrange::UpdateRule::Pid;
+            cfg.algo.lagrange.error_scale = cppo_algo::lagrange::ErrorScale::Relative;
+            cfg.algo.lagrange.kp = 0.5;
+            cfg.algo.lagrange.ki = 0.05;
+            cfg.algo.lagrange.kd = 0.2;
+            cfg.algo.lagrange.ema_alpha_p = 0.8;
+            cfg.algo.lagrange.ema_alpha_d = 0.8;
+            cfg.algo.lagrange.d_delay = 5;
+            cfg
+        };
+        let (_, ppo) = train(with_obstacle(AlgoKind::Ppo));
+        let (_, cppo) = train(with_obstacle(AlgoKind::Cppo));
+        let c_ppo = mean_last(&ppo, 10, |m| m.ep_cost);
+        let c_cppo = mean_last(&cppo, 10, |m| m.ep_cost);
+        println!("episode cost, last 10 epochs: PPO {c_ppo:.2}, CPPO {c_cppo:.2}");
+        assert!(c_ppo > 10.0, "PPO should sit in the unsafe zone: {c_ppo}");
+        assert!(c_cppo < 0.5 * c_ppo, "CPPO {c_cppo} vs PPO {c_ppo}");
+        assert!(cppo.iter().any(|m| m.lambda > 0.1), "λ rose");
+    }
+
+    fn tiny(seed: u64) -> ExperimentConfig {
+        let mut cfg = hover_task(AlgoKind::Cppo, seed, 4);
+        cfg.train.steps_per_epoch = 256;
+        cfg.train.num_envs = 4;
+        cfg.train.checkpoint_every = 0;
+        cfg
+    }
+
+    #[test]
+    fn same_seed_same_curve_and_checkpoint() {
+        let (a, ra) = train(tiny(3));
+        let (b, rb) = train(tiny(3));
+        let (c, rc) = train(tiny(4));
+        assert_eq!(ra, rb);
+        assert_ne!(ra, rc);
+        let ja = a.to_model_file().unwrap().to_json().unwrap();
+        let jb = b.to_model_file().unwrap().to_json().unwrap();
+        let jc = c.to_model_file().unwrap().to_json().unwrap();
+        assert!(ja == jb, "same seed, different checkpoints");
+        assert!(ja != jc, "different seeds, same checkpoint");
+    }
+
+    #[test]
+    fn resume_continues_exactly() {
+        let (full, rows_full) = train(tiny(5));
+        let mut half_cfg = tiny(5);
+        half_cfg.train.epochs = 2;
+        let (half, mut rows) = train(half_cfg);
+        // Through JSON text, as a checkpoint file would be.
+        let json = half.to_model_file().unwrap().to_json().unwrap();
+        let model = cppo_nets::ModelFile::from_json_bytes(json.as_bytes(), "ckpt.json".as_ref())
+            .unwrap();
+        let mut resumed = Trainer::from_checkpoint(&model, tiny(5)).unwrap();
+        while !resumed.done() {
+            rows.push(resumed.run_epoch().unwrap());
+        }
+        assert_eq!(rows, rows_full);
+        assert!(
+            resumed.to_model_file().unwrap().to_json().unwrap()
+                == full.to_model_file().unwrap().to_json().unwrap(),
+            "resumed and uninterrupted checkpoints differ"
+        );
+        // A changed experiment is refused.
+        let mut other = tiny(5);
+        other.algo.pi_lr = 1e-3;
+        assert!(Trainer::from_checkpoint(&model, other).is_err());
+    }
+
+    #[test]
+    fn metrics_are_consistent() {
+        let (_, rows) = train(tiny(6));
+        for (i, m) in rows.iter().enumerate() {
+            assert_eq!(m.epoch, i + 1);
+            assert_eq!(m.env_steps, 256 * (i as u64 + 1));
+            assert!(m.update_iters >= 1);
+            assert!(m.policy_std > 0.0 && m.entropy.is_finite());
+            assert!((0.0..=1.0).contains(&m.cost_rate));
+            assert_eq!(m.wall_s, 0.0, "wall clock off");
+        }
+    }
+
+    #[test]
+    fn divergence_is_an_error_naming_the_epoch() {
+        // A reward weight that is finite in f64 but overflows the f32 rollout buffers.
+        let mut cfg = tiny(7);
+        cfg.env.reward.w_exp = 1e300;
+        let mut tr = Trainer::new(cfg).unwrap();
+        let mut err = None;
+        for _ in 0..4 {
+            if let Err(e) = tr.run_epoch() {
+                err = Some(e);
+                break;
+            }
+        }
+        let e = err.expect("expected a divergence with w_exp = 1e300");
+        assert!(e.to_string().contains("diverged in epoch"), "{e}");
+    }
+}

@@ -1,6 +1,6 @@
 //! The simulator: drones, settings and the physics step of every mode.
 
-use crate::config::{Physics, SimConfig, SimConfigError};
+use crate::config::{FloorParams, Physics, SimConfig, SimConfigError};
 use crate::floor::{self, Body, FloorGeometry};
 use crate::math::{
     body_z_axis, bullet_integrate_quat, cross, dyn_integrate_quat, euler_from_quat, mat_t_vec,
@@ -146,48 +146,73 @@ impl World {
     /// (RPM, used as given: no clipping). Sets each drone's `contact` to its contact count
     /// after this step. Panics if `rpm.len()` differs from the number of drones.
     pub fn step_physics(&mut self, rpm: &[[f64; 4]]) {
-        assert_eq!(
-            rpm.len(),
-            self.drones.len(),
-            "step_physics: {} RPM rows for {} drones",
-            rpm.len(),
-            self.drones.len()
-        );
-        let physics = self.config.physics;
-        let dw = physics.has_downwash() && self.drones.len() > 1;
+        self.check_rpm_rows("step_physics", rpm);
+        let dw = self.interacting();
         if dw {
             self.compute_downwash();
         }
-        let c = &self.consts;
-        let floor = self.config.floor.as_ref();
-        for (i, s) in self.drones.iter_mut().enumerate() {
-            match physics {
-                Physics::Dyn => step_dyn(c, floor, &self.geometry, s, &rpm[i]),
-                _ => {
-                    let d = if dw { self.downwash[i] } else { None };
-                    step_pyb(c, physics, floor, &self.geometry, s, &rpm[i], d)
-                }
-            }
+        let (c, physics, floor, geo) = (
+            &self.consts,
+            self.config.physics,
+            self.config.floor.as_ref(),
+            &self.geometry,
+        );
+        for (i, (s, r)) in self.drones.iter_mut().zip(rpm).enumerate() {
+            let d = if dw { self.downwash[i] } else { None };
+            run(c, physics, floor, geo, s, r, 1, d);
         }
     }
 
     /// One control step: holds `rpm` for [`SimConfig::substeps`] physics steps (the env's
     /// `step`). Afterwards each drone's `contact` is the largest contact count seen after any
-    /// of those physics steps.
+    /// of those physics steps. Panics if `rpm.len()` differs from the number of drones.
     pub fn step_control(&mut self, rpm: &[[f64; 4]]) {
+        self.check_rpm_rows("step_control", rpm);
         let n = self.config.substeps();
-        for m in self.max_contact.iter_mut() {
-            *m = 0;
-        }
-        for _ in 0..n {
-            self.step_physics(rpm);
-            for (m, s) in self.max_contact.iter_mut().zip(&self.drones) {
-                *m = (*m).max(s.contact);
+        if self.interacting() {
+            // Downwash couples the drones: every physics step needs all positions at its
+            // start, so step them in lockstep.
+            for m in self.max_contact.iter_mut() {
+                *m = 0;
+            }
+            for _ in 0..n {
+                self.step_physics(rpm);
+                for (m, s) in self.max_contact.iter_mut().zip(&self.drones) {
+                    *m = (*m).max(s.contact);
+                }
+            }
+            for (s, m) in self.drones.iter_mut().zip(&self.max_contact) {
+                s.contact = *m;
+            }
+        } else {
+            // Independent drones: all substeps of one drone at a time, its state in registers.
+            let (c, physics, floor, geo) = (
+                &self.consts,
+                self.config.physics,
+                self.config.floor.as_ref(),
+                &self.geometry,
+            );
+            for (s, r) in self.drones.iter_mut().zip(rpm) {
+                run(c, physics, floor, geo, s, r, n, None);
             }
         }
-        for (s, m) in self.drones.iter_mut().zip(&self.max_contact) {
-            s.contact = *m;
-        }
+    }
+
+    /// True if the drones act on each other (downwash with more than one drone).
+    #[inline]
+    fn interacting(&self) -> bool {
+        self.config.physics.has_downwash() && self.drones.len() > 1
+    }
+
+    #[inline]
+    fn check_rpm_rows(&self, what: &str, rpm: &[[f64; 4]]) {
+        assert_eq!(
+            rpm.len(),
+            self.drones.len(),
+            "{what}: {} RPM rows for {} drones",
+            rpm.len(),
+            self.drones.len()
+        );
     }
 
     /// Downwash on every drone from every drone above it (the env's `_downwash`), from the
@@ -289,25 +314,34 @@ fn quat_rotate_z(q: [f64; 4], v: [f64; 3]) -> f64 {
     tw * -qz + tz * qw + tx * -qy - ty * -qx
 }
 
-/// One physics step in a PYB mode: the env's force model (`_physics`, `_groundEffect`,
-/// `_drag`, `_downwash`) and one `btMultiBody` step, in Bullet's arithmetic.
+/// `n` physics steps of one drone with the rotor speeds `rpm` held (downwash force magnitude
+/// `downwash` in each), in the kernel of its mode. Sets `contact` to the largest contact count
+/// seen after any of the steps.
 #[inline(always)]
-fn step_pyb(
+fn run(
     c: &Consts,
     physics: Physics,
-    floor: Option<&crate::config::FloorParams>,
+    floor: Option<&FloorParams>,
     geo: &FloorGeometry,
     s: &mut DroneState,
     rpm: &[f64; 4],
+    n: u32,
     downwash: Option<f64>,
 ) {
-    let q = s.quat;
-    let r = rotation_matrix(q);
-    // Link frames cached by Bullet are one step old when `_physics` applies its forces.
-    let e_lag = body_z_axis(s.prev_quat);
-    let fresh = physics == Physics::PybGndDragDw;
+    match physics {
+        Physics::Dyn => run_dyn(c, floor, geo, s, rpm, n),
+        Physics::Pyb | Physics::PybDw => {
+            run_pyb::<false, false, false>(c, floor, geo, s, rpm, n, downwash)
+        }
+        Physics::PybGnd => run_pyb::<true, false, false>(c, floor, geo, s, rpm, n, downwash),
+        Physics::PybDrag => run_pyb::<false, true, false>(c, floor, geo, s, rpm, n, downwash),
+        Physics::PybGndDragDw => run_pyb::<true, true, true>(c, floor, geo, s, rpm, n, downwash),
+    }
+}
 
-    // World forces on links 0..3 (props) and 4 (centre of mass); world torque on link 4.
+/// Rotor thrusts kf ω² and torques km ω² of one set of RPMs.
+#[inline(always)]
+fn rotor_forces(c: &Consts, rpm: &[f64; 4]) -> ([f64; 4], [f64; 4]) {
     let mut f = [0.0; 4];
     let mut t = [0.0; 4];
     for i in 0..4 {
@@ -315,248 +349,315 @@ fn step_pyb(
         f[i] = w2 * c.kf;
         t[i] = w2 * c.km;
     }
+    (f, t)
+}
+
+/// The drag model's rotor-speed sum Σ 2π ω_i / 60 (rad/s), in the env's order.
+#[inline(always)]
+fn drag_speed_sum(lr: &[f64; 4]) -> f64 {
+    let tau = 2.0 * std::f64::consts::PI;
+    tau * lr[0] / 60.0 + tau * lr[1] / 60.0 + tau * lr[2] / 60.0 + tau * lr[3] / 60.0
+}
+
+/// `n` physics steps in a PYB mode: the env's force model (`_physics`, `_groundEffect`,
+/// `_drag`, `_downwash`) and one `btMultiBody` step each, in Bullet's arithmetic.
+///
+/// `GND`, `DRAG`: the mode has ground effect, drag. `FRESH`: drag and downwash act along the
+/// current orientation (`PybGndDragDw`, whose `_groundEffect` refreshes Bullet's link cache)
+/// instead of the one-step-old one. Downwash is applied when `downwash` is `Some`.
+///
+/// Values that do not change within a control step (rotor forces, the drag speed sum) are
+/// computed once, and each step hands R(q) on as the next step's lagged rotation R(q_{n−1}).
+#[inline(always)]
+fn run_pyb<const GND: bool, const DRAG: bool, const FRESH: bool>(
+    c: &Consts,
+    floor: Option<&FloorParams>,
+    geo: &FloorGeometry,
+    s: &mut DroneState,
+    rpm: &[f64; 4],
+    n: u32,
+    downwash: Option<f64>,
+) {
+    if n == 0 {
+        s.contact = 0;
+        return;
+    }
+    // World forces on links 0..3 (props) and 4 (centre of mass); world torque on link 4.
+    let (f, t) = rotor_forces(c, rpm);
     let tz = -t[0] + t[1] - t[2] + t[3];
-    let mut link_f = [[0.0; 3]; 4];
-    for i in 0..4 {
-        link_f[i] = [e_lag[0] * f[i], e_lag[1] * f[i], e_lag[2] * f[i]];
-    }
-    let tau4 = [e_lag[0] * tz, e_lag[1] * tz, e_lag[2] * tz];
-    let mut f4: Option<[f64; 3]> = None;
-
-    if physics.has_ground_effect() && ground_effect_active(q) {
-        let ez = [r[0][2], r[1][2], r[2][2]];
-        for i in 0..4 {
-            let h = (s.pos[2] + quat_rotate_z(q, c.prop_pos[i])).max(c.gnd_clip);
-            let a = c.prop_radius / (4.0 * h);
-            let g = f[i] * c.gnd_coeff * (a * a);
-            for k in 0..3 {
-                link_f[i][k] += ez[k] * g;
-            }
-        }
-    }
-    if physics.has_drag() {
-        let lr = s.last_rpm;
-        let tau = 2.0 * std::f64::consts::PI;
-        let k_rot =
-            tau * lr[0] / 60.0 + tau * lr[1] / 60.0 + tau * lr[2] / 60.0 + tau * lr[3] / 60.0;
-        let v = s.vel;
-        let d = [
-            c.drag[0] * k_rot * v[0],
-            c.drag[1] * k_rot * v[1],
-            c.drag[2] * k_rot * v[2],
-        ];
-        // The env rotates with the orientation it reads back from PyBullet.
-        let base_rot = rotation_matrix(quat_from_matrix(&r));
-        // np.dot(base_rot.T, d) as OpenBLAS' dgemv forms it: fused multiply-add chains.
-        let br = &base_rot;
-        let body = [
-            br[2][0].mul_add(d[2], br[1][0].mul_add(d[1], br[0][0] * d[0])),
-            br[2][1].mul_add(d[2], br[1][1].mul_add(d[1], br[0][1] * d[0])),
-            br[2][2].mul_add(d[2], br[1][2].mul_add(d[1], br[0][2] * d[0])),
-        ];
-        let world = if fresh {
-            mat_vec(&r, body)
-        } else {
-            mat_vec(&rotation_matrix(s.prev_quat), body)
-        };
-        f4 = Some(world);
-    }
-    if let Some(d) = downwash {
-        let dir = if fresh {
-            [r[0][2], r[1][2], r[2][2]]
-        } else {
-            e_lag
-        };
-        let w = [dir[0] * d, dir[1] * d, dir[2] * d];
-        f4 = Some(match f4 {
-            Some(a) => [a[0] + w[0], a[1] + w[1], a[2] + w[2]],
-            None => w,
-        });
-    }
-
-    // Articulated-body bias force of the base, base frame (btMultiBody, free base, massless
-    // fixed child links): own terms, then links 4, 3, 2, 1, 0.
-    let wb = mat_t_vec(&r, s.ang_vel);
-    let vb = mat_t_vec(&r, s.vel);
-    let k = BULLET_DAMPING;
-    let c_ang = k + k * safe_norm(wb);
-    let c_lin = k + k * safe_norm(vb);
-    let jw = [
-        c.inertia[0] * wb[0],
-        c.inertia[1] * wb[1],
-        c.inertia[2] * wb[2],
-    ];
-    let gyro = cross(wb, jw);
-    let wxv = cross(wb, vb);
-    let gz = c.gravity_force_z;
-    let mut lin = [0.0; 3];
-    let mut ang = [0.0; 3];
-    for j in 0..3 {
-        lin[j] = (-(r[2][j] * gz) + (c.mass * vb[j]) * c_lin) + c.mass * wxv[j];
-        ang[j] = jw[j] * c_ang + gyro[j];
-    }
-    // Link 4 (at the COM: no moment arm).
-    {
-        let l4 = match f4 {
-            Some(f) => neg_rt(&r, f),
-            None => [0.0; 3],
-        };
-        let a4 = neg_rt(&r, tau4);
-        for j in 0..3 {
-            lin[j] += l4[j];
-            ang[j] += a4[j];
-        }
-    }
-    for i in (0..4).rev() {
-        let li = neg_rt(&r, link_f[i]);
-        let ai = cross(c.prop_pos[i], li);
-        for j in 0..3 {
-            lin[j] += li[j];
-            ang[j] += ai[j];
-        }
-    }
-    // Accelerations: spatial → classical (+ ω × v), base → world.
-    let alpha_b = [
-        -(c.inv_inertia_bt[0] * ang[0]),
-        -(c.inv_inertia_bt[1] * ang[1]),
-        -(c.inv_inertia_bt[2] * ang[2]),
-    ];
-    let acc_b = [
-        -(c.inv_mass_bt * lin[0]) + wxv[0],
-        -(c.inv_mass_bt * lin[1]) + wxv[1],
-        -(c.inv_mass_bt * lin[2]) + wxv[2],
-    ];
-    let alpha = mat_vec(&r, alpha_b);
-    let acc = mat_vec(&r, acc_b);
+    // Drag uses the RPMs of the previous physics step: `last_rpm` first, then `rpm`.
+    let (k_rot_first, k_rot_held) = if DRAG {
+        (drag_speed_sum(&s.last_rpm), drag_speed_sum(rpm))
+    } else {
+        (0.0, 0.0)
+    };
+    // Only `PybDrag` needs all of R(q_{n−1}); the other modes only its z column.
+    let full_lag = DRAG && !FRESH;
+    let mut r_lag = if full_lag {
+        rotation_matrix(s.prev_quat)
+    } else {
+        let e = body_z_axis(s.prev_quat);
+        [[0.0, 0.0, e[0]], [0.0, 0.0, e[1]], [0.0, 0.0, e[2]]]
+    };
     let dt = c.dt;
-    let mut w = s.ang_vel;
-    let mut v = s.vel;
-    for j in 0..3 {
-        w[j] = clamp_velocity(w[j] + alpha[j] * dt);
-        v[j] = clamp_velocity(v[j] + acc[j] * dt);
-    }
+    let (mut pos, mut q, mut v, mut w) = (s.pos, s.quat, s.vel, s.ang_vel);
+    let mut prev_q = s.prev_quat;
+    let mut max_contact = 0;
+    for step in 0..n {
+        let r = rotation_matrix(q);
+        // Link frames cached by Bullet are one step old when `_physics` applies its forces.
+        let e_lag = [r_lag[0][2], r_lag[1][2], r_lag[2][2]];
 
-    let loaded = match floor {
-        Some(fp) => {
-            let body = Body {
-                pos: s.pos,
-                rot: &r,
-                inv_mass: c.inv_mass,
-                inv_inertia: c.inv_inertia_np,
-            };
-            let t = floor::solve(fp, geo, &body, &mut v, &mut w, dt);
-            if t > 0 {
-                for j in 0..3 {
-                    w[j] = clamp_velocity(w[j]);
-                    v[j] = clamp_velocity(v[j]);
+        let mut link_f = [[0.0; 3]; 4];
+        for i in 0..4 {
+            link_f[i] = [e_lag[0] * f[i], e_lag[1] * f[i], e_lag[2] * f[i]];
+        }
+        let tau4 = [e_lag[0] * tz, e_lag[1] * tz, e_lag[2] * tz];
+        let mut f4: Option<[f64; 3]> = None;
+
+        if GND && ground_effect_active(q) {
+            let ez = [r[0][2], r[1][2], r[2][2]];
+            for i in 0..4 {
+                let h = (pos[2] + quat_rotate_z(q, c.prop_pos[i])).max(c.gnd_clip);
+                let a = c.prop_radius / (4.0 * h);
+                let g = f[i] * c.gnd_coeff * (a * a);
+                for k in 0..3 {
+                    link_f[i][k] += ez[k] * g;
                 }
             }
-            t
         }
-        None => 0,
-    };
+        if DRAG {
+            let k_rot = if step == 0 { k_rot_first } else { k_rot_held };
+            let d = [
+                c.drag[0] * k_rot * v[0],
+                c.drag[1] * k_rot * v[1],
+                c.drag[2] * k_rot * v[2],
+            ];
+            // The env rotates with the orientation it reads back from PyBullet.
+            let base_rot = rotation_matrix(quat_from_matrix(&r));
+            // np.dot(base_rot.T, d) as OpenBLAS' dgemv forms it: fused multiply-add chains.
+            let br = &base_rot;
+            let body = [
+                br[2][0].mul_add(d[2], br[1][0].mul_add(d[1], br[0][0] * d[0])),
+                br[2][1].mul_add(d[2], br[1][1].mul_add(d[1], br[0][1] * d[0])),
+                br[2][2].mul_add(d[2], br[1][2].mul_add(d[1], br[0][2] * d[0])),
+            ];
+            let world = if FRESH {
+                mat_vec(&r, body)
+            } else {
+                mat_vec(&r_lag, body)
+            };
+            f4 = Some(world);
+        }
+        if let Some(d) = downwash {
+            let dir = if FRESH {
+                [r[0][2], r[1][2], r[2][2]]
+            } else {
+                e_lag
+            };
+            let wd = [dir[0] * d, dir[1] * d, dir[2] * d];
+            f4 = Some(match f4 {
+                Some(a) => [a[0] + wd[0], a[1] + wd[1], a[2] + wd[2]],
+                None => wd,
+            });
+        }
 
-    let pos = [
-        s.pos[0] + dt * v[0],
-        s.pos[1] + dt * v[1],
-        s.pos[2] + dt * v[2],
-    ];
-    let q_new = bullet_integrate_quat(q, w, dt);
-    s.contact = match floor {
-        Some(fp) if loaded > 0 || pos[2] < geo.reach + fp.margin => {
-            floor::count(fp, geo, pos[2], world_z_row(q_new), loaded)
+        // Articulated-body bias force of the base, base frame (btMultiBody, free base,
+        // massless fixed child links): own terms, then links 4, 3, 2, 1, 0.
+        let wb = mat_t_vec(&r, w);
+        let vb = mat_t_vec(&r, v);
+        let k = BULLET_DAMPING;
+        let c_ang = k + k * safe_norm(wb);
+        let c_lin = k + k * safe_norm(vb);
+        let jw = [
+            c.inertia[0] * wb[0],
+            c.inertia[1] * wb[1],
+            c.inertia[2] * wb[2],
+        ];
+        let gyro = cross(wb, jw);
+        let wxv = cross(wb, vb);
+        let gz = c.gravity_force_z;
+        let mut lin = [0.0; 3];
+        let mut ang = [0.0; 3];
+        for j in 0..3 {
+            lin[j] = (-(r[2][j] * gz) + (c.mass * vb[j]) * c_lin) + c.mass * wxv[j];
+            ang[j] = jw[j] * c_ang + gyro[j];
         }
-        _ => 0,
-    };
-    s.prev_quat = q;
-    s.quat = q_new;
+        // Link 4 (at the COM: no moment arm).
+        {
+            let l4 = match f4 {
+                Some(f) => neg_rt(&r, f),
+                None => [0.0; 3],
+            };
+            let a4 = neg_rt(&r, tau4);
+            for j in 0..3 {
+                lin[j] += l4[j];
+                ang[j] += a4[j];
+            }
+        }
+        for i in (0..4).rev() {
+            let li = neg_rt(&r, link_f[i]);
+            let ai = cross(c.prop_pos[i], li);
+            for j in 0..3 {
+                lin[j] += li[j];
+                ang[j] += ai[j];
+            }
+        }
+        // Accelerations: spatial → classical (+ ω × v), base → world.
+        let alpha_b = [
+            -(c.inv_inertia_bt[0] * ang[0]),
+            -(c.inv_inertia_bt[1] * ang[1]),
+            -(c.inv_inertia_bt[2] * ang[2]),
+        ];
+        let acc_b = [
+            -(c.inv_mass_bt * lin[0]) + wxv[0],
+            -(c.inv_mass_bt * lin[1]) + wxv[1],
+            -(c.inv_mass_bt * lin[2]) + wxv[2],
+        ];
+        let alpha = mat_vec(&r, alpha_b);
+        let acc = mat_vec(&r, acc_b);
+        for j in 0..3 {
+            w[j] = clamp_velocity(w[j] + alpha[j] * dt);
+            v[j] = clamp_velocity(v[j] + acc[j] * dt);
+        }
+
+        let loaded = match floor {
+            Some(fp) => {
+                let body = Body {
+                    pos,
+                    rot: &r,
+                    inv_mass: c.inv_mass,
+                    inv_inertia: c.inv_inertia_np,
+                };
+                let t = floor::solve(fp, geo, &body, &mut v, &mut w, dt);
+                if t > 0 {
+                    for j in 0..3 {
+                        w[j] = clamp_velocity(w[j]);
+                        v[j] = clamp_velocity(v[j]);
+                    }
+                }
+                t
+            }
+            None => 0,
+        };
+
+        pos = [pos[0] + dt * v[0], pos[1] + dt * v[1], pos[2] + dt * v[2]];
+        let q_new = bullet_integrate_quat(q, w, dt);
+        let contact = match floor {
+            Some(fp) if loaded > 0 || pos[2] < geo.reach + fp.margin => {
+                floor::count(fp, geo, pos[2], world_z_row(q_new), loaded)
+            }
+            _ => 0,
+        };
+        max_contact = max_contact.max(contact);
+        prev_q = q;
+        q = q_new;
+        if full_lag {
+            r_lag = r;
+        } else {
+            for i in 0..3 {
+                r_lag[i][2] = r[i][2];
+            }
+        }
+    }
+    s.contact = max_contact;
+    s.prev_quat = prev_q;
+    s.quat = q;
     s.pos = pos;
     s.vel = v;
     s.ang_vel = w;
     s.last_rpm = *rpm;
 }
 
-/// One physics step in DYN: gym-pybullet-drones' `_dynamics`, in NumPy's arithmetic.
+/// `n` physics steps in DYN: gym-pybullet-drones' `_dynamics`, in NumPy's arithmetic. Rotor
+/// forces and torques are computed once; the reported angular velocity only after the last
+/// step (nothing in the physics reads it).
 #[inline(always)]
-fn step_dyn(
+fn run_dyn(
     c: &Consts,
-    floor: Option<&crate::config::FloorParams>,
+    floor: Option<&FloorParams>,
     geo: &FloorGeometry,
     s: &mut DroneState,
     rpm: &[f64; 4],
+    n: u32,
 ) {
-    let q = s.quat;
-    let r = rotation_matrix(q);
-    let mut f = [0.0; 4];
-    let mut t = [0.0; 4];
-    for i in 0..4 {
-        let w2 = rpm[i] * rpm[i];
-        f[i] = w2 * c.kf;
-        t[i] = w2 * c.km;
+    if n == 0 {
+        s.contact = 0;
+        return;
     }
+    let (f, t) = rotor_forces(c, rpm);
     let thrust = f[0] + f[1] + f[2] + f[3];
-    let force = [
-        r[0][2] * thrust,
-        r[1][2] * thrust,
-        r[2][2] * thrust - c.weight,
-    ];
     let tz = -t[0] + t[1] - t[2] + t[3];
     let tx = (-f[0] - f[1] + f[2] + f[3]) * c.arm_dyn;
     let ty = (-f[0] + f[1] + f[2] - f[3]) * c.arm_dyn;
-    let wb = s.body_rates;
-    let jw = [
-        c.inertia[0] * wb[0],
-        c.inertia[1] * wb[1],
-        c.inertia[2] * wb[2],
-    ];
-    let gyro = cross(wb, jw);
-    let tau = [tx - gyro[0], ty - gyro[1], tz - gyro[2]];
     let dt = c.dt;
-    let mut v = [
-        s.vel[0] + dt * (force[0] / c.mass),
-        s.vel[1] + dt * (force[1] / c.mass),
-        s.vel[2] + dt * (force[2] / c.mass),
-    ];
-    let mut wb_new = [
-        wb[0] + dt * (c.inv_inertia_np[0] * tau[0]),
-        wb[1] + dt * (c.inv_inertia_np[1] * tau[1]),
-        wb[2] + dt * (c.inv_inertia_np[2] * tau[2]),
-    ];
+    let (mut pos, mut q, mut v, mut wb) = (s.pos, s.quat, s.vel, s.body_rates);
+    let mut prev_q = q;
+    let mut r_prev = [[0.0; 3]; 3];
+    let mut max_contact = 0;
+    for _ in 0..n {
+        let r = rotation_matrix(q);
+        let force = [
+            r[0][2] * thrust,
+            r[1][2] * thrust,
+            r[2][2] * thrust - c.weight,
+        ];
+        let jw = [
+            c.inertia[0] * wb[0],
+            c.inertia[1] * wb[1],
+            c.inertia[2] * wb[2],
+        ];
+        let gyro = cross(wb, jw);
+        let tau = [tx - gyro[0], ty - gyro[1], tz - gyro[2]];
+        v = [
+            v[0] + dt * (force[0] / c.mass),
+            v[1] + dt * (force[1] / c.mass),
+            v[2] + dt * (force[2] / c.mass),
+        ];
+        let mut wb_new = [
+            wb[0] + dt * (c.inv_inertia_np[0] * tau[0]),
+            wb[1] + dt * (c.inv_inertia_np[1] * tau[1]),
+            wb[2] + dt * (c.inv_inertia_np[2] * tau[2]),
+        ];
 
-    let loaded = match floor {
-        Some(fp) => {
-            let mut w = mat_vec(&r, wb_new);
-            let body = Body {
-                pos: s.pos,
-                rot: &r,
-                inv_mass: c.inv_mass,
-                inv_inertia: c.inv_inertia_np,
-            };
-            let t = floor::solve(fp, geo, &body, &mut v, &mut w, dt);
-            if t > 0 {
-                wb_new = mat_t_vec(&r, w);
+        let loaded = match floor {
+            Some(fp) => {
+                let mut w = mat_vec(&r, wb_new);
+                let body = Body {
+                    pos,
+                    rot: &r,
+                    inv_mass: c.inv_mass,
+                    inv_inertia: c.inv_inertia_np,
+                };
+                let t = floor::solve(fp, geo, &body, &mut v, &mut w, dt);
+                if t > 0 {
+                    wb_new = mat_t_vec(&r, w);
+                }
+                t
             }
-            t
-        }
-        None => 0,
-    };
+            None => 0,
+        };
 
-    let pos = [
-        s.pos[0] + dt * v[0],
-        s.pos[1] + dt * v[1],
-        s.pos[2] + dt * v[2],
-    ];
-    let q_new = reported_quat(dyn_integrate_quat(q, wb_new, dt));
-    s.contact = match floor {
-        Some(fp) if loaded > 0 || pos[2] < geo.reach + fp.margin => {
-            floor::count(fp, geo, pos[2], world_z_row(q_new), loaded)
-        }
-        _ => 0,
-    };
-    s.ang_vel = mat_vec(&r, wb_new);
-    s.body_rates = wb_new;
-    s.prev_quat = q;
-    s.quat = q_new;
+        pos = [pos[0] + dt * v[0], pos[1] + dt * v[1], pos[2] + dt * v[2]];
+        let q_new = reported_quat(dyn_integrate_quat(q, wb_new, dt));
+        let contact = match floor {
+            Some(fp) if loaded > 0 || pos[2] < geo.reach + fp.margin => {
+                floor::count(fp, geo, pos[2], world_z_row(q_new), loaded)
+            }
+            _ => 0,
+        };
+        max_contact = max_contact.max(contact);
+        r_prev = r;
+        prev_q = q;
+        q = q_new;
+        wb = wb_new;
+    }
+    s.contact = max_contact;
+    // The env reports R(q before the step) · ω_body.
+    s.ang_vel = mat_vec(&r_prev, wb);
+    s.body_rates = wb;
+    s.prev_quat = prev_q;
+    s.quat = q;
     s.pos = pos;
     s.vel = v;
     s.last_rpm = *rpm;
