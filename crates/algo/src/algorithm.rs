@@ -308,9 +308,10 @@ impl Trainer {
             }
         };
         let d = self.cfg.limit_for_multiplier();
+        let target = d * (1.0 - a.cost_margin);
         let multiplier_active = self.cfg.uses_multiplier();
         if multiplier_active && a.lambda_timing == LambdaTiming::Before {
-            self.multiplier.try_update(j, d)?;
+            self.multiplier.try_update(j, target)?;
         }
         let lambda = self.lambda();
         let terms = self.multiplier.terms();
@@ -318,7 +319,7 @@ impl Trainer {
         self.advantages(lambda);
         let up = self.update();
         if multiplier_active && a.lambda_timing == LambdaTiming::After {
-            self.multiplier.try_update(j, d)?;
+            self.multiplier.try_update(j, target)?;
         }
         self.check_finite(epoch, &up)?;
         self.epoch = epoch;
@@ -350,6 +351,7 @@ impl Trainer {
             crash_rate: per_ep(totals.crashes as f64),
             j_cost: j,
             cost_limit: d,
+            cost_target: target,
             lambda,
             pid_p: if pid { terms.p } else { 0.0 },
             pid_i: if pid { terms.i } else { 0.0 },

@@ -169,6 +169,11 @@ pub struct AlgoConfig {
     pub adv_combination: AdvCombination,
     /// The cost limit d and its unit (default: 10 per episode).
     pub cost_limit: CostLimit,
+    /// Safety margin in [0, 1): the multiplier steers J towards (1 − margin)·d instead of d.
+    /// A Lagrangian run settles with J oscillating around its target, and the deterministic
+    /// policy evaluated afterwards lands on either side of it; a margin keeps the evaluated
+    /// cost below the limit itself (default: 0, as OmniSafe).
+    pub cost_margin: f64,
     /// What J is (default: episodes).
     pub cost_measure: CostMeasure,
     /// Episodes averaged for `cost_measure = "episodes"`, counting back from the newest; the
@@ -210,6 +215,7 @@ impl Default for AlgoConfig {
             log_std_init: -0.5,
             adv_combination: AdvCombination::Normalized,
             cost_limit: CostLimit::per_episode_limit(10.0),
+            cost_margin: 0.0,
             cost_measure: CostMeasure::Episodes,
             cost_window: 20,
             lambda_timing: LambdaTiming::Before,
@@ -341,6 +347,12 @@ impl ExperimentConfig {
             a.cost_limit.value,
             pos(a.cost_limit.value),
             "a finite number > 0",
+        )?;
+        range(
+            "algo.cost_margin",
+            a.cost_margin,
+            a.cost_margin.is_finite() && (0.0..1.0).contains(&a.cost_margin),
+            "a number in [0, 1)",
         )?;
         range("algo.cost_window", a.cost_window, a.cost_window >= 1, "an integer >= 1")?;
         a.lagrange.validate()?;

@@ -40,6 +40,8 @@ pub struct EpochMetrics {
     pub j_cost: f64,
     /// The limit d in the units of `j_cost`.
     pub cost_limit: f64,
+    /// What the multiplier steers J towards: (1 − `algo.cost_margin`)·d.
+    pub cost_target: f64,
     /// λ used in this epoch's policy update (0 for PPO).
     pub lambda: f64,
     /// PID proportional term (0 unless `pid`).
@@ -67,7 +69,7 @@ pub struct EpochMetrics {
 }
 
 /// Column names of `curve.csv`, in order.
-pub const CURVE_COLUMNS: [&str; 29] = [
+pub const CURVE_COLUMNS: [&str; 30] = [
     "epoch",
     "env_steps",
     "wall_s",
@@ -85,6 +87,7 @@ pub const CURVE_COLUMNS: [&str; 29] = [
     "crash_rate",
     "j_cost",
     "cost_limit",
+    "cost_target",
     "lambda",
     "pid_p",
     "pid_i",

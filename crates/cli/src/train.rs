@@ -270,7 +270,8 @@ pub fn train(req: &TrainRequest) -> Result<()> {
     }
     let (trainer, rows, out) = match &req.resume {
         Some(ckpt) => {
-            let model = ModelFile::load(ckpt)?;
+            // The message already holds its cause: flatten it (`{:#}` would repeat it).
+            let model = ModelFile::load(ckpt).map_err(|e| anyhow!("{e}"))?;
             let (_, stored) = Trainer::read_state(&model)
                 .map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
             let cfg = match &req.config {

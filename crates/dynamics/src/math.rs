@@ -78,6 +78,7 @@ pub fn rotation_matrix(q: [f64; 4]) -> [[f64; 3]; 3] {
 /// Quaternion `[x, y, z, w]` of a rotation matrix, with Bullet's `btMatrix3x3::getRotation`
 /// (w > 0 when the trace is positive, else the component of the largest diagonal entry is
 /// positive).
+#[inline]
 pub fn quat_from_matrix(m: &[[f64; 3]; 3]) -> [f64; 4] {
     let trace = m[0][0] + m[1][1] + m[2][2];
     let mut t = [0.0; 4];
@@ -116,6 +117,7 @@ pub fn quat_from_matrix(m: &[[f64; 3]; 3]) -> [f64; 4] {
 /// the stored orientation to a rotation matrix and back ([`rotation_matrix`], then
 /// [`quat_from_matrix`]), which fixes the sign (so reported quaternions can jump between q and
 /// −q) and can change the last bit.
+#[inline]
 pub fn reported_quat(q: [f64; 4]) -> [f64; 4] {
     quat_from_matrix(&rotation_matrix(q))
 }
@@ -199,13 +201,18 @@ pub(crate) fn bullet_integrate_quat(q: [f64; 4], omega: [f64; 3], dt: f64) -> [f
     if angle * dt > ANGULAR_MOTION_THRESHOLD {
         angle = 0.5 * std::f64::consts::FRAC_PI_2 / dt;
     }
+    // Bullet writes the half angle as 0.5 * angle * dt (sine) and angle * dt * 0.5 (cosine):
+    // the same number, as halving is exact (the sine is used only for angle >= 0.001, where
+    // angle * dt > 2e-13 is far from subnormal; the cosine of a tiny argument is 1 either
+    // way), so one argument serves both and the pair compiles to one `sincos` call.
+    let half = angle * dt * 0.5;
+    let (sin, c) = (half.sin(), half.cos());
     let f = if angle < 0.001 {
         0.5 * dt - (dt * dt * dt) * 0.020833333333 * angle * angle
     } else {
-        (0.5 * angle * dt).sin() / angle
+        sin / angle
     };
     let (ax, ay, az) = (omega[0] * f, omega[1] * f, omega[2] * f);
-    let c = (angle * dt * 0.5).cos();
     let [x, y, z, w] = q;
     normalize([
         w * ax + x * c - y * az + z * ay,

@@ -9,6 +9,9 @@ use crate::math::{
 use crate::params::DroneParams;
 use crate::state::DroneState;
 
+/// Drones stepped together by [`World::step_control`] (see [`run`]).
+const LANES: usize = 4;
+
 /// Bullet's default linear and angular damping of a `btMultiBody`: the float literal `0.04f`
 /// widened to double, 0.03999999910593033.
 pub const BULLET_DAMPING: f64 = 0.04_f32 as f64;
@@ -159,7 +162,7 @@ impl World {
         );
         for (i, (s, r)) in self.drones.iter_mut().zip(rpm).enumerate() {
             let d = if dw { self.downwash[i] } else { None };
-            run(c, physics, floor, geo, s, r, 1, d);
+            run::<1>(c, physics, floor, geo, std::array::from_mut(s), std::array::from_ref(r), 1, [d]);
         }
     }
 
@@ -192,8 +195,14 @@ impl World {
                 self.config.floor.as_ref(),
                 &self.geometry,
             );
-            for (s, r) in self.drones.iter_mut().zip(rpm) {
-                run(c, physics, floor, geo, s, r, n, None);
+            let mut drones = self.drones.chunks_exact_mut(LANES);
+            let mut rows = rpm.chunks_exact(LANES);
+            for (s, r) in drones.by_ref().zip(rows.by_ref()) {
+                let (s, r) = (s.try_into().unwrap(), r.try_into().unwrap());
+                run::<LANES>(c, physics, floor, geo, s, r, n, [None; LANES]);
+            }
+            for (s, r) in drones.into_remainder().iter_mut().zip(rows.remainder()) {
+                run::<1>(c, physics, floor, geo, std::array::from_mut(s), std::array::from_ref(r), n, [None]);
             }
         }
     }
@@ -314,28 +323,37 @@ fn quat_rotate_z(q: [f64; 4], v: [f64; 3]) -> f64 {
     tw * -qz + tz * qw + tx * -qy - ty * -qx
 }
 
-/// `n` physics steps of one drone with the rotor speeds `rpm` held (downwash force magnitude
-/// `downwash` in each), in the kernel of its mode. Sets `contact` to the largest contact count
-/// seen after any of the steps.
-#[inline(always)]
-fn run(
+/// Rotation matrix, row-major.
+type Mat3 = [[f64; 3]; 3];
+
+/// `n` physics steps of the `L` independent drones `s`, drone `l` with the rotor speeds
+/// `rpm[l]` held and downwash force magnitude `downwash[l]`, in the kernel of the mode. Sets
+/// each `contact` to the largest contact count seen after any of the steps.
+///
+/// The lanes do not interact; they are stepped together, stage by stage, so that the
+/// processor overlaps their dependency chains (one drone's physics step is a long chain of
+/// divisions, square roots and a sine, see the crate docs, "Performance").
+#[inline]
+fn run<const L: usize>(
     c: &Consts,
     physics: Physics,
     floor: Option<&FloorParams>,
     geo: &FloorGeometry,
-    s: &mut DroneState,
-    rpm: &[f64; 4],
+    s: &mut [DroneState; L],
+    rpm: &[[f64; 4]; L],
     n: u32,
-    downwash: Option<f64>,
+    downwash: [Option<f64>; L],
 ) {
     match physics {
-        Physics::Dyn => run_dyn(c, floor, geo, s, rpm, n),
+        Physics::Dyn => run_dyn::<L>(c, floor, geo, s, rpm, n),
         Physics::Pyb | Physics::PybDw => {
-            run_pyb::<false, false, false>(c, floor, geo, s, rpm, n, downwash)
+            run_pyb::<L, false, false, false>(c, floor, geo, s, rpm, n, downwash)
         }
-        Physics::PybGnd => run_pyb::<true, false, false>(c, floor, geo, s, rpm, n, downwash),
-        Physics::PybDrag => run_pyb::<false, true, false>(c, floor, geo, s, rpm, n, downwash),
-        Physics::PybGndDragDw => run_pyb::<true, true, true>(c, floor, geo, s, rpm, n, downwash),
+        Physics::PybGnd => run_pyb::<L, true, false, false>(c, floor, geo, s, rpm, n, downwash),
+        Physics::PybDrag => run_pyb::<L, false, true, false>(c, floor, geo, s, rpm, n, downwash),
+        Physics::PybGndDragDw => {
+            run_pyb::<L, true, true, true>(c, floor, geo, s, rpm, n, downwash)
+        }
     }
 }
 
@@ -359,306 +377,448 @@ fn drag_speed_sum(lr: &[f64; 4]) -> f64 {
     tau * lr[0] / 60.0 + tau * lr[1] / 60.0 + tau * lr[2] / 60.0 + tau * lr[3] / 60.0
 }
 
-/// `n` physics steps in a PYB mode: the env's force model (`_physics`, `_groundEffect`,
-/// `_drag`, `_downwash`) and one `btMultiBody` step each, in Bullet's arithmetic.
+/// State of one drone carried through the physics steps of a PYB control step.
+#[derive(Clone, Copy)]
+struct PybLane {
+    pos: [f64; 3],
+    q: [f64; 4],
+    v: [f64; 3],
+    w: [f64; 3],
+    prev_q: [f64; 4],
+    /// R(prev_q), Bullet's cached link rotation: only the z column unless the mode needs all.
+    r_lag: Mat3,
+    /// Rotor thrusts and the yaw torque of the held RPMs.
+    f: [f64; 4],
+    tz: f64,
+    /// Drag's rotor-speed sum for the next step, and for the held RPMs.
+    k_rot: f64,
+    k_held: f64,
+    downwash: Option<f64>,
+    contact: u32,
+}
+
+/// Forces the env applies in one PYB step (world frame): links 0..3 (props), link 4 (the
+/// centre of mass; `None` if nothing is applied there) and the torque on link 4.
+#[derive(Clone, Copy)]
+struct Applied {
+    props: [[f64; 3]; 4],
+    com: Option<[f64; 3]>,
+    torque: [f64; 3],
+}
+
+/// The env's force model (`_physics`, `_groundEffect`, `_drag`, `_downwash`) for lane `ln`
+/// at rotation `r` = R(q).
+#[inline(always)]
+fn applied_forces<const GND: bool, const DRAG: bool, const FRESH: bool>(
+    c: &Consts,
+    ln: &PybLane,
+    r: &Mat3,
+) -> Applied {
+    let f = ln.f;
+    let q = ln.q;
+    // Link frames cached by Bullet are one step old when `_physics` applies its forces.
+    let e_lag = [ln.r_lag[0][2], ln.r_lag[1][2], ln.r_lag[2][2]];
+    let mut props = [[0.0; 3]; 4];
+    for i in 0..4 {
+        props[i] = [e_lag[0] * f[i], e_lag[1] * f[i], e_lag[2] * f[i]];
+    }
+    let tz = ln.tz;
+    let torque = [e_lag[0] * tz, e_lag[1] * tz, e_lag[2] * tz];
+    let mut com: Option<[f64; 3]> = None;
+
+    if GND && ground_effect_active(q) {
+        let ez = [r[0][2], r[1][2], r[2][2]];
+        for i in 0..4 {
+            let h = (ln.pos[2] + quat_rotate_z(q, c.prop_pos[i])).max(c.gnd_clip);
+            let a = c.prop_radius / (4.0 * h);
+            let g = f[i] * c.gnd_coeff * (a * a);
+            for k in 0..3 {
+                props[i][k] += ez[k] * g;
+            }
+        }
+    }
+    if DRAG {
+        let k_rot = ln.k_rot;
+        let v = ln.v;
+        let d = [
+            c.drag[0] * k_rot * v[0],
+            c.drag[1] * k_rot * v[1],
+            c.drag[2] * k_rot * v[2],
+        ];
+        // The env rotates with the orientation it reads back from PyBullet.
+        let base_rot = rotation_matrix(quat_from_matrix(r));
+        // np.dot(base_rot.T, d) as OpenBLAS' dgemv forms it: fused multiply-add chains.
+        let br = &base_rot;
+        let body = [
+            br[2][0].mul_add(d[2], br[1][0].mul_add(d[1], br[0][0] * d[0])),
+            br[2][1].mul_add(d[2], br[1][1].mul_add(d[1], br[0][1] * d[0])),
+            br[2][2].mul_add(d[2], br[1][2].mul_add(d[1], br[0][2] * d[0])),
+        ];
+        com = Some(if FRESH {
+            mat_vec(r, body)
+        } else {
+            mat_vec(&ln.r_lag, body)
+        });
+    }
+    if let Some(d) = ln.downwash {
+        let dir = if FRESH {
+            [r[0][2], r[1][2], r[2][2]]
+        } else {
+            e_lag
+        };
+        let wd = [dir[0] * d, dir[1] * d, dir[2] * d];
+        com = Some(match com {
+            Some(a) => [a[0] + wd[0], a[1] + wd[1], a[2] + wd[2]],
+            None => wd,
+        });
+    }
+    Applied { props, com, torque }
+}
+
+/// Bullet's `btMultiBody` velocity update of a free base with massless fixed child links:
+/// the articulated-body bias force (own terms, then links 4, 3, 2, 1, 0), the accelerations
+/// (spatial → classical, base → world) and the clamped semi-implicit Euler step of `v`, `w`.
+#[inline(always)]
+fn bullet_velocities(c: &Consts, r: &Mat3, a: &Applied, v: &mut [f64; 3], w: &mut [f64; 3]) {
+    let wb = mat_t_vec(r, *w);
+    let vb = mat_t_vec(r, *v);
+    let k = BULLET_DAMPING;
+    let c_ang = k + k * safe_norm(wb);
+    let c_lin = k + k * safe_norm(vb);
+    let jw = [
+        c.inertia[0] * wb[0],
+        c.inertia[1] * wb[1],
+        c.inertia[2] * wb[2],
+    ];
+    let gyro = cross(wb, jw);
+    let wxv = cross(wb, vb);
+    let gz = c.gravity_force_z;
+    let mut lin = [0.0; 3];
+    let mut ang = [0.0; 3];
+    for j in 0..3 {
+        lin[j] = (-(r[2][j] * gz) + (c.mass * vb[j]) * c_lin) + c.mass * wxv[j];
+        ang[j] = jw[j] * c_ang + gyro[j];
+    }
+    // Link 4 (at the COM: no moment arm).
+    {
+        let l4 = match a.com {
+            Some(f) => neg_rt(r, f),
+            None => [0.0; 3],
+        };
+        let a4 = neg_rt(r, a.torque);
+        for j in 0..3 {
+            lin[j] += l4[j];
+            ang[j] += a4[j];
+        }
+    }
+    for i in (0..4).rev() {
+        let li = neg_rt(r, a.props[i]);
+        let ai = cross(c.prop_pos[i], li);
+        for j in 0..3 {
+            lin[j] += li[j];
+            ang[j] += ai[j];
+        }
+    }
+    let alpha_b = [
+        -(c.inv_inertia_bt[0] * ang[0]),
+        -(c.inv_inertia_bt[1] * ang[1]),
+        -(c.inv_inertia_bt[2] * ang[2]),
+    ];
+    let acc_b = [
+        -(c.inv_mass_bt * lin[0]) + wxv[0],
+        -(c.inv_mass_bt * lin[1]) + wxv[1],
+        -(c.inv_mass_bt * lin[2]) + wxv[2],
+    ];
+    let alpha = mat_vec(r, alpha_b);
+    let acc = mat_vec(r, acc_b);
+    let dt = c.dt;
+    for j in 0..3 {
+        w[j] = clamp_velocity(w[j] + alpha[j] * dt);
+        v[j] = clamp_velocity(v[j] + acc[j] * dt);
+    }
+}
+
+/// The floor's velocity correction of one PYB step (velocities clamped again if it acted);
+/// returns the number of loaded vertices.
+#[inline(always)]
+fn pyb_floor(
+    c: &Consts,
+    floor: Option<&FloorParams>,
+    geo: &FloorGeometry,
+    pos: [f64; 3],
+    r: &Mat3,
+    v: &mut [f64; 3],
+    w: &mut [f64; 3],
+) -> u32 {
+    match floor {
+        Some(fp) => {
+            let body = Body {
+                pos,
+                rot: r,
+                inv_mass: c.inv_mass,
+                inv_inertia: c.inv_inertia_np,
+            };
+            let t = floor::solve(fp, geo, &body, v, w, c.dt);
+            if t > 0 {
+                for j in 0..3 {
+                    w[j] = clamp_velocity(w[j]);
+                    v[j] = clamp_velocity(v[j]);
+                }
+            }
+            t
+        }
+        None => 0,
+    }
+}
+
+/// Contact count after a step that ends at height `z` with orientation `q`.
+#[inline(always)]
+fn contact_after(
+    floor: Option<&FloorParams>,
+    geo: &FloorGeometry,
+    z: f64,
+    q: [f64; 4],
+    loaded: u32,
+) -> u32 {
+    match floor {
+        Some(fp) if loaded > 0 || z < geo.reach + fp.margin => {
+            floor::count(fp, geo, z, world_z_row(q), loaded)
+        }
+        _ => 0,
+    }
+}
+
+/// `n` physics steps in a PYB mode for `L` independent drones: the env's force model and one
+/// `btMultiBody` step each, in Bullet's arithmetic.
 ///
 /// `GND`, `DRAG`: the mode has ground effect, drag. `FRESH`: drag and downwash act along the
 /// current orientation (`PybGndDragDw`, whose `_groundEffect` refreshes Bullet's link cache)
-/// instead of the one-step-old one. Downwash is applied when `downwash` is `Some`.
+/// instead of the one-step-old one. Downwash is applied where `downwash` is `Some`.
 ///
 /// Values that do not change within a control step (rotor forces, the drag speed sum) are
 /// computed once, and each step hands R(q) on as the next step's lagged rotation R(q_{n−1}).
-#[inline(always)]
-fn run_pyb<const GND: bool, const DRAG: bool, const FRESH: bool>(
+#[inline(never)]
+fn run_pyb<const L: usize, const GND: bool, const DRAG: bool, const FRESH: bool>(
     c: &Consts,
     floor: Option<&FloorParams>,
     geo: &FloorGeometry,
-    s: &mut DroneState,
-    rpm: &[f64; 4],
+    s: &mut [DroneState; L],
+    rpm: &[[f64; 4]; L],
     n: u32,
-    downwash: Option<f64>,
+    downwash: [Option<f64>; L],
 ) {
     if n == 0 {
-        s.contact = 0;
+        for d in s.iter_mut() {
+            d.contact = 0;
+        }
         return;
     }
-    // World forces on links 0..3 (props) and 4 (centre of mass); world torque on link 4.
-    let (f, t) = rotor_forces(c, rpm);
-    let tz = -t[0] + t[1] - t[2] + t[3];
-    // Drag uses the RPMs of the previous physics step: `last_rpm` first, then `rpm`.
-    let (k_rot_first, k_rot_held) = if DRAG {
-        (drag_speed_sum(&s.last_rpm), drag_speed_sum(rpm))
-    } else {
-        (0.0, 0.0)
-    };
     // Only `PybDrag` needs all of R(q_{n−1}); the other modes only its z column.
     let full_lag = DRAG && !FRESH;
-    let mut r_lag = if full_lag {
-        rotation_matrix(s.prev_quat)
-    } else {
-        let e = body_z_axis(s.prev_quat);
-        [[0.0, 0.0, e[0]], [0.0, 0.0, e[1]], [0.0, 0.0, e[2]]]
-    };
-    let dt = c.dt;
-    let (mut pos, mut q, mut v, mut w) = (s.pos, s.quat, s.vel, s.ang_vel);
-    let mut prev_q = s.prev_quat;
-    let mut max_contact = 0;
-    for step in 0..n {
-        let r = rotation_matrix(q);
-        // Link frames cached by Bullet are one step old when `_physics` applies its forces.
-        let e_lag = [r_lag[0][2], r_lag[1][2], r_lag[2][2]];
-
-        let mut link_f = [[0.0; 3]; 4];
-        for i in 0..4 {
-            link_f[i] = [e_lag[0] * f[i], e_lag[1] * f[i], e_lag[2] * f[i]];
-        }
-        let tau4 = [e_lag[0] * tz, e_lag[1] * tz, e_lag[2] * tz];
-        let mut f4: Option<[f64; 3]> = None;
-
-        if GND && ground_effect_active(q) {
-            let ez = [r[0][2], r[1][2], r[2][2]];
-            for i in 0..4 {
-                let h = (pos[2] + quat_rotate_z(q, c.prop_pos[i])).max(c.gnd_clip);
-                let a = c.prop_radius / (4.0 * h);
-                let g = f[i] * c.gnd_coeff * (a * a);
-                for k in 0..3 {
-                    link_f[i][k] += ez[k] * g;
-                }
-            }
-        }
-        if DRAG {
-            let k_rot = if step == 0 { k_rot_first } else { k_rot_held };
-            let d = [
-                c.drag[0] * k_rot * v[0],
-                c.drag[1] * k_rot * v[1],
-                c.drag[2] * k_rot * v[2],
-            ];
-            // The env rotates with the orientation it reads back from PyBullet.
-            let base_rot = rotation_matrix(quat_from_matrix(&r));
-            // np.dot(base_rot.T, d) as OpenBLAS' dgemv forms it: fused multiply-add chains.
-            let br = &base_rot;
-            let body = [
-                br[2][0].mul_add(d[2], br[1][0].mul_add(d[1], br[0][0] * d[0])),
-                br[2][1].mul_add(d[2], br[1][1].mul_add(d[1], br[0][1] * d[0])),
-                br[2][2].mul_add(d[2], br[1][2].mul_add(d[1], br[0][2] * d[0])),
-            ];
-            let world = if FRESH {
-                mat_vec(&r, body)
-            } else {
-                mat_vec(&r_lag, body)
-            };
-            f4 = Some(world);
-        }
-        if let Some(d) = downwash {
-            let dir = if FRESH {
-                [r[0][2], r[1][2], r[2][2]]
-            } else {
-                e_lag
-            };
-            let wd = [dir[0] * d, dir[1] * d, dir[2] * d];
-            f4 = Some(match f4 {
-                Some(a) => [a[0] + wd[0], a[1] + wd[1], a[2] + wd[2]],
-                None => wd,
-            });
-        }
-
-        // Articulated-body bias force of the base, base frame (btMultiBody, free base,
-        // massless fixed child links): own terms, then links 4, 3, 2, 1, 0.
-        let wb = mat_t_vec(&r, w);
-        let vb = mat_t_vec(&r, v);
-        let k = BULLET_DAMPING;
-        let c_ang = k + k * safe_norm(wb);
-        let c_lin = k + k * safe_norm(vb);
-        let jw = [
-            c.inertia[0] * wb[0],
-            c.inertia[1] * wb[1],
-            c.inertia[2] * wb[2],
-        ];
-        let gyro = cross(wb, jw);
-        let wxv = cross(wb, vb);
-        let gz = c.gravity_force_z;
-        let mut lin = [0.0; 3];
-        let mut ang = [0.0; 3];
-        for j in 0..3 {
-            lin[j] = (-(r[2][j] * gz) + (c.mass * vb[j]) * c_lin) + c.mass * wxv[j];
-            ang[j] = jw[j] * c_ang + gyro[j];
-        }
-        // Link 4 (at the COM: no moment arm).
-        {
-            let l4 = match f4 {
-                Some(f) => neg_rt(&r, f),
-                None => [0.0; 3],
-            };
-            let a4 = neg_rt(&r, tau4);
-            for j in 0..3 {
-                lin[j] += l4[j];
-                ang[j] += a4[j];
-            }
-        }
-        for i in (0..4).rev() {
-            let li = neg_rt(&r, link_f[i]);
-            let ai = cross(c.prop_pos[i], li);
-            for j in 0..3 {
-                lin[j] += li[j];
-                ang[j] += ai[j];
-            }
-        }
-        // Accelerations: spatial → classical (+ ω × v), base → world.
-        let alpha_b = [
-            -(c.inv_inertia_bt[0] * ang[0]),
-            -(c.inv_inertia_bt[1] * ang[1]),
-            -(c.inv_inertia_bt[2] * ang[2]),
-        ];
-        let acc_b = [
-            -(c.inv_mass_bt * lin[0]) + wxv[0],
-            -(c.inv_mass_bt * lin[1]) + wxv[1],
-            -(c.inv_mass_bt * lin[2]) + wxv[2],
-        ];
-        let alpha = mat_vec(&r, alpha_b);
-        let acc = mat_vec(&r, acc_b);
-        for j in 0..3 {
-            w[j] = clamp_velocity(w[j] + alpha[j] * dt);
-            v[j] = clamp_velocity(v[j] + acc[j] * dt);
-        }
-
-        let loaded = match floor {
-            Some(fp) => {
-                let body = Body {
-                    pos,
-                    rot: &r,
-                    inv_mass: c.inv_mass,
-                    inv_inertia: c.inv_inertia_np,
-                };
-                let t = floor::solve(fp, geo, &body, &mut v, &mut w, dt);
-                if t > 0 {
-                    for j in 0..3 {
-                        w[j] = clamp_velocity(w[j]);
-                        v[j] = clamp_velocity(v[j]);
-                    }
-                }
-                t
-            }
-            None => 0,
-        };
-
-        pos = [pos[0] + dt * v[0], pos[1] + dt * v[1], pos[2] + dt * v[2]];
-        let q_new = bullet_integrate_quat(q, w, dt);
-        let contact = match floor {
-            Some(fp) if loaded > 0 || pos[2] < geo.reach + fp.margin => {
-                floor::count(fp, geo, pos[2], world_z_row(q_new), loaded)
-            }
-            _ => 0,
-        };
-        max_contact = max_contact.max(contact);
-        prev_q = q;
-        q = q_new;
-        if full_lag {
-            r_lag = r;
+    let mut lanes: [PybLane; L] = std::array::from_fn(|l| {
+        let d = &s[l];
+        let (f, t) = rotor_forces(c, &rpm[l]);
+        // Drag uses the RPMs of the previous physics step: `last_rpm` first, then `rpm`.
+        let (k_rot, k_held) = if DRAG {
+            (drag_speed_sum(&d.last_rpm), drag_speed_sum(&rpm[l]))
         } else {
-            for i in 0..3 {
-                r_lag[i][2] = r[i][2];
+            (0.0, 0.0)
+        };
+        let r_lag = if full_lag {
+            rotation_matrix(d.prev_quat)
+        } else {
+            let e = body_z_axis(d.prev_quat);
+            [[0.0, 0.0, e[0]], [0.0, 0.0, e[1]], [0.0, 0.0, e[2]]]
+        };
+        PybLane {
+            pos: d.pos,
+            q: d.quat,
+            v: d.vel,
+            w: d.ang_vel,
+            prev_q: d.prev_quat,
+            r_lag,
+            f,
+            tz: -t[0] + t[1] - t[2] + t[3],
+            k_rot,
+            k_held,
+            downwash: downwash[l],
+            contact: 0,
+        }
+    });
+    let dt = c.dt;
+    for _ in 0..n {
+        let r: [Mat3; L] = std::array::from_fn(|l| rotation_matrix(lanes[l].q));
+        let applied: [Applied; L] =
+            std::array::from_fn(|l| applied_forces::<GND, DRAG, FRESH>(c, &lanes[l], &r[l]));
+        for l in 0..L {
+            let ln = &mut lanes[l];
+            bullet_velocities(c, &r[l], &applied[l], &mut ln.v, &mut ln.w);
+        }
+        let mut loaded = [0u32; L];
+        for l in 0..L {
+            let ln = &mut lanes[l];
+            loaded[l] = pyb_floor(c, floor, geo, ln.pos, &r[l], &mut ln.v, &mut ln.w);
+            let (p, v) = (ln.pos, ln.v);
+            ln.pos = [p[0] + dt * v[0], p[1] + dt * v[1], p[2] + dt * v[2]];
+        }
+        let q_new: [[f64; 4]; L] =
+            std::array::from_fn(|l| bullet_integrate_quat(lanes[l].q, lanes[l].w, dt));
+        for l in 0..L {
+            let ln = &mut lanes[l];
+            let contact = contact_after(floor, geo, ln.pos[2], q_new[l], loaded[l]);
+            ln.contact = ln.contact.max(contact);
+            ln.prev_q = ln.q;
+            ln.q = q_new[l];
+            if full_lag {
+                ln.r_lag = r[l];
+            } else {
+                for i in 0..3 {
+                    ln.r_lag[i][2] = r[l][i][2];
+                }
             }
+            ln.k_rot = ln.k_held;
         }
     }
-    s.contact = max_contact;
-    s.prev_quat = prev_q;
-    s.quat = q;
-    s.pos = pos;
-    s.vel = v;
-    s.ang_vel = w;
-    s.last_rpm = *rpm;
+    for l in 0..L {
+        let (d, ln) = (&mut s[l], &lanes[l]);
+        d.contact = ln.contact;
+        d.prev_quat = ln.prev_q;
+        d.quat = ln.q;
+        d.pos = ln.pos;
+        d.vel = ln.v;
+        d.ang_vel = ln.w;
+        d.last_rpm = rpm[l];
+    }
 }
 
-/// `n` physics steps in DYN: gym-pybullet-drones' `_dynamics`, in NumPy's arithmetic. Rotor
-/// forces and torques are computed once; the reported angular velocity only after the last
-/// step (nothing in the physics reads it).
-#[inline(always)]
-fn run_dyn(
+/// State of one drone carried through the physics steps of a DYN control step.
+#[derive(Clone, Copy)]
+struct DynLane {
+    pos: [f64; 3],
+    q: [f64; 4],
+    v: [f64; 3],
+    wb: [f64; 3],
+    prev_q: [f64; 4],
+    /// R(prev_q), for the reported angular velocity.
+    r_prev: Mat3,
+    /// Total thrust and body torques of the held RPMs.
+    thrust: f64,
+    torque: [f64; 3],
+    contact: u32,
+}
+
+/// `n` physics steps in DYN for `L` independent drones: gym-pybullet-drones' `_dynamics`, in
+/// NumPy's arithmetic. Rotor forces and torques are computed once; the reported angular
+/// velocity only after the last step (nothing in the physics reads it).
+#[inline(never)]
+fn run_dyn<const L: usize>(
     c: &Consts,
     floor: Option<&FloorParams>,
     geo: &FloorGeometry,
-    s: &mut DroneState,
-    rpm: &[f64; 4],
+    s: &mut [DroneState; L],
+    rpm: &[[f64; 4]; L],
     n: u32,
 ) {
     if n == 0 {
-        s.contact = 0;
+        for d in s.iter_mut() {
+            d.contact = 0;
+        }
         return;
     }
-    let (f, t) = rotor_forces(c, rpm);
-    let thrust = f[0] + f[1] + f[2] + f[3];
-    let tz = -t[0] + t[1] - t[2] + t[3];
-    let tx = (-f[0] - f[1] + f[2] + f[3]) * c.arm_dyn;
-    let ty = (-f[0] + f[1] + f[2] - f[3]) * c.arm_dyn;
+    let mut lanes: [DynLane; L] = std::array::from_fn(|l| {
+        let d = &s[l];
+        let (f, t) = rotor_forces(c, &rpm[l]);
+        DynLane {
+            pos: d.pos,
+            q: d.quat,
+            v: d.vel,
+            wb: d.body_rates,
+            prev_q: d.quat,
+            r_prev: [[0.0; 3]; 3],
+            thrust: f[0] + f[1] + f[2] + f[3],
+            torque: [
+                (-f[0] - f[1] + f[2] + f[3]) * c.arm_dyn,
+                (-f[0] + f[1] + f[2] - f[3]) * c.arm_dyn,
+                -t[0] + t[1] - t[2] + t[3],
+            ],
+            contact: 0,
+        }
+    });
     let dt = c.dt;
-    let (mut pos, mut q, mut v, mut wb) = (s.pos, s.quat, s.vel, s.body_rates);
-    let mut prev_q = q;
-    let mut r_prev = [[0.0; 3]; 3];
-    let mut max_contact = 0;
     for _ in 0..n {
-        let r = rotation_matrix(q);
-        let force = [
-            r[0][2] * thrust,
-            r[1][2] * thrust,
-            r[2][2] * thrust - c.weight,
-        ];
-        let jw = [
-            c.inertia[0] * wb[0],
-            c.inertia[1] * wb[1],
-            c.inertia[2] * wb[2],
-        ];
-        let gyro = cross(wb, jw);
-        let tau = [tx - gyro[0], ty - gyro[1], tz - gyro[2]];
-        v = [
-            v[0] + dt * (force[0] / c.mass),
-            v[1] + dt * (force[1] / c.mass),
-            v[2] + dt * (force[2] / c.mass),
-        ];
-        let mut wb_new = [
-            wb[0] + dt * (c.inv_inertia_np[0] * tau[0]),
-            wb[1] + dt * (c.inv_inertia_np[1] * tau[1]),
-            wb[2] + dt * (c.inv_inertia_np[2] * tau[2]),
-        ];
-
-        let loaded = match floor {
-            Some(fp) => {
-                let mut w = mat_vec(&r, wb_new);
-                let body = Body {
-                    pos,
-                    rot: &r,
-                    inv_mass: c.inv_mass,
-                    inv_inertia: c.inv_inertia_np,
-                };
-                let t = floor::solve(fp, geo, &body, &mut v, &mut w, dt);
-                if t > 0 {
-                    wb_new = mat_t_vec(&r, w);
+        let r: [Mat3; L] = std::array::from_fn(|l| rotation_matrix(lanes[l].q));
+        let mut loaded = [0u32; L];
+        for l in 0..L {
+            let ln = &mut lanes[l];
+            let r = &r[l];
+            let thrust = ln.thrust;
+            let force = [
+                r[0][2] * thrust,
+                r[1][2] * thrust,
+                r[2][2] * thrust - c.weight,
+            ];
+            let wb = ln.wb;
+            let jw = [
+                c.inertia[0] * wb[0],
+                c.inertia[1] * wb[1],
+                c.inertia[2] * wb[2],
+            ];
+            let gyro = cross(wb, jw);
+            let [tx, ty, tz] = ln.torque;
+            let tau = [tx - gyro[0], ty - gyro[1], tz - gyro[2]];
+            let v = ln.v;
+            ln.v = [
+                v[0] + dt * (force[0] / c.mass),
+                v[1] + dt * (force[1] / c.mass),
+                v[2] + dt * (force[2] / c.mass),
+            ];
+            ln.wb = [
+                wb[0] + dt * (c.inv_inertia_np[0] * tau[0]),
+                wb[1] + dt * (c.inv_inertia_np[1] * tau[1]),
+                wb[2] + dt * (c.inv_inertia_np[2] * tau[2]),
+            ];
+            loaded[l] = match floor {
+                Some(fp) => {
+                    let mut w = mat_vec(r, ln.wb);
+                    let body = Body {
+                        pos: ln.pos,
+                        rot: r,
+                        inv_mass: c.inv_mass,
+                        inv_inertia: c.inv_inertia_np,
+                    };
+                    let t = floor::solve(fp, geo, &body, &mut ln.v, &mut w, dt);
+                    if t > 0 {
+                        ln.wb = mat_t_vec(r, w);
+                    }
+                    t
                 }
-                t
-            }
-            None => 0,
-        };
-
-        pos = [pos[0] + dt * v[0], pos[1] + dt * v[1], pos[2] + dt * v[2]];
-        let q_new = reported_quat(dyn_integrate_quat(q, wb_new, dt));
-        let contact = match floor {
-            Some(fp) if loaded > 0 || pos[2] < geo.reach + fp.margin => {
-                floor::count(fp, geo, pos[2], world_z_row(q_new), loaded)
-            }
-            _ => 0,
-        };
-        max_contact = max_contact.max(contact);
-        r_prev = r;
-        prev_q = q;
-        q = q_new;
-        wb = wb_new;
+                None => 0,
+            };
+            let (p, v) = (ln.pos, ln.v);
+            ln.pos = [p[0] + dt * v[0], p[1] + dt * v[1], p[2] + dt * v[2]];
+        }
+        let q_new: [[f64; 4]; L] = std::array::from_fn(|l| {
+            reported_quat(dyn_integrate_quat(lanes[l].q, lanes[l].wb, dt))
+        });
+        for l in 0..L {
+            let ln = &mut lanes[l];
+            let contact = contact_after(floor, geo, ln.pos[2], q_new[l], loaded[l]);
+            ln.contact = ln.contact.max(contact);
+            ln.r_prev = r[l];
+            ln.prev_q = ln.q;
+            ln.q = q_new[l];
+        }
     }
-    s.contact = max_contact;
-    // The env reports R(q before the step) · ω_body.
-    s.ang_vel = mat_vec(&r_prev, wb);
-    s.body_rates = wb;
-    s.prev_quat = prev_q;
-    s.quat = q;
-    s.pos = pos;
-    s.vel = v;
-    s.last_rpm = *rpm;
+    for l in 0..L {
+        let (d, ln) = (&mut s[l], &lanes[l]);
+        d.contact = ln.contact;
+        // The env reports R(q before the step) · ω_body.
+        d.ang_vel = mat_vec(&ln.r_prev, ln.wb);
+        d.body_rates = ln.wb;
+        d.prev_quat = ln.prev_q;
+        d.quat = ln.q;
+        d.pos = ln.pos;
+        d.vel = ln.v;
+        d.last_rpm = rpm[l];
+    }
 }

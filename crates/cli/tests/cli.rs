@@ -1,0 +1,998 @@
+//! `cppo train` and `cppo compare` end to end (the binary), error handling of bad inputs, and a
+//! seeded fuzz of the experiment and checkpoint loaders. Budgets are tiny: every run here is
+//! a few hundred environment steps.
+
+use cppo_algo::{ExperimentConfig, Trainer, CURVE_COLUMNS};
+use cppo_nets::ModelFile;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+const BIN: &str = env!("CARGO_BIN_EXE_cppo");
+
+/// A tiny experiment: 2 epochs of 256 steps on 4 environments, small networks, no wall clock.
+const TINY: &str = r#"seed = 1
+
+[train]
+epochs = 2
+steps_per_epoch = 256
+num_envs = 4
+wall_clock = false
+
+[algo]
+minibatch_size = 64
+hidden = [16, 16]
+
+[env]
+scenario = "crossing"
+"#;
+
+fn cppo(args: &[&str]) -> Output {
+    Command::new(BIN)
+        .args(args)
+        .output()
+        .expect("the cppo binary runs")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("UTF-8 temporary path")
+}
+
+fn read(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+fn write(p: &Path, content: &str) {
+    std::fs::write(p, content).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+}
+
+/// A temporary folder holding `tiny.toml`.
+fn tiny_dir() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let cfg = dir.path().join("tiny.toml");
+    write(&cfg, TINY);
+    (dir, cfg)
+}
+
+/// `cppo train --config cfg --out out --quiet extra...`, which must succeed.
+fn train_ok(cfg: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec!["train", "--config", s(cfg), "--out", s(out), "--quiet"];
+    args.extend_from_slice(extra);
+    let o = cppo(&args);
+    assert!(
+        o.status.success(),
+        "{args:?} failed: {}{}",
+        text(&o.stdout),
+        text(&o.stderr)
+    );
+    o
+}
+
+/// A finished tiny run (trained once per test binary) to damage and resume.
+fn shared_run() -> &'static Path {
+    static RUN: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &RUN.get_or_init(|| {
+        let (dir, cfg) = tiny_dir();
+        let out = dir.path().join("run");
+        train_ok(&cfg, &out, &[]);
+        (dir, out)
+    })
+    .1
+}
+
+// ---------------------------------------------------------------------------------------------
+// 1. Help.
+
+#[test]
+fn every_subcommand_has_help_naming_its_flags() {
+    let cases: [(&str, &[&str]); 5] = [
+        (
+            "simulate",
+            &["--physics", "--ctrl-hz", "--replay", "--rpm", "--out"],
+        ),
+        (
+            "train",
+            &["--config", "--seed", "--out", "--set", "--resume", "--quiet"],
+        ),
+        ("compare", &["--config", "--out", "--jobs", "--quiet"]),
+        ("eval", &["--checkpoint", "--episodes", "--seed", "--out"]),
+        ("config", &["--print-default"]),
+    ];
+    for (cmd, flags) in cases {
+        let o = cppo(&[cmd, "--help"]);
+        assert_eq!(o.status.code(), Some(0), "{cmd} --help: {}", text(&o.stderr));
+        let out = text(&o.stdout);
+        assert!(out.contains("Usage: cppo"), "{cmd} --help:\n{out}");
+        for f in flags {
+            assert!(out.contains(f), "{cmd} --help does not mention {f}:\n{out}");
+        }
+    }
+    let o = cppo(&["--help"]);
+    assert_eq!(o.status.code(), Some(0));
+    for cmd in ["simulate", "train", "compare", "eval", "config"] {
+        assert!(text(&o.stdout).contains(cmd), "cppo --help lacks {cmd}");
+    }
+    // Usage errors are clap's: exit code 2.
+    assert_eq!(cppo(&["train", "--no-such-flag"]).status.code(), Some(2));
+    assert_eq!(cppo(&["compare"]).status.code(), Some(2));
+}
+
+// ---------------------------------------------------------------------------------------------
+// 2. A tiny run writes its folder; its config.toml reproduces it.
+
+#[test]
+fn train_writes_curve_checkpoint_config_and_summary() {
+    let (dir, cfg) = tiny_dir();
+    let out = dir.path().join("run");
+    let o = train_ok(&cfg, &out, &[]);
+    assert!(text(&o.stdout).contains("2 epochs"), "{}", text(&o.stdout));
+
+    let curve = String::from_utf8(read(&out.join("curve.csv"))).expect("UTF-8 curve");
+    let mut lines = curve.lines();
+    assert_eq!(lines.next(), Some(CURVE_COLUMNS.join(",").as_str()));
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 2, "{curve}");
+    for (i, r) in rows.iter().enumerate() {
+        let cells: Vec<&str> = r.split(',').collect();
+        assert_eq!(cells.len(), CURVE_COLUMNS.len(), "row {r}");
+        assert_eq!(cells[0], (i + 1).to_string());
+        assert_eq!(cells[1], (256 * (i + 1)).to_string());
+        // wall_clock = false: the four timing columns are zero.
+        assert_eq!(&cells[2..6], &["0.0", "0.0", "0.0", "0.0"], "row {r}");
+    }
+
+    // The checkpoint loads, with the trainer at epoch 2.
+    let model = ModelFile::load(out.join("checkpoint.json")).expect("checkpoint loads");
+    let (state, stored) = Trainer::read_state(&model).expect("trainer state");
+    assert_eq!(state.epoch, 2);
+    assert_eq!(state.env_steps, 512);
+
+    // config.toml is the resolved experiment.
+    let resolved: ExperimentConfig =
+        toml::from_str(&String::from_utf8(read(&out.join("config.toml"))).unwrap())
+            .expect("config.toml parses");
+    let expected: ExperimentConfig = toml::from_str(TINY).unwrap();
+    assert_eq!(resolved, expected);
+    assert_eq!(stored, expected);
+
+    let summary: serde_json::Value =
+        serde_json::from_slice(&read(&out.join("summary.json"))).expect("summary.json parses");
+    assert_eq!(summary["epochs"], 2);
+    assert_eq!(summary["env_steps"], 512);
+    assert_eq!(summary["seed"], 1);
+    assert_eq!(summary["algo"], "cppo");
+    assert_eq!(summary["scenario"], "crossing");
+
+    // Training again from the resolved config reproduces the curve byte for byte.
+    let again = dir.path().join("again");
+    train_ok(&out.join("config.toml"), &again, &[]);
+    assert_eq!(read(&again.join("curve.csv")), read(&out.join("curve.csv")));
+}
+
+// ---------------------------------------------------------------------------------------------
+// 3. Determinism.
+
+#[test]
+fn same_seed_same_bytes_other_seed_other_curve() {
+    let (dir, cfg) = tiny_dir();
+    let (a, b, c) = (
+        dir.path().join("a"),
+        dir.path().join("b"),
+        dir.path().join("c"),
+    );
+    train_ok(&cfg, &a, &[]);
+    train_ok(&cfg, &b, &[]);
+    train_ok(&cfg, &c, &["--seed", "2"]);
+    assert!(
+        read(&a.join("curve.csv")) == read(&b.join("curve.csv")),
+        "two runs of the same seed wrote different curves"
+    );
+    assert!(
+        read(&a.join("checkpoint.json")) == read(&b.join("checkpoint.json")),
+        "two runs of the same seed wrote different checkpoints (with train.wall_clock = false)"
+    );
+    assert!(
+        read(&a.join("curve.csv")) != read(&c.join("curve.csv")),
+        "seeds 1 and 2 gave the same curve"
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// 4. Resume.
+
+#[test]
+fn resume_equals_an_uninterrupted_run() {
+    let (dir, cfg) = tiny_dir();
+    let a = dir.path().join("a");
+    let b = dir.path().join("b");
+    train_ok(&cfg, &a, &["--set", "train.epochs=4"]);
+    train_ok(&cfg, &b, &[]);
+    let o = cppo(&[
+        "train",
+        "--resume",
+        s(&b.join("checkpoint.json")),
+        "--set",
+        "train.epochs=4",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "resume failed: {}", text(&o.stderr));
+    let (ca, cb) = (read(&a.join("curve.csv")), read(&b.join("curve.csv")));
+    assert_eq!(text(&cb).lines().count(), 5, "{}", text(&cb));
+    assert!(
+        ca == cb,
+        "resumed curve differs from the uninterrupted one:\n{}\n---\n{}",
+        text(&ca),
+        text(&cb)
+    );
+    assert!(
+        read(&a.join("checkpoint.json")) == read(&b.join("checkpoint.json")),
+        "resumed checkpoint differs from the uninterrupted one"
+    );
+    assert_eq!(read(&a.join("config.toml")), read(&b.join("config.toml")));
+    assert_eq!(read(&a.join("summary.json")), read(&b.join("summary.json")));
+}
+
+// ---------------------------------------------------------------------------------------------
+// 5. Bad inputs.
+
+/// Runs `cppo args...`, expects exit code 1, one `error: ` line containing every needle, and
+/// nothing written into `out`.
+fn expect_error(args: &[&str], out: &Path, needles: &[&str]) {
+    let o = cppo(args);
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{args:?}: stderr {err:?}");
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "{args:?}: expected one line, got {err:?}");
+    assert!(lines[0].starts_with("error: "), "{args:?}: {err:?}");
+    for n in needles {
+        assert!(lines[0].contains(n), "{args:?}: {err:?} lacks {n:?}");
+    }
+    assert!(
+        !out.join("curve.csv").exists(),
+        "{args:?} wrote {}",
+        out.join("curve.csv").display()
+    );
+    assert!(!out.exists(), "{args:?} created {}", out.display());
+}
+
+#[test]
+fn bad_experiments_fail_with_one_line_and_no_output() {
+    let (dir, tiny) = tiny_dir();
+    let d = dir.path();
+    let out = d.join("out");
+    let o = s(&out);
+    let file = |name: &str, body: &str| -> PathBuf {
+        let p = d.join(name);
+        write(&p, body);
+        p
+    };
+
+    // Unreadable --config: missing, a folder.
+    let missing = d.join("missing.toml");
+    expect_error(
+        &["train", "--config", s(&missing), "--out", o],
+        &out,
+        &["missing.toml"],
+    );
+    let folder = d.join("a-folder.toml");
+    std::fs::create_dir(&folder).unwrap();
+    expect_error(
+        &["train", "--config", s(&folder), "--out", o],
+        &out,
+        &["a-folder.toml"],
+    );
+
+    // TOML syntax error.
+    let p = file("syntax.toml", "seed = 1\n[train\nepochs = 2\n");
+    expect_error(
+        &["train", "--config", s(&p), "--out", o],
+        &out,
+        &["syntax.toml", "line 2", "column"],
+    );
+
+    // Unknown keys, in the file (top level and nested) and in --set.
+    let p = file("unknown.toml", "seed = 1\n[train]\nepochz = 2\n");
+    expect_error(
+        &["train", "--config", s(&p), "--out", o],
+        &out,
+        &["unknown.toml", "epochz", "expected one of", "`epochs`", "`num_envs`"],
+    );
+    let p = file("unknown_top.toml", "sed = 1\n");
+    expect_error(
+        &["train", "--config", s(&p), "--out", o],
+        &out,
+        &["unknown_top.toml", "sed", "`seed`", "`train`", "`algo`", "`env`"],
+    );
+    let p = file("unknown_nested.toml", "[algo.lagrange]\nkq = 1.0\n");
+    expect_error(
+        &["train", "--config", s(&p), "--out", o],
+        &out,
+        &["unknown_nested.toml", "kq", "`kp`"],
+    );
+    expect_error(
+        &["train", "--config", s(&tiny), "--out", o, "--set", "train.bogus=3"],
+        &out,
+        &["train.bogus", "bogus", "`epochs`"],
+    );
+
+    // Wrong types.
+    let p = file("type.toml", "[train]\nepochs = \"ten\"\n");
+    expect_error(
+        &["train", "--config", s(&p), "--out", o],
+        &out,
+        &["type.toml", "line 2", "\"ten\""],
+    );
+    expect_error(
+        &["train", "--config", s(&tiny), "--out", o, "--set", "train.epochs=ten"],
+        &out,
+        &["train.epochs", "ten"],
+    );
+
+    // Out of range, by --set and in the file.
+    for (set, key) in [
+        ("algo.pi_lr=-1", "algo.pi_lr"),
+        ("train.epochs=0", "train.epochs"),
+        ("algo.cost_limit.value=0", "algo.cost_limit.value"),
+        ("algo.gamma=nan", "algo.gamma"),
+        ("algo.minibatch_size=512", "algo.minibatch_size"),
+    ] {
+        expect_error(
+            &["train", "--config", s(&tiny), "--out", o, "--set", set],
+            &out,
+            &[key],
+        );
+    }
+    let p = file("nan.toml", "[algo]\ngamma = nan\n");
+    expect_error(
+        &["train", "--config", s(&p), "--out", o],
+        &out,
+        &["nan.toml", "algo.gamma"],
+    );
+    let p = file(
+        "multiple.toml",
+        "[train]\nsteps_per_epoch = 100\nnum_envs = 16\n",
+    );
+    expect_error(
+        &["train", "--config", s(&p), "--out", o],
+        &out,
+        &["multiple.toml", "train.steps_per_epoch", "multiple"],
+    );
+
+    // A --set without '=' (rejected before anything is read).
+    expect_error(
+        &["train", "--config", s(&tiny), "--out", o, "--set", "train.epochs"],
+        &out,
+        &["train.epochs", "key.path=value"],
+    );
+
+    // No config at all.
+    expect_error(&["train", "--out", o], &out, &["--config"]);
+
+    // An --out under a regular file.
+    let regular = d.join("regular");
+    write(&regular, "not a folder");
+    let under = regular.join("run");
+    expect_error(
+        &["train", "--config", s(&tiny), "--out", s(&under)],
+        &under,
+        &["regular"],
+    );
+    assert_eq!(read(&regular), b"not a folder");
+}
+
+#[test]
+fn bad_checkpoints_fail_with_one_line_and_no_output() {
+    let run = shared_run();
+    let good = read(&run.join("checkpoint.json"));
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = d.join("out");
+    let o = s(&out);
+    let resume = |ckpt: &Path, needles: &[&str]| {
+        expect_error(
+            &["train", "--resume", s(ckpt), "--out", o, "--quiet"],
+            &out,
+            needles,
+        );
+    };
+
+    // Missing.
+    let missing = d.join("nowhere").join("checkpoint.json");
+    resume(&missing, &["nowhere"]);
+    let o1 = cppo(&["train", "--resume", s(&missing), "--out", o]);
+    let err = text(&o1.stderr);
+    let first = err.find("No such file").unwrap_or(0);
+    assert!(
+        err[first + 1..].find("No such file").is_none(),
+        "the cause is repeated: {err:?}"
+    );
+
+    // Truncated.
+    let p = d.join("truncated.json");
+    std::fs::write(&p, &good[..good.len() / 2]).unwrap();
+    resume(&p, &["truncated.json"]);
+
+    // Not JSON.
+    let p = d.join("garbage.json");
+    std::fs::write(&p, b"\x00\x01 not json").unwrap();
+    resume(&p, &["garbage.json"]);
+
+    // A policy-only model file (no trainer state).
+    let mut v: serde_json::Value = serde_json::from_slice(&good).unwrap();
+    v["extra"] = serde_json::json!({});
+    let p = d.join("policy_only.json");
+    std::fs::write(&p, serde_json::to_vec(&v).unwrap()).unwrap();
+    resume(&p, &["policy_only.json", "trainer state"]);
+
+    // Damaged trainer state.
+    let mut v: serde_json::Value = serde_json::from_slice(&good).unwrap();
+    v["extra"]["trainer"]["epoch"] = serde_json::json!("two");
+    let p = d.join("bad_state.json");
+    std::fs::write(&p, serde_json::to_vec(&v).unwrap()).unwrap();
+    resume(&p, &["bad_state.json", "trainer state"]);
+
+    // A network of the wrong shape.
+    let mut v: serde_json::Value = serde_json::from_slice(&good).unwrap();
+    v["policy"]["log_std"] = serde_json::json!([0.0]);
+    let p = d.join("bad_shape.json");
+    std::fs::write(&p, serde_json::to_vec(&v).unwrap()).unwrap();
+    resume(&p, &["bad_shape.json"]);
+
+    // A good checkpoint, but resumed into a folder without its curve.
+    resume(&run.join("checkpoint.json"), &["curve.csv", "epoch 2"]);
+
+    // A good checkpoint with a changed experiment.
+    expect_error(
+        &[
+            "train",
+            "--resume",
+            s(&run.join("checkpoint.json")),
+            "--out",
+            o,
+            "--set",
+            "algo.pi_lr=0.001",
+        ],
+        &out,
+        &["checkpoint.json", "differs"],
+    );
+    // The shared run is untouched.
+    assert_eq!(read(&run.join("checkpoint.json")), good);
+}
+
+// ---------------------------------------------------------------------------------------------
+// 6. Compare.
+
+const COMPARE: &str = r#"seeds = [0, 1]
+eval_episodes = 3
+table_last_epochs = 2
+
+[set]
+"train.epochs" = 2
+"train.steps_per_epoch" = 256
+"train.num_envs" = 4
+"train.wall_clock" = false
+"algo.minibatch_size" = 64
+"algo.hidden" = [16, 16]
+"env.scenario" = "crossing"
+
+[[variants]]
+name = "ppo"
+set = { "algo.kind" = "ppo" }
+
+[[variants]]
+name = "cppo"
+set = { "algo.kind" = "cppo" }
+"#;
+
+#[test]
+fn compare_writes_tables_and_plots_independent_of_jobs() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("tiny-compare.toml");
+    write(&cfg, COMPARE);
+    let outs: Vec<PathBuf> = ["jobs1", "jobs2"]
+        .iter()
+        .map(|n| dir.path().join(n))
+        .collect();
+    for (out, jobs) in outs.iter().zip(["1", "2"]) {
+        let o = cppo(&[
+            "compare",
+            "--config",
+            s(&cfg),
+            "--out",
+            s(out),
+            "--jobs",
+            jobs,
+            "--quiet",
+        ]);
+        assert!(o.status.success(), "compare --jobs {jobs}: {}", text(&o.stderr));
+        assert!(text(&o.stdout).contains("# Compare"), "{}", text(&o.stdout));
+        for f in [
+            "summary.md",
+            "summary.csv",
+            "curves.csv",
+            "evals.csv",
+            "curves.svg",
+        ] {
+            let p = out.join(f);
+            assert!(
+                p.is_file() && !read(&p).is_empty(),
+                "{} missing",
+                p.display()
+            );
+        }
+        for v in ["ppo", "cppo"] {
+            for seed in [0, 1] {
+                let run = out.join("runs").join(v).join(format!("seed{seed}"));
+                assert!(run.join("checkpoint.json").is_file(), "{}", run.display());
+            }
+        }
+        let md = text(&read(&out.join("summary.md")));
+        assert!(md.contains("| ppo |") && md.contains("| cppo |"), "{md}");
+        assert!(md.contains("| variant |"), "{md}");
+        assert!(md.contains("2 variants × 2 seeds"), "{md}");
+        let curves = text(&read(&out.join("curves.csv")));
+        let mut header = vec!["variant", "seed"];
+        header.extend(CURVE_COLUMNS);
+        assert_eq!(curves.lines().next(), Some(header.join(",").as_str()));
+        assert_eq!(curves.lines().count(), 1 + 2 * 2 * 2, "{curves}");
+        assert_eq!(text(&read(&out.join("evals.csv"))).lines().count(), 1 + 4);
+        assert!(text(&read(&out.join("curves.svg"))).contains("<svg"));
+    }
+    for f in ["summary.csv", "curves.csv", "evals.csv"] {
+        assert!(
+            read(&outs[0].join(f)) == read(&outs[1].join(f)),
+            "{f} differs between --jobs 1 and --jobs 2"
+        );
+    }
+    // summary.md differs only in the wall time line (it names the thread count).
+    let strip = |p: &Path| -> Vec<String> {
+        text(&read(&p.join("summary.md")))
+            .lines()
+            .filter(|l| !l.contains("Wall time"))
+            .map(str::to_string)
+            .collect()
+    };
+    assert_eq!(strip(&outs[0]), strip(&outs[1]));
+}
+
+#[test]
+fn bad_compare_files_fail_before_running() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = d.join("out");
+    for (name, body, needles) in [
+        (
+            "no_variants.toml",
+            "seeds = [0]\n",
+            &["no_variants.toml", "variants"][..],
+        ),
+        (
+            "bad_key.toml",
+            "seeds = [0]\n[[variants]]\nname = \"a\"\nset = { \"algo.pi_lr\" = -1.0 }\n",
+            &["bad_key.toml", "algo.pi_lr"][..],
+        ),
+        (
+            "unknown.toml",
+            "seedz = [0]\n",
+            &["unknown.toml", "seedz", "`seeds`"][..],
+        ),
+        (
+            "twice.toml",
+            "seeds = [0]\n[[variants]]\nname = \"a\"\n[[variants]]\nname = \"a\"\n",
+            &["twice.toml", "twice"][..],
+        ),
+    ] {
+        let p = d.join(name);
+        write(&p, body);
+        expect_error(&["compare", "--config", s(&p), "--out", s(&out)], &out, needles);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// 7. Fuzz: the loaders never panic.
+
+/// A random mutation of `text` (bytes, lines or whole tokens).
+fn mutate(rng: &mut ChaCha8Rng, text: &[u8], tokens: &[&str]) -> Vec<u8> {
+    let mut b = text.to_vec();
+    let rounds = rng.random_range(1..=3);
+    for _ in 0..rounds {
+        let len = b.len().max(1);
+        match rng.random_range(0..10) {
+            0 => {
+                // Flip a byte.
+                if !b.is_empty() {
+                    let i = rng.random_range(0..b.len());
+                    b[i] = rng.random();
+                }
+            }
+            1 => {
+                // Truncate.
+                b.truncate(rng.random_range(0..len));
+            }
+            2 => {
+                // Delete a range.
+                let i = rng.random_range(0..len);
+                let j = (i + rng.random_range(1..64)).min(b.len());
+                if i < j {
+                    b.drain(i..j);
+                }
+            }
+            3 => {
+                // Duplicate a range.
+                let i = rng.random_range(0..len);
+                let j = (i + rng.random_range(1..64)).min(b.len());
+                if i < j {
+                    let chunk = b[i..j].to_vec();
+                    let k = rng.random_range(0..=b.len());
+                    b.splice(k..k, chunk);
+                }
+            }
+            4 | 5 => {
+                // Insert a token.
+                let t = tokens[rng.random_range(0..tokens.len())].as_bytes();
+                let k = rng.random_range(0..=b.len());
+                b.splice(k..k, t.iter().copied());
+            }
+            6 => {
+                // Replace a number-like run with a token.
+                if !b.is_empty() {
+                    let i = rng.random_range(0..b.len());
+                    let mut j = i;
+                    while j < b.len() && (b[j].is_ascii_digit() || b"-+.eE".contains(&b[j])) {
+                        j += 1;
+                    }
+                    let t = tokens[rng.random_range(0..tokens.len())].as_bytes();
+                    b.splice(i..j.max(i + 1).min(b.len()), t.iter().copied());
+                }
+            }
+            7 | 8 => {
+                // Replace the value of a `key = value` line.
+                let mut lines: Vec<Vec<u8>> = b.split(|&c| c == b'\n').map(<[u8]>::to_vec).collect();
+                let assignments: Vec<usize> = (0..lines.len())
+                    .filter(|&i| lines[i].windows(3).any(|w| w == b" = " || w == b"\": "))
+                    .collect();
+                if !assignments.is_empty() {
+                    let i = assignments[rng.random_range(0..assignments.len())];
+                    let line = &lines[i];
+                    let at = line
+                        .windows(2)
+                        .position(|w| w == b"= " || w == b": ")
+                        .expect("an assignment");
+                    let t = tokens[rng.random_range(0..tokens.len())];
+                    let mut l = line[..at + 2].to_vec();
+                    l.extend_from_slice(t.as_bytes());
+                    if line.ends_with(b",") {
+                        l.push(b',');
+                    }
+                    lines[i] = l;
+                }
+                b = lines.join(&b'\n');
+            }
+            _ => {
+                // Swap two lines.
+                let mut lines: Vec<Vec<u8>> = b.split(|&c| c == b'\n').map(<[u8]>::to_vec).collect();
+                if lines.len() > 1 {
+                    let i = rng.random_range(0..lines.len());
+                    let j = rng.random_range(0..lines.len());
+                    lines.swap(i, j);
+                }
+                b = lines.join(&b'\n');
+            }
+        }
+    }
+    b
+}
+
+const TOML_TOKENS: &[&str] = &[
+    "0",
+    "-1",
+    "1e308",
+    "1e999",
+    "nan",
+    "inf",
+    "-inf",
+    "18446744073709551615",
+    "99999999999999999999",
+    "\"\"",
+    "\"pid\"",
+    "[]",
+    "[0]",
+    "[4096, 4096, 4096, 4096, 4096, 4096, 4096, 4096, 4096]",
+    "{}",
+    "true",
+    "=",
+    "[",
+    "]",
+    "[[x]]",
+    "\n[train]\n",
+    "\n[algo.lagrange]\nrule = \"pid\"\n",
+    "\n[env]\nscenario = \"random\"\n",
+    "\nnum_envs = 0\n",
+    "\nsteps_per_epoch = 0\n",
+    "\"\u{feff}\"",
+    "\u{0}",
+    "é",
+];
+
+/// Every `[table]` key of the reference experiment, to steer mutations into real settings.
+fn reference_experiment() -> String {
+    let cfg: ExperimentConfig = toml::from_str(TINY).unwrap();
+    toml::to_string(&cfg).unwrap()
+}
+
+#[test]
+fn fuzz_experiment_loader_never_panics() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0x0c00_f1e5);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("fuzz.toml");
+    let base = reference_experiment();
+    let keys = [
+        "seed",
+        "train.epochs",
+        "train.num_envs",
+        "train.steps_per_epoch",
+        "algo.minibatch_size",
+        "algo.hidden",
+        "algo.gamma",
+        "algo.cost_limit.value",
+        "algo.cost_limit.per",
+        "algo.lagrange.rule",
+        "algo.lagrange.kp",
+        "env.scenario",
+        "env.ctrl_hz",
+        "env.pyb_hz",
+        "env.termination.episode_s",
+        "env",
+        "algo",
+        "x.y.z",
+    ];
+    let (mut ok, mut invalid, mut err) = (0, 0, 0);
+    for case in 0..400 {
+        let bytes: Vec<u8> = if case % 5 == 0 {
+            (0..rng.random_range(0..200)).map(|_| rng.random()).collect()
+        } else {
+            mutate(&mut rng, base.as_bytes(), TOML_TOKENS)
+        };
+        std::fs::write(&path, &bytes).unwrap();
+        let mut overrides = Vec::new();
+        for _ in 0..rng.random_range(0..3) / 2 {
+            let k = keys[rng.random_range(0..keys.len())];
+            let v = TOML_TOKENS[rng.random_range(0..TOML_TOKENS.len())];
+            if v.contains('\n') {
+                continue; // not something a command line passes
+            }
+            if let Ok(o) = cppo_cli::experiment::parse_override(&format!("{k}={v}")) {
+                overrides.push(o);
+            }
+        }
+        let r = std::panic::catch_unwind(|| {
+            cppo_cli::experiment::load_experiment(Some(&path), &overrides).map(|c| c.validate())
+        });
+        match r {
+            Ok(Ok(_)) => ok += 1,
+            Ok(Err(e)) => {
+                let msg = format!("{e:#}");
+                assert!(!msg.contains('\n'), "case {case}: multi-line error {msg:?}");
+                if case < 60 { eprintln!("DBG {case}: {msg}"); }
+                if msg.contains("invalid setting") {
+                    invalid += 1;
+                } else {
+                    err += 1;
+                }
+            }
+            Err(_) => panic!(
+                "case {case}: load_experiment panicked on {:?} with {:?}",
+                String::from_utf8_lossy(&bytes),
+                overrides.iter().map(|o| &o.text).collect::<Vec<_>>()
+            ),
+        }
+    }
+    // The mutations reach every outcome: loaded, rejected by validation, rejected by the parser.
+    eprintln!("experiment fuzz: {ok} loaded, {invalid} invalid, {err} unreadable");
+    assert!(ok > 10 && invalid > 10 && err > 10, "ok {ok}, invalid {invalid}, err {err}");
+}
+
+const JSON_TOKENS: &[&str] = &[
+    "0",
+    "-1",
+    "1e308",
+    "1e999",
+    "-1e999",
+    "NaN",
+    "null",
+    "true",
+    "\"\"",
+    "\"x\"",
+    "[]",
+    "[[]]",
+    "{}",
+    "18446744073709551616",
+    "4294967296",
+    ",",
+    ":",
+    "\"format_version\": 2,",
+    "\"trainer\": {},",
+];
+
+/// A random structural change of a JSON value: replace a node, drop a key or an element.
+fn mutate_json(rng: &mut ChaCha8Rng, v: &mut serde_json::Value, depth: usize) {
+    use serde_json::{json, Value};
+    let replace = depth > 0 && rng.random_range(0..6) == 0;
+    if replace || !(v.is_object() || v.is_array()) {
+        *v = match rng.random_range(0..10) {
+            0 => json!(null),
+            1 => json!(-1),
+            2 => json!(0),
+            3 => json!(1e300),
+            4 => json!(u64::MAX),
+            5 => json!("x"),
+            6 => json!([]),
+            7 => json!({}),
+            8 => json!([1.0, 2.0]),
+            _ => match v {
+                Value::Number(n) => json!(n.as_f64().unwrap_or(0.0) * 2.0 + 1.0),
+                Value::Bool(b) => json!(!*b),
+                _ => json!(true),
+            },
+        };
+        return;
+    }
+    match v {
+        Value::Object(map) => {
+            if map.is_empty() {
+                return;
+            }
+            let keys: Vec<String> = map.keys().cloned().collect();
+            let k = &keys[rng.random_range(0..keys.len())];
+            if rng.random_range(0..8) == 0 {
+                map.remove(k);
+            } else if k == "config_toml" && rng.random_bool(0.5) {
+                let t = map[k].as_str().unwrap_or("").to_string();
+                let m = mutate(rng, t.as_bytes(), TOML_TOKENS);
+                map[k] = json!(String::from_utf8_lossy(&m));
+            } else {
+                mutate_json(rng, map.get_mut(k).unwrap(), depth + 1);
+            }
+        }
+        Value::Array(a) => {
+            if a.is_empty() {
+                return;
+            }
+            let i = rng.random_range(0..a.len());
+            match rng.random_range(0..8) {
+                0 => {
+                    a.remove(i);
+                }
+                1 => {
+                    let x = a[i].clone();
+                    a.push(x);
+                }
+                _ => mutate_json(rng, &mut a[i], depth + 1),
+            }
+        }
+        _ => unreachable!(),
+    }
+}
+
+/// A small valid checkpoint, made in process.
+fn small_checkpoint() -> (ExperimentConfig, String) {
+    let mut cfg: ExperimentConfig = toml::from_str(TINY).unwrap();
+    cfg.train.epochs = 1;
+    cfg.train.steps_per_epoch = 32;
+    cfg.train.num_envs = 2;
+    cfg.algo.minibatch_size = 16;
+    cfg.algo.update_epochs = 2;
+    cfg.algo.hidden = vec![4];
+    let mut tr = Trainer::new(cfg.clone()).expect("trainer");
+    tr.run_epoch().expect("one epoch");
+    let json = tr.to_model_file().unwrap().to_json().unwrap();
+    (cfg, json)
+}
+
+/// `n` damaged versions of a valid checkpoint: random bytes, byte-level mutations, and
+/// structural JSON mutations (replaced, removed or duplicated nodes, a mutated stored config).
+fn damaged_checkpoints(good: &str, n: usize, seed: u64) -> Vec<Vec<u8>> {
+    let good_value: serde_json::Value = serde_json::from_str(good).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|case| match case % 6 {
+            0 => (0..rng.random_range(0..300)).map(|_| rng.random()).collect(),
+            1 | 2 => mutate(&mut rng, good.as_bytes(), JSON_TOKENS),
+            _ => {
+                let mut v = good_value.clone();
+                for _ in 0..rng.random_range(1..=2) {
+                    mutate_json(&mut rng, &mut v, 0);
+                }
+                serde_json::to_vec_pretty(&v).unwrap()
+            }
+        })
+        .collect()
+}
+
+/// Keeps an input that made a loader panic (under Cargo's scratch folder for tests).
+fn keep_failing_input(name: &str, bytes: &[u8]) -> PathBuf {
+    let p = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::write(&p, bytes);
+    p
+}
+
+#[test]
+fn fuzz_checkpoint_loader_never_panics() {
+    let (cfg, good) = small_checkpoint();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("checkpoint.json");
+    let (mut loaded, mut read, mut resumed) = (0, 0, 0);
+    for (case, bytes) in damaged_checkpoints(&good, 300, 0xc4ec_4901).iter().enumerate() {
+        std::fs::write(&path, bytes).unwrap();
+        let r = std::panic::catch_unwind(|| {
+            let Ok(model) = ModelFile::load(&path) else {
+                return (false, false, false);
+            };
+            let Ok((_, stored)) = Trainer::read_state(&model) else {
+                return (true, false, false);
+            };
+            // Resume only the original, tiny experiment: a mutated one could ask for
+            // arbitrarily large networks.
+            if stored != cfg {
+                return (true, true, false);
+            }
+            let ok = Trainer::from_checkpoint(&model, stored).is_ok();
+            (true, true, ok)
+        });
+        let Ok((l, r, t)) = r else {
+            let p = keep_failing_input("cppo-fuzz-checkpoint-panic.json", bytes);
+            panic!("case {case}: the checkpoint loaders panicked on {}", p.display());
+        };
+        loaded += usize::from(l);
+        read += usize::from(r);
+        resumed += usize::from(t);
+    }
+    eprintln!("checkpoint fuzz: {loaded} loaded, {read} with a trainer state, {resumed} resumed");
+    assert!(loaded > 30 && read > 20 && resumed > 10, "{loaded} {read} {resumed}");
+}
+
+#[test]
+fn fuzz_resumed_trainer_never_panics() {
+    // A checkpoint that loads and resumes must also train (or fail with an error), as
+    // `cppo train --resume` would: one epoch when the run is not done.
+    let (cfg, good) = small_checkpoint();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("checkpoint.json");
+    let mut trained = 0;
+    for (case, bytes) in damaged_checkpoints(&good, 200, 0x7e5_ed).iter().enumerate() {
+        std::fs::write(&path, bytes).unwrap();
+        let r = std::panic::catch_unwind(|| {
+            let Ok(model) = ModelFile::load(&path) else {
+                return false;
+            };
+            let Ok((_, stored)) = Trainer::read_state(&model) else {
+                return false;
+            };
+            if stored != cfg {
+                return false;
+            }
+            let mut more = stored;
+            more.train.epochs = 2;
+            let Ok(mut tr) = Trainer::from_checkpoint(&model, more) else {
+                return false;
+            };
+            if !tr.done() {
+                let _ = tr.run_epoch();
+            }
+            true
+        });
+        let Ok(t) = r else {
+            let p = keep_failing_input("cppo-fuzz-resume-panic.json", bytes);
+            panic!("case {case}: a resumed trainer panicked on {}", p.display());
+        };
+        trained += usize::from(t);
+    }
+    eprintln!("resume fuzz: {trained} resumed and trained");
+    assert!(trained > 10, "only {trained} resumed");
+}
