@@ -775,6 +775,25 @@ impl Trainer {
                     .into(),
             ));
         }
+        let steps = cfg.train.steps_per_epoch as u64;
+        if state.epoch > (1 << 32) || state.env_steps != state.epoch as u64 * steps {
+            return Err(TrainError::Checkpoint(format!(
+                "epoch {} and env_steps {} do not fit {} steps per epoch",
+                state.epoch, state.env_steps, steps
+            )));
+        }
+        if state.multiplier.config() != &cfg.algo.lagrange {
+            return Err(TrainError::Checkpoint(
+                "the multiplier state was made with other [algo.lagrange] settings than the \
+                 stored experiment"
+                    .into(),
+            ));
+        }
+        if !(state.total_cost.is_finite() && state.total_cost >= 0.0 && state.wall_s.is_finite())
+            || state.recent_ep_costs.iter().any(|c| !c.is_finite())
+        {
+            return Err(TrainError::Checkpoint("non-finite totals in the trainer state".into()));
+        }
         let mut tr = Self::new(cfg)?;
         let bad = |what: &str, e: String| TrainError::Checkpoint(format!("{what}: {e}"));
         let policy: GaussianPolicy<f32> = model.policy()?;

@@ -638,7 +638,7 @@ impl Multiplier {
         };
         let c = &self.config;
         let max = c.effective_lambda_max();
-        self.updates += 1;
+        self.updates = self.updates.saturating_add(1);
         self.last_error = e;
         match c.rule {
             UpdateRule::Fixed => {}

@@ -107,8 +107,16 @@ pub fn summarise(cfg: &ExperimentConfig, rows: &[EpochMetrics], last: usize) -> 
         epochs: fin.epoch,
         env_steps: fin.env_steps,
         wall_s: wall,
-        steps_per_s: if wall > 0.0 { fin.env_steps as f64 / wall } else { 0.0 },
-        rollout_share: if rollout + update > 0.0 { rollout / (rollout + update) } else { 0.0 },
+        steps_per_s: if wall > 0.0 {
+            fin.env_steps as f64 / wall
+        } else {
+            0.0
+        },
+        rollout_share: if rollout + update > 0.0 {
+            rollout / (rollout + update)
+        } else {
+            0.0
+        },
         cost_limit_per_episode: cfg.limit_per_episode(),
         last_epochs: tail.len(),
         last_reward_per_step: nanmean(tail.iter().map(|r| r.reward_per_step)),
@@ -136,7 +144,11 @@ pub struct RunOptions {
 }
 
 /// Runs (or continues) a training run to the end, writing its folder. Returns the curve.
-pub fn run_training(mut trainer: Trainer, mut rows: Vec<EpochMetrics>, opts: &RunOptions) -> Result<Vec<EpochMetrics>> {
+pub fn run_training(
+    mut trainer: Trainer,
+    mut rows: Vec<EpochMetrics>,
+    opts: &RunOptions,
+) -> Result<Vec<EpochMetrics>> {
     let cfg = trainer.config().clone();
     ensure_dir(&opts.out)?;
     let config_text = toml::to_string(&cfg).context("serialising the resolved config")?;
@@ -161,10 +173,7 @@ pub fn run_training(mut trainer: Trainer, mut rows: Vec<EpochMetrics>, opts: &Ru
         let m = trainer.run_epoch()?;
         rows.push(m);
         write_atomic(&opts.out.join(CURVE_FILE), &curve_csv(&rows)?)?;
-        let stop = opts
-            .stop
-            .as_ref()
-            .is_some_and(|s| s.load(Ordering::SeqCst));
+        let stop = opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst));
         if trainer.done() || stop || (every > 0 && m.epoch % every == 0) {
             trainer.save_checkpoint(&ckpt)?;
         }
@@ -204,7 +213,10 @@ pub fn run_training(mut trainer: Trainer, mut rows: Vec<EpochMetrics>, opts: &Ru
 
 fn print_summary(s: &RunSummary, out: &Path) {
     let f = &s.final_epoch;
-    println!("{} on {} (seed {}): {} epochs, {} env steps", s.algo, s.scenario, s.seed, s.epochs, s.env_steps);
+    println!(
+        "{} on {} (seed {}): {} epochs, {} env steps",
+        s.algo, s.scenario, s.seed, s.epochs, s.env_steps
+    );
     if s.wall_s > 0.0 {
         println!(
             "  wall {:.1} s, {:.0} env steps/s ({:.0} % rollout, {:.0} % update)",
@@ -272,8 +284,8 @@ pub fn train(req: &TrainRequest) -> Result<()> {
         Some(ckpt) => {
             // The message already holds its cause: flatten it (`{:#}` would repeat it).
             let model = ModelFile::load(ckpt).map_err(|e| anyhow!("{e}"))?;
-            let (_, stored) = Trainer::read_state(&model)
-                .map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
+            let (_, stored) =
+                Trainer::read_state(&model).map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
             let cfg = match &req.config {
                 Some(p) => load_experiment(Some(p), &overrides)?,
                 None => override_config(&stored, &overrides, &ckpt.display().to_string())?,
@@ -286,7 +298,11 @@ pub fn train(req: &TrainRequest) -> Result<()> {
                 .or_else(|| ckpt.parent().map(Path::to_path_buf))
                 .unwrap_or_else(|| PathBuf::from("."));
             let curve_path = out.join(CURVE_FILE);
-            let mut rows = if curve_path.exists() { read_curve(&curve_path)? } else { Vec::new() };
+            let mut rows = if curve_path.exists() {
+                read_curve(&curve_path)?
+            } else {
+                Vec::new()
+            };
             rows.retain(|r| r.epoch <= trainer.epoch());
             if rows.len() != trainer.epoch() {
                 bail!(

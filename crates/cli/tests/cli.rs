@@ -98,7 +98,9 @@ fn every_subcommand_has_help_naming_its_flags() {
         ),
         (
             "train",
-            &["--config", "--seed", "--out", "--set", "--resume", "--quiet"],
+            &[
+                "--config", "--seed", "--out", "--set", "--resume", "--quiet",
+            ],
         ),
         ("compare", &["--config", "--out", "--jobs", "--quiet"]),
         ("eval", &["--checkpoint", "--episodes", "--seed", "--out"]),
@@ -106,7 +108,12 @@ fn every_subcommand_has_help_naming_its_flags() {
     ];
     for (cmd, flags) in cases {
         let o = cppo(&[cmd, "--help"]);
-        assert_eq!(o.status.code(), Some(0), "{cmd} --help: {}", text(&o.stderr));
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{cmd} --help: {}",
+            text(&o.stderr)
+        );
         let out = text(&o.stdout);
         assert!(out.contains("Usage: cppo"), "{cmd} --help:\n{out}");
         for f in flags {
@@ -301,13 +308,26 @@ fn bad_experiments_fail_with_one_line_and_no_output() {
     expect_error(
         &["train", "--config", s(&p), "--out", o],
         &out,
-        &["unknown.toml", "epochz", "expected one of", "`epochs`", "`num_envs`"],
+        &[
+            "unknown.toml",
+            "epochz",
+            "expected one of",
+            "`epochs`",
+            "`num_envs`",
+        ],
     );
     let p = file("unknown_top.toml", "sed = 1\n");
     expect_error(
         &["train", "--config", s(&p), "--out", o],
         &out,
-        &["unknown_top.toml", "sed", "`seed`", "`train`", "`algo`", "`env`"],
+        &[
+            "unknown_top.toml",
+            "sed",
+            "`seed`",
+            "`train`",
+            "`algo`",
+            "`env`",
+        ],
     );
     let p = file("unknown_nested.toml", "[algo.lagrange]\nkq = 1.0\n");
     expect_error(
@@ -316,7 +336,15 @@ fn bad_experiments_fail_with_one_line_and_no_output() {
         &["unknown_nested.toml", "kq", "`kp`"],
     );
     expect_error(
-        &["train", "--config", s(&tiny), "--out", o, "--set", "train.bogus=3"],
+        &[
+            "train",
+            "--config",
+            s(&tiny),
+            "--out",
+            o,
+            "--set",
+            "train.bogus=3",
+        ],
         &out,
         &["train.bogus", "bogus", "`epochs`"],
     );
@@ -329,7 +357,15 @@ fn bad_experiments_fail_with_one_line_and_no_output() {
         &["type.toml", "line 2", "\"ten\""],
     );
     expect_error(
-        &["train", "--config", s(&tiny), "--out", o, "--set", "train.epochs=ten"],
+        &[
+            "train",
+            "--config",
+            s(&tiny),
+            "--out",
+            o,
+            "--set",
+            "train.epochs=ten",
+        ],
         &out,
         &["train.epochs", "ten"],
     );
@@ -366,7 +402,15 @@ fn bad_experiments_fail_with_one_line_and_no_output() {
 
     // A --set without '=' (rejected before anything is read).
     expect_error(
-        &["train", "--config", s(&tiny), "--out", o, "--set", "train.epochs"],
+        &[
+            "train",
+            "--config",
+            s(&tiny),
+            "--out",
+            o,
+            "--set",
+            "train.epochs",
+        ],
         &out,
         &["train.epochs", "key.path=value"],
     );
@@ -465,6 +509,48 @@ fn bad_checkpoints_fail_with_one_line_and_no_output() {
     assert_eq!(read(&run.join("checkpoint.json")), good);
 }
 
+#[test]
+fn resume_rejects_overflowing_counters() {
+    // A checkpoint whose counters are at their maximum must be refused with an error, not
+    // panic on the first `+= 1` (debug builds) or wrap around (release builds).
+    let run = shared_run();
+    let good: serde_json::Value =
+        serde_json::from_slice(&read(&run.join("checkpoint.json"))).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    for (name, field) in [
+        ("env_steps", &["env_steps"][..]),
+        ("adam_t", &["pi_opt", "t"][..]),
+        ("multiplier_updates", &["multiplier", "updates"][..]),
+    ] {
+        let folder = dir.path().join(name);
+        std::fs::create_dir(&folder).unwrap();
+        std::fs::copy(run.join("curve.csv"), folder.join("curve.csv")).unwrap();
+        let mut v = good.clone();
+        let mut node = &mut v["extra"]["trainer"];
+        for f in field {
+            node = &mut node[*f];
+        }
+        *node = serde_json::json!(u64::MAX);
+        let ckpt = folder.join("checkpoint.json");
+        std::fs::write(&ckpt, serde_json::to_vec(&v).unwrap()).unwrap();
+        let o = cppo(&[
+            "train",
+            "--resume",
+            s(&ckpt),
+            "--set",
+            "train.epochs=3",
+            "--quiet",
+        ]);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{name} = u64::MAX: {err}");
+        assert_eq!(err.lines().count(), 1, "{name}: {err}");
+        assert!(
+            err.starts_with("error: ") && err.contains("checkpoint.json"),
+            "{name}: {err}"
+        );
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // 6. Compare.
 
@@ -510,7 +596,11 @@ fn compare_writes_tables_and_plots_independent_of_jobs() {
             jobs,
             "--quiet",
         ]);
-        assert!(o.status.success(), "compare --jobs {jobs}: {}", text(&o.stderr));
+        assert!(
+            o.status.success(),
+            "compare --jobs {jobs}: {}",
+            text(&o.stderr)
+        );
         assert!(text(&o.stdout).contains("# Compare"), "{}", text(&o.stdout));
         for f in [
             "summary.md",
@@ -590,12 +680,40 @@ fn bad_compare_files_fail_before_running() {
     ] {
         let p = d.join(name);
         write(&p, body);
-        expect_error(&["compare", "--config", s(&p), "--out", s(&out)], &out, needles);
+        expect_error(
+            &["compare", "--config", s(&p), "--out", s(&out)],
+            &out,
+            needles,
+        );
     }
 }
 
 // ---------------------------------------------------------------------------------------------
 // 7. Fuzz: the loaders never panic.
+
+/// `text` with the value of one random `key = value` line (or `"key": value` line) replaced
+/// by a token.
+fn replace_value(rng: &mut ChaCha8Rng, text: &[u8], tokens: &[&str]) -> Vec<u8> {
+    let mut lines: Vec<Vec<u8>> = text.split(|&c| c == b'\n').map(<[u8]>::to_vec).collect();
+    let assignments: Vec<usize> = (0..lines.len())
+        .filter(|&i| lines[i].windows(3).any(|w| w == b" = " || w == b"\": "))
+        .collect();
+    if !assignments.is_empty() {
+        let i = assignments[rng.random_range(0..assignments.len())];
+        let line = &lines[i];
+        let at = line
+            .windows(2)
+            .position(|w| w == b"= " || w == b": ")
+            .expect("an assignment");
+        let mut l = line[..at + 2].to_vec();
+        l.extend_from_slice(tokens[rng.random_range(0..tokens.len())].as_bytes());
+        if line.ends_with(b",") {
+            l.push(b',');
+        }
+        lines[i] = l;
+    }
+    lines.join(&b'\n')
+}
 
 /// A random mutation of `text` (bytes, lines or whole tokens).
 fn mutate(rng: &mut ChaCha8Rng, text: &[u8], tokens: &[&str]) -> Vec<u8> {
@@ -651,32 +769,11 @@ fn mutate(rng: &mut ChaCha8Rng, text: &[u8], tokens: &[&str]) -> Vec<u8> {
                     b.splice(i..j.max(i + 1).min(b.len()), t.iter().copied());
                 }
             }
-            7 | 8 => {
-                // Replace the value of a `key = value` line.
-                let mut lines: Vec<Vec<u8>> = b.split(|&c| c == b'\n').map(<[u8]>::to_vec).collect();
-                let assignments: Vec<usize> = (0..lines.len())
-                    .filter(|&i| lines[i].windows(3).any(|w| w == b" = " || w == b"\": "))
-                    .collect();
-                if !assignments.is_empty() {
-                    let i = assignments[rng.random_range(0..assignments.len())];
-                    let line = &lines[i];
-                    let at = line
-                        .windows(2)
-                        .position(|w| w == b"= " || w == b": ")
-                        .expect("an assignment");
-                    let t = tokens[rng.random_range(0..tokens.len())];
-                    let mut l = line[..at + 2].to_vec();
-                    l.extend_from_slice(t.as_bytes());
-                    if line.ends_with(b",") {
-                        l.push(b',');
-                    }
-                    lines[i] = l;
-                }
-                b = lines.join(&b'\n');
-            }
+            7 | 8 => b = replace_value(rng, &b, tokens),
             _ => {
                 // Swap two lines.
-                let mut lines: Vec<Vec<u8>> = b.split(|&c| c == b'\n').map(<[u8]>::to_vec).collect();
+                let mut lines: Vec<Vec<u8>> =
+                    b.split(|&c| c == b'\n').map(<[u8]>::to_vec).collect();
                 if lines.len() > 1 {
                     let i = rng.random_range(0..lines.len());
                     let j = rng.random_range(0..lines.len());
@@ -720,7 +817,41 @@ const TOML_TOKENS: &[&str] = &[
     "é",
 ];
 
-/// Every `[table]` key of the reference experiment, to steer mutations into real settings.
+/// Well-formed TOML values, so that a replaced value reaches deserialisation and validation.
+const TOML_VALUES: &[&str] = &[
+    "0",
+    "1",
+    "2",
+    "-1",
+    "0.5",
+    "0.999",
+    "1.5",
+    "1e-9",
+    "1e308",
+    "nan",
+    "inf",
+    "-inf",
+    "3",
+    "16",
+    "100",
+    "4096",
+    "5000",
+    "100000",
+    "true",
+    "false",
+    "\"pid\"",
+    "\"fixed\"",
+    "\"episode\"",
+    "\"step\"",
+    "\"random\"",
+    "\"custom\"",
+    "[]",
+    "[1]",
+    "[64, 64]",
+    "[0.0, 0.0, 1.0]",
+];
+
+/// The tiny experiment with every key written out.
 fn reference_experiment() -> String {
     let cfg: ExperimentConfig = toml::from_str(TINY).unwrap();
     toml::to_string(&cfg).unwrap()
@@ -754,10 +885,12 @@ fn fuzz_experiment_loader_never_panics() {
     ];
     let (mut ok, mut invalid, mut err) = (0, 0, 0);
     for case in 0..400 {
-        let bytes: Vec<u8> = if case % 5 == 0 {
-            (0..rng.random_range(0..200)).map(|_| rng.random()).collect()
-        } else {
-            mutate(&mut rng, base.as_bytes(), TOML_TOKENS)
+        let bytes: Vec<u8> = match case % 5 {
+            0 => (0..rng.random_range(0..200))
+                .map(|_| rng.random())
+                .collect(),
+            1 | 2 => mutate(&mut rng, base.as_bytes(), TOML_TOKENS),
+            _ => replace_value(&mut rng, base.as_bytes(), TOML_VALUES),
         };
         std::fs::write(&path, &bytes).unwrap();
         let mut overrides = Vec::new();
@@ -779,7 +912,6 @@ fn fuzz_experiment_loader_never_panics() {
             Ok(Err(e)) => {
                 let msg = format!("{e:#}");
                 assert!(!msg.contains('\n'), "case {case}: multi-line error {msg:?}");
-                if case < 60 { eprintln!("DBG {case}: {msg}"); }
                 if msg.contains("invalid setting") {
                     invalid += 1;
                 } else {
@@ -795,7 +927,10 @@ fn fuzz_experiment_loader_never_panics() {
     }
     // The mutations reach every outcome: loaded, rejected by validation, rejected by the parser.
     eprintln!("experiment fuzz: {ok} loaded, {invalid} invalid, {err} unreadable");
-    assert!(ok > 10 && invalid > 10 && err > 10, "ok {ok}, invalid {invalid}, err {err}");
+    assert!(
+        ok > 10 && invalid > 10 && err > 10,
+        "ok {ok}, invalid {invalid}, err {err}"
+    );
 }
 
 const JSON_TOKENS: &[&str] = &[
@@ -823,7 +958,31 @@ const JSON_TOKENS: &[&str] = &[
 /// A random structural change of a JSON value: replace a node, drop a key or an element.
 fn mutate_json(rng: &mut ChaCha8Rng, v: &mut serde_json::Value, depth: usize) {
     use serde_json::{json, Value};
-    let replace = depth > 0 && rng.random_range(0..6) == 0;
+    let replace = depth > 0 && rng.random_range(0..12) == 0;
+    if let (false, Value::Number(n)) = (replace, &*v) {
+        if rng.random_bool(0.7) {
+            // Another number: the structure stays valid, the value may not be.
+            *v = if let Some(u) = n.as_u64() {
+                match rng.random_range(0..5) {
+                    0 => json!(0),
+                    1 => json!(u + 1),
+                    2 => json!(u.saturating_mul(1000)),
+                    3 => json!(u64::MAX),
+                    _ => json!(-1),
+                }
+            } else {
+                let x = n.as_f64().unwrap_or(0.0);
+                match rng.random_range(0..5) {
+                    0 => json!(-x),
+                    1 => json!(x * 1e6),
+                    2 => json!(x + 1.0),
+                    3 => json!(0.0),
+                    _ => json!(f64::MAX),
+                }
+            };
+            return;
+        }
+    }
     if replace || !(v.is_object() || v.is_array()) {
         *v = match rng.random_range(0..10) {
             0 => json!(null),
@@ -902,12 +1061,19 @@ fn damaged_checkpoints(good: &str, n: usize, seed: u64) -> Vec<Vec<u8>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|case| match case % 6 {
-            0 => (0..rng.random_range(0..300)).map(|_| rng.random()).collect(),
+            0 => (0..rng.random_range(0..300))
+                .map(|_| rng.random())
+                .collect(),
             1 | 2 => mutate(&mut rng, good.as_bytes(), JSON_TOKENS),
             _ => {
                 let mut v = good_value.clone();
                 for _ in 0..rng.random_range(1..=2) {
-                    mutate_json(&mut rng, &mut v, 0);
+                    // Half of the time inside the trainer state, which resuming restores.
+                    if rng.random_bool(0.5) {
+                        mutate_json(&mut rng, &mut v["extra"]["trainer"], 1);
+                    } else {
+                        mutate_json(&mut rng, &mut v, 0);
+                    }
                 }
                 serde_json::to_vec_pretty(&v).unwrap()
             }
@@ -928,7 +1094,10 @@ fn fuzz_checkpoint_loader_never_panics() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("checkpoint.json");
     let (mut loaded, mut read, mut resumed) = (0, 0, 0);
-    for (case, bytes) in damaged_checkpoints(&good, 300, 0xc4ec_4901).iter().enumerate() {
+    for (case, bytes) in damaged_checkpoints(&good, 300, 0xc4ec_4901)
+        .iter()
+        .enumerate()
+    {
         std::fs::write(&path, bytes).unwrap();
         let r = std::panic::catch_unwind(|| {
             let Ok(model) = ModelFile::load(&path) else {
@@ -947,14 +1116,20 @@ fn fuzz_checkpoint_loader_never_panics() {
         });
         let Ok((l, r, t)) = r else {
             let p = keep_failing_input("cppo-fuzz-checkpoint-panic.json", bytes);
-            panic!("case {case}: the checkpoint loaders panicked on {}", p.display());
+            panic!(
+                "case {case}: the checkpoint loaders panicked on {}",
+                p.display()
+            );
         };
         loaded += usize::from(l);
         read += usize::from(r);
         resumed += usize::from(t);
     }
     eprintln!("checkpoint fuzz: {loaded} loaded, {read} with a trainer state, {resumed} resumed");
-    assert!(loaded > 30 && read > 20 && resumed > 10, "{loaded} {read} {resumed}");
+    assert!(
+        loaded > 30 && read > 20 && resumed > 10,
+        "{loaded} {read} {resumed}"
+    );
 }
 
 #[test]
@@ -965,7 +1140,21 @@ fn fuzz_resumed_trainer_never_panics() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("checkpoint.json");
     let mut trained = 0;
-    for (case, bytes) in damaged_checkpoints(&good, 200, 0x7e5_ed).iter().enumerate() {
+    let good_value: serde_json::Value = serde_json::from_str(&good).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(0x07e5_00ed);
+    let cases: Vec<Vec<u8>> = (0..200)
+        .map(|_| {
+            let mut v = good_value.clone();
+            let state = &mut v["extra"]["trainer"];
+            let keys: Vec<String> = state.as_object().unwrap().keys().cloned().collect();
+            let k = &keys[rng.random_range(0..keys.len())];
+            if k != "config_toml" && k != "version" {
+                mutate_json(&mut rng, &mut state[k.as_str()], 1);
+            }
+            serde_json::to_vec(&v).unwrap()
+        })
+        .collect();
+    for (case, bytes) in cases.iter().enumerate() {
         std::fs::write(&path, bytes).unwrap();
         let r = std::panic::catch_unwind(|| {
             let Ok(model) = ModelFile::load(&path) else {
@@ -994,5 +1183,5 @@ fn fuzz_resumed_trainer_never_panics() {
         trained += usize::from(t);
     }
     eprintln!("resume fuzz: {trained} resumed and trained");
-    assert!(trained > 10, "only {trained} resumed");
+    assert!(trained > 50, "only {trained} resumed");
 }

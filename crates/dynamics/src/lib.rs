@@ -112,6 +112,8 @@
 
 mod config;
 mod floor;
+mod kernel;
+mod lanes;
 mod math;
 mod params;
 mod state;

@@ -2,6 +2,11 @@
 //!
 //! Quaternions are `[x, y, z, w]` (scalar last, PyBullet order) and rotate body vectors into the
 //! world frame.
+//!
+//! The helpers the physics kernels use are generic over [`Real`] (one drone or several lanes,
+//! with identical arithmetic); the public functions are their `f64` instances.
+
+use crate::lanes::{k, Real};
 
 /// Quaternion `[x, y, z, w]` from roll, pitch, yaw in rad, as PyBullet's
 /// `getQuaternionFromEuler` (R = Rz(yaw) · Ry(pitch) · Rx(roll), then normalised).
@@ -61,17 +66,24 @@ pub fn euler_from_quat(q: [f64; 4]) -> [f64; 3] {
 /// need not be unit: it is scaled by 2/|q|²).
 #[inline]
 pub fn rotation_matrix(q: [f64; 4]) -> [[f64; 3]; 3] {
+    rotation(q)
+}
+
+/// [`rotation_matrix`] lane by lane.
+#[inline(always)]
+pub(crate) fn rotation<R: Real>(q: [R; 4]) -> [[R; 3]; 3] {
     let [x, y, z, w] = q;
     let d = x * x + y * y + z * z + w * w;
-    let s = 2.0 / d;
+    let s = k::<R>(2.0) / d;
     let (xs, ys, zs) = (x * s, y * s, z * s);
     let (wx, wy, wz) = (w * xs, w * ys, w * zs);
     let (xx, xy, xz) = (x * xs, x * ys, x * zs);
     let (yy, yz, zz) = (y * ys, y * zs, z * zs);
+    let one = k::<R>(1.0);
     [
-        [1.0 - (yy + zz), xy - wz, xz + wy],
-        [xy + wz, 1.0 - (xx + zz), yz - wx],
-        [xz - wy, yz + wx, 1.0 - (xx + yy)],
+        [one - (yy + zz), xy - wz, xz + wy],
+        [xy + wz, one - (xx + zz), yz - wx],
+        [xz - wy, yz + wx, one - (xx + yy)],
     ]
 }
 
@@ -122,17 +134,49 @@ pub fn reported_quat(q: [f64; 4]) -> [f64; 4] {
     quat_from_matrix(&rotation_matrix(q))
 }
 
+/// [`quat_from_matrix`] lane by lane: the positive-trace branch for every lane, the scalar
+/// function for the lanes where the trace is not positive.
+#[inline(always)]
+pub(crate) fn quat_of_matrix<R: Real>(m: &[[R; 3]; 3]) -> [R; 4] {
+    let trace = m[0][0] + m[1][1] + m[2][2];
+    let s = (trace + k(1.0)).sqrt();
+    let w = s * k(0.5);
+    let s = k::<R>(0.5) / s;
+    let mut t = [
+        (m[2][1] - m[1][2]) * s,
+        (m[0][2] - m[2][0]) * s,
+        (m[1][0] - m[0][1]) * s,
+        w,
+    ];
+    let fast = trace.gt(k(0.0));
+    for l in 0..R::LANES {
+        if !R::mask_get(fast, l) {
+            let q = quat_from_matrix(&m.map(|row| row.map(|v| v.get(l))));
+            for i in 0..4 {
+                t[i].set(l, q[i]);
+            }
+        }
+    }
+    t
+}
+
+/// [`reported_quat`] lane by lane.
+#[inline(always)]
+pub(crate) fn reported<R: Real>(q: [R; 4]) -> [R; 4] {
+    quat_of_matrix(&rotation(q))
+}
+
 /// Third column of [`rotation_matrix`] (the body z axis in the world frame).
-#[inline]
-pub(crate) fn body_z_axis(q: [f64; 4]) -> [f64; 3] {
+#[inline(always)]
+pub(crate) fn body_z_axis<R: Real>(q: [R; 4]) -> [R; 3] {
     let [x, y, z, w] = q;
     let d = x * x + y * y + z * z + w * w;
-    let s = 2.0 / d;
+    let s = k::<R>(2.0) / d;
     let (xs, ys) = (x * s, y * s);
     [
         x * (z * s) + w * ys,
         y * (z * s) - w * xs,
-        1.0 - (x * xs + y * ys),
+        k::<R>(1.0) - (x * xs + y * ys),
     ]
 }
 
@@ -147,15 +191,15 @@ pub(crate) fn world_z_row(q: [f64; 4]) -> [f64; 3] {
 }
 
 /// Normalise as `btQuaternion::normalize` (multiply by 1/|q|).
-#[inline]
-pub(crate) fn normalize(q: [f64; 4]) -> [f64; 4] {
-    let inv = 1.0 / (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+#[inline(always)]
+pub(crate) fn normalize<R: Real>(q: [R; 4]) -> [R; 4] {
+    let inv = k::<R>(1.0) / (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     [q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv]
 }
 
 /// R v.
-#[inline]
-pub(crate) fn mat_vec(r: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+#[inline(always)]
+pub(crate) fn mat_vec<R: Real>(r: &[[R; 3]; 3], v: [R; 3]) -> [R; 3] {
     [
         r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2],
         r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2],
@@ -164,8 +208,8 @@ pub(crate) fn mat_vec(r: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
 }
 
 /// Rᵀ v.
-#[inline]
-pub(crate) fn mat_t_vec(r: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+#[inline(always)]
+pub(crate) fn mat_t_vec<R: Real>(r: &[[R; 3]; 3], v: [R; 3]) -> [R; 3] {
     [
         r[0][0] * v[0] + r[1][0] * v[1] + r[2][0] * v[2],
         r[0][1] * v[0] + r[1][1] * v[1] + r[2][1] * v[2],
@@ -174,8 +218,8 @@ pub(crate) fn mat_t_vec(r: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
 }
 
 /// a × b.
-#[inline]
-pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+#[inline(always)]
+pub(crate) fn cross<R: Real>(a: [R; 3], b: [R; 3]) -> [R; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
         a[2] * b[0] - a[0] * b[2],
@@ -184,35 +228,62 @@ pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 }
 
 /// |v|.
-#[inline]
-pub(crate) fn norm(v: [f64; 3]) -> f64 {
+#[inline(always)]
+pub(crate) fn norm<R: Real>(v: [R; 3]) -> R {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+/// Constants of [`bullet_integrate_quat`] for one time step dt, formed as Bullet forms them.
+#[derive(Clone, Copy)]
+pub(crate) struct QuatStep<R> {
+    dt: R,
+    /// 0.5 · (π/2) / dt: the capped |ω|.
+    cap: R,
+    /// 0.5 dt and dt³ · 0.020833333333: the Taylor form of the axis factor.
+    half_dt: R,
+    taylor: R,
+}
+
+impl<R: Real> QuatStep<R> {
+    #[inline(always)]
+    pub(crate) fn new(dt: f64) -> Self {
+        Self {
+            dt: k(dt),
+            cap: k(0.5 * std::f64::consts::FRAC_PI_2 / dt),
+            half_dt: k(0.5 * dt),
+            taylor: k((dt * dt * dt) * 0.020833333333),
+        }
+    }
 }
 
 /// Bullet's exponential-map orientation update of a free base (`btMultiBody::
 /// stepPositionsMultiDof`): q ← normalise(δq ⊗ q) with δq = (ω̂ sin(|ω| dt/2), cos(|ω| dt/2)),
 /// ω in the world frame; Taylor form of the axis factor below |ω| = 0.001 and the π/4 cap on
 /// |ω| dt. The arithmetic follows Bullet's order (Bullet stores the conjugate quaternion; the
-/// sign flips are exact).
-#[inline]
-pub(crate) fn bullet_integrate_quat(q: [f64; 4], omega: [f64; 3], dt: f64) -> [f64; 4] {
+/// sign flips are exact). Both forms of the axis factor are computed and one is selected per
+/// lane.
+#[inline(always)]
+pub(crate) fn bullet_integrate_quat<R: Real>(
+    q: [R; 4],
+    omega: [R; 3],
+    c: &QuatStep<R>,
+) -> [R; 4] {
     const ANGULAR_MOTION_THRESHOLD: f64 = 0.5 * std::f64::consts::FRAC_PI_2;
-    let mut angle = norm(omega);
-    if angle * dt > ANGULAR_MOTION_THRESHOLD {
-        angle = 0.5 * std::f64::consts::FRAC_PI_2 / dt;
-    }
+    let angle = norm(omega);
+    let angle = R::select(
+        (angle * c.dt).gt(k(ANGULAR_MOTION_THRESHOLD)),
+        c.cap,
+        angle,
+    );
     // Bullet writes the half angle as 0.5 * angle * dt (sine) and angle * dt * 0.5 (cosine):
     // the same number, as halving is exact (the sine is used only for angle >= 0.001, where
     // angle * dt > 2e-13 is far from subnormal; the cosine of a tiny argument is 1 either
     // way), so one argument serves both and the pair compiles to one `sincos` call.
-    let half = angle * dt * 0.5;
-    let (sin, c) = (half.sin(), half.cos());
-    let f = if angle < 0.001 {
-        0.5 * dt - (dt * dt * dt) * 0.020833333333 * angle * angle
-    } else {
-        sin / angle
-    };
+    let (sin, c_half) = (angle * c.dt * k(0.5)).sin_cos();
+    let taylor = c.half_dt - c.taylor * angle * angle;
+    let f = R::select(angle.lt(k(0.001)), taylor, sin / angle);
     let (ax, ay, az) = (omega[0] * f, omega[1] * f, omega[2] * f);
+    let c = c_half;
     let [x, y, z, w] = q;
     normalize([
         w * ax + x * c - y * az + z * ay,
@@ -225,22 +296,22 @@ pub(crate) fn bullet_integrate_quat(q: [f64; 4], omega: [f64; 3], dt: f64) -> [f
 /// gym-pybullet-drones' `_integrateQ` (DYN): q ← [cos θ I + (2/|ω|) sin θ · ½Ω(ω)] q with
 /// θ = |ω| dt / 2, ω the body rates (right multiplication q ⊗ (ω, 0)); q unchanged when
 /// `np.isclose(|ω|, 0)` (|ω| ≤ 1e-8). Not normalised here.
-#[inline]
-pub(crate) fn dyn_integrate_quat(q: [f64; 4], omega: [f64; 3], dt: f64) -> [f64; 4] {
+#[inline(always)]
+pub(crate) fn dyn_integrate_quat<R: Real>(q: [R; 4], omega: [R; 3], dt: R) -> [R; 4] {
     let n = norm(omega);
-    if n <= 1e-8 {
-        return q;
-    }
     let [p, qq, r] = omega;
-    let theta = n * dt / 2.0;
-    let k = 2.0 / n * theta.sin();
-    let c = theta.cos();
-    let (hp, hq, hr) = (k * (0.5 * p), k * (0.5 * qq), k * (0.5 * r));
+    let theta = n * dt / k(2.0);
+    let (sin, c) = theta.sin_cos();
+    let kk = k::<R>(2.0) / n * sin;
+    let half = k::<R>(0.5);
+    let (hp, hq, hr) = (kk * (half * p), kk * (half * qq), kk * (half * r));
     let [x, y, z, w] = q;
-    [
+    let out = [
         c * x + hr * y - hq * z + hp * w,
         -hr * x + c * y + hp * z + hq * w,
         hq * x - hp * y + c * z + hr * w,
         -hp * x - hq * y - hr * z + c * w,
-    ]
+    ];
+    let still = n.le(k(1e-8));
+    std::array::from_fn(|i| R::select(still, q[i], out[i]))
 }

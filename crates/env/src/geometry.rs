@@ -40,12 +40,14 @@ pub struct SurfaceQuery {
     pub to_surface: [f64; 3],
 }
 
+#[inline]
 fn norm3(v: [f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
 /// Nearest point of a 2-D rectangle's boundary `[lo, hi]` (per axis) to `q` and the signed
 /// distance; shared by the box (3 axes) and the cylinder (radial and vertical axes).
+#[inline]
 fn box_query<const D: usize>(q: [f64; D], lo: [f64; D], hi: [f64; D]) -> (f64, [f64; D]) {
     let mut inside = true;
     let mut clamped = q;
@@ -77,8 +79,39 @@ fn box_query<const D: usize>(q: [f64; D], lo: [f64; D], hi: [f64; D]) -> (f64, [
     (-best, point)
 }
 
+/// The signed distance of [`box_query`] alone (the same comparisons and arithmetic, without
+/// tracking the nearest point).
+#[inline]
+fn box_distance<const D: usize>(q: [f64; D], lo: [f64; D], hi: [f64; D]) -> f64 {
+    let mut inside = true;
+    let mut clamped = q;
+    for i in 0..D {
+        if q[i] < lo[i] || q[i] > hi[i] {
+            inside = false;
+        }
+        clamped[i] = q[i].clamp(lo[i], hi[i]);
+    }
+    if !inside {
+        let mut d2 = 0.0;
+        for i in 0..D {
+            d2 += (clamped[i] - q[i]) * (clamped[i] - q[i]);
+        }
+        return d2.sqrt();
+    }
+    let mut best = f64::INFINITY;
+    for i in 0..D {
+        for gap in [q[i] - lo[i], hi[i] - q[i]] {
+            if gap < best {
+                best = gap;
+            }
+        }
+    }
+    -best
+}
+
 impl Obstacle {
     /// Signed distance from `p` to the surface and the vector to the nearest surface point.
+    #[inline]
     pub fn query(&self, p: [f64; 3]) -> SurfaceQuery {
         match *self {
             Obstacle::Sphere { center, radius } => {
@@ -134,9 +167,33 @@ impl Obstacle {
         }
     }
 
-    /// Signed distance from `p` to the surface (m).
+    /// Signed distance from `p` to the surface (m): `self.query(p).distance`, computed
+    /// without the nearest point.
+    #[inline]
     pub fn distance(&self, p: [f64; 3]) -> f64 {
-        self.query(p).distance
+        match *self {
+            Obstacle::Sphere { center, radius } => {
+                norm3([p[0] - center[0], p[1] - center[1], p[2] - center[2]]) - radius
+            }
+            Obstacle::Box {
+                center,
+                half_extents: h,
+            } => {
+                let lo = [center[0] - h[0], center[1] - h[1], center[2] - h[2]];
+                let hi = [center[0] + h[0], center[1] + h[1], center[2] + h[2]];
+                box_distance(p, lo, hi)
+            }
+            Obstacle::Cylinder {
+                center_xy,
+                radius,
+                height,
+            } => {
+                let dx = p[0] - center_xy[0];
+                let dy = p[1] - center_xy[1];
+                let r = (dx * dx + dy * dy).sqrt();
+                box_distance([r, p[2]], [-radius, 0.0], [radius, height])
+            }
+        }
     }
 
     /// A size feature for observations: the radius, or the largest half extent (m).

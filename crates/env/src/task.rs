@@ -255,6 +255,49 @@ impl NavEnv {
     pub fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
         let rpm = self.action_to_rpm(action);
         self.world.step_control(&[rpm]);
+        self.finish_step(action, obs)
+    }
+
+    /// [`NavEnv::step`] of every environment: `envs[i]` takes action row `i` of `actions`
+    /// (N × 4), writes observation row `i` of `obs` (N × obs_dim) and returns `infos[i]`; the
+    /// results are bit for bit those of `envs[i].step(..)` in turn. Faster, because the physics
+    /// of environments with the same simulator setup (e.g. clones) runs four at a time (see
+    /// [`World::step_control_each`]). All environments must have the same observation length.
+    pub fn step_many(
+        envs: &mut [NavEnv],
+        actions: &[f32],
+        obs: &mut [f32],
+        infos: &mut [StepInfo],
+    ) {
+        let n = envs.len();
+        let d = envs.first().map_or(0, |e| e.obs_dim);
+        assert!(
+            actions.len() == n * ACT_DIM && obs.len() == n * d && infos.len() == n,
+            "step_many: sizes do not match {n} environments"
+        );
+        const GROUP: usize = 8;
+        for (g, chunk) in envs.chunks_mut(GROUP).enumerate() {
+            let base = g * GROUP;
+            let mut rpm = [[0.0; 4]; GROUP];
+            for (j, e) in chunk.iter().enumerate() {
+                assert_eq!(e.obs_dim, d, "step_many: observation lengths differ");
+                let i = base + j;
+                rpm[j] = e.action_to_rpm(&actions[i * ACT_DIM..(i + 1) * ACT_DIM]);
+            }
+            World::step_control_each(chunk.iter_mut().zip(rpm).map(|(e, r)| (&mut e.world, r)));
+            for (j, e) in chunk.iter_mut().enumerate() {
+                let i = base + j;
+                infos[i] = e.finish_step(
+                    &actions[i * ACT_DIM..(i + 1) * ACT_DIM],
+                    &mut obs[i * d..(i + 1) * d],
+                );
+            }
+        }
+    }
+
+    /// Everything of [`NavEnv::step`] after the physics: bookkeeping, episode ends, reward,
+    /// cost and the observation.
+    fn finish_step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
         if !self.last_actions.is_empty() {
             self.last_actions.copy_within(ACT_DIM.., 0);
             let n = self.last_actions.len();
@@ -267,7 +310,12 @@ impl NavEnv {
         let p = st.pos;
         let t = &self.cfg.termination;
         let d = dist3(p, self.layout.goal);
-        let clearance = self.layout.clearance(p);
+        // Obstacle distances once, for the clearance and the observation.
+        let dists = self.obstacle_distances(p);
+        let clearance = dists[..self.layout.obstacles().len()]
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
         self.ep_min_clearance = self.ep_min_clearance.min(clearance);
 
         let rpy = st.rpy();
@@ -326,7 +374,7 @@ impl NavEnv {
         let truncated = !terminated && self.step_count >= self.horizon;
         self.ep_return += reward;
         self.ep_cost += cost;
-        self.write_obs(obs);
+        self.write_obs_from(obs, &st, rpy, &dists);
         StepInfo {
             reward,
             cost,
@@ -344,11 +392,34 @@ impl NavEnv {
         }
     }
 
+    /// Signed distance from `p` to each obstacle of the layout, in layout order (entries past
+    /// the obstacle count are unused).
+    #[inline]
+    fn obstacle_distances(&self, p: [f64; 3]) -> [f64; crate::config::MAX_OBSTACLES] {
+        let mut out = [f64::INFINITY; crate::config::MAX_OBSTACLES];
+        for (o, d) in self.layout.obstacles().iter().zip(out.iter_mut()) {
+            *d = o.distance(p);
+        }
+        out
+    }
+
     /// Writes the observation of the current state (layout in the crate docs).
     pub fn write_obs(&self, obs: &mut [f32]) {
+        let st = *self.world.drone(0);
+        let dists = self.obstacle_distances(st.pos);
+        self.write_obs_from(obs, &st, st.rpy(), &dists);
+    }
+
+    /// [`NavEnv::write_obs`] with the drone's Euler angles and the obstacle distances already
+    /// computed.
+    fn write_obs_from(
+        &self,
+        obs: &mut [f32],
+        st: &DroneState,
+        rpy: [f64; 3],
+        dists: &[f64; crate::config::MAX_OBSTACLES],
+    ) {
         debug_assert_eq!(obs.len(), self.obs_dim);
-        let st = self.world.drone(0);
-        let rpy = st.rpy();
         let p = st.pos;
         let kin = [
             p[0], p[1], p[2], rpy[0], rpy[1], rpy[2], st.vel[0], st.vel[1], st.vel[2],
@@ -369,8 +440,8 @@ impl NavEnv {
             // Nearest first: a fixed-size insertion sort over at most 6 obstacles.
             let obstacles = self.layout.obstacles();
             let mut order = [(f64::INFINITY, 0usize); crate::config::MAX_OBSTACLES];
-            for (j, o) in obstacles.iter().enumerate() {
-                order[j] = (o.distance(p), j);
+            for j in 0..obstacles.len() {
+                order[j] = (dists[j], j);
             }
             let n = obstacles.len();
             order[..n].sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));

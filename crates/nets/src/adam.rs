@@ -191,6 +191,11 @@ impl<F: Float> Adam<F> {
         if !(state.lr.is_finite() && state.eps.is_finite() && state.eps > 0.0) {
             return bad(format!("lr {} / eps {} not usable", state.lr, state.eps));
         }
+        // 2^53 steps is far beyond any run; larger counts can only come from a damaged file
+        // (and would overflow the step counter).
+        if state.t > (1u64 << 53) {
+            return bad(format!("step count {} is not plausible", state.t));
+        }
         if !((0.0..1.0).contains(&state.beta1) && (0.0..1.0).contains(&state.beta2)) {
             return bad(format!(
                 "betas ({}, {}) outside [0, 1)",

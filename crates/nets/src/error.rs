@@ -15,7 +15,6 @@ pub enum NetsError {
         /// The file concerned.
         path: PathBuf,
         /// The underlying error.
-        #[source]
         source: std::io::Error,
     },
     /// The file is not valid JSON or does not have the structure of a model file (this is
@@ -25,7 +24,6 @@ pub enum NetsError {
         /// The file concerned.
         path: PathBuf,
         /// The JSON error, with line and column.
-        #[source]
         source: serde_json::Error,
     },
     /// The file's `format_version` is missing or not the one this build reads.
