@@ -9,8 +9,8 @@ use crate::lagrange::Multiplier;
 use crate::metrics::EpochMetrics;
 use cppo_env::{obs_layout, stream_rng, RngState, VecEnv, VecEnvSnapshot};
 use cppo_nets::{
-    linear_decay, Activation, Adam, AdamState, GaussianPolicy, MlpSpec, ModelFile,
-    RunningMeanStd, ValueNet,
+    linear_decay, Activation, Adam, AdamState, GaussianPolicy, MlpSpec, ModelFile, RunningMeanStd,
+    ValueNet,
 };
 use ndarray::{Array1, Array2, ArrayView2, Axis, Slice};
 use rand::Rng;
@@ -329,9 +329,15 @@ impl Trainer {
             self.wall_s += epoch_s;
         }
         let ep = totals.episodes as f64;
-        let per_ep = |v: f64| if totals.episodes > 0 { v / ep } else { f64::NAN };
-        let pid = matches!(a.lagrange.rule, crate::lagrange::UpdateRule::Pid)
-            && a.kind == AlgoKind::Cppo;
+        let per_ep = |v: f64| {
+            if totals.episodes > 0 {
+                v / ep
+            } else {
+                f64::NAN
+            }
+        };
+        let pid =
+            matches!(a.lagrange.rule, crate::lagrange::UpdateRule::Pid) && a.kind == AlgoKind::Cppo;
         let log_std = self.policy.log_std();
         Ok(EpochMetrics {
             epoch,
@@ -742,10 +748,9 @@ impl Trainer {
 
     /// The trainer state stored in a model file, with its experiment.
     pub fn read_state(model: &ModelFile) -> Result<(TrainerState, ExperimentConfig), TrainError> {
-        let trainer = model
-            .extra
-            .get("trainer")
-            .ok_or_else(|| TrainError::Checkpoint("no trainer state (a policy-only model file?)".into()))?;
+        let trainer = model.extra.get("trainer").ok_or_else(|| {
+            TrainError::Checkpoint("no trainer state (a policy-only model file?)".into())
+        })?;
         let state: TrainerState = serde_json::from_value(trainer.clone())
             .map_err(|e| TrainError::Checkpoint(format!("trainer state: {e}")))?;
         if state.version != TRAINER_STATE_VERSION {
@@ -792,13 +797,17 @@ impl Trainer {
         if !(state.total_cost.is_finite() && state.total_cost >= 0.0 && state.wall_s.is_finite())
             || state.recent_ep_costs.iter().any(|c| !c.is_finite())
         {
-            return Err(TrainError::Checkpoint("non-finite totals in the trainer state".into()));
+            return Err(TrainError::Checkpoint(
+                "non-finite totals in the trainer state".into(),
+            ));
         }
         let mut tr = Self::new(cfg)?;
         let bad = |what: &str, e: String| TrainError::Checkpoint(format!("{what}: {e}"));
         let policy: GaussianPolicy<f32> = model.policy()?;
         if policy.spec() != tr.policy.spec() {
-            return Err(TrainError::Checkpoint("policy shape does not match the experiment".into()));
+            return Err(TrainError::Checkpoint(
+                "policy shape does not match the experiment".into(),
+            ));
         }
         let vf_r: ValueNet<f32> = model
             .value()?
@@ -807,11 +816,15 @@ impl Trainer {
             .cost_value()?
             .ok_or_else(|| TrainError::Checkpoint("no cost critic".into()))?;
         if vf_r.spec() != tr.vf_r.spec() || vf_c.spec() != tr.vf_c.spec() {
-            return Err(TrainError::Checkpoint("critic shape does not match the experiment".into()));
+            return Err(TrainError::Checkpoint(
+                "critic shape does not match the experiment".into(),
+            ));
         }
         let norm = model.normalizer()?;
         if norm.dim() != tr.venv.obs_dim() {
-            return Err(TrainError::Checkpoint("normaliser width does not match".into()));
+            return Err(TrainError::Checkpoint(
+                "normaliser width does not match".into(),
+            ));
         }
         let pi_opt = Adam::from_state(&state.pi_opt)?;
         let vr_opt = Adam::from_state(&state.vr_opt)?;
@@ -820,7 +833,9 @@ impl Trainer {
             || vr_opt.num_params() != vf_r.num_params()
             || vc_opt.num_params() != vf_c.num_params()
         {
-            return Err(TrainError::Checkpoint("optimiser sizes do not match the networks".into()));
+            return Err(TrainError::Checkpoint(
+                "optimiser sizes do not match the networks".into(),
+            ));
         }
         tr.policy = policy;
         tr.vf_r = vf_r;
@@ -830,8 +845,14 @@ impl Trainer {
         tr.vr_opt = vr_opt;
         tr.vc_opt = vc_opt;
         tr.multiplier = state.multiplier;
-        tr.rng_action = state.rng_action.restore().map_err(|e| bad("action RNG", e))?;
-        tr.rng_shuffle = state.rng_shuffle.restore().map_err(|e| bad("shuffle RNG", e))?;
+        tr.rng_action = state
+            .rng_action
+            .restore()
+            .map_err(|e| bad("action RNG", e))?;
+        tr.rng_shuffle = state
+            .rng_shuffle
+            .restore()
+            .map_err(|e| bad("shuffle RNG", e))?;
         tr.venv
             .restore(&state.envs)
             .map_err(|e| bad("environments", e))?;

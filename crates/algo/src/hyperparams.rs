@@ -293,7 +293,12 @@ impl ExperimentConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let t = &self.train;
         range("train.epochs", t.epochs, t.epochs >= 1, "an integer >= 1")?;
-        range("train.num_envs", t.num_envs, t.num_envs >= 1 && t.num_envs <= 4096, "an integer in 1..=4096")?;
+        range(
+            "train.num_envs",
+            t.num_envs,
+            t.num_envs >= 1 && t.num_envs <= 4096,
+            "an integer in 1..=4096",
+        )?;
         range(
             "train.steps_per_epoch",
             t.steps_per_epoch,
@@ -302,38 +307,80 @@ impl ExperimentConfig {
         )?;
         let a = &self.algo;
         range("algo.gamma", a.gamma, unit(a.gamma), "a number in [0, 1]")?;
-        range("algo.gae_lambda", a.gae_lambda, unit(a.gae_lambda), "a number in [0, 1]")?;
-        range("algo.cost_gamma", a.cost_gamma, unit(a.cost_gamma), "a number in [0, 1]")?;
+        range(
+            "algo.gae_lambda",
+            a.gae_lambda,
+            unit(a.gae_lambda),
+            "a number in [0, 1]",
+        )?;
+        range(
+            "algo.cost_gamma",
+            a.cost_gamma,
+            unit(a.cost_gamma),
+            "a number in [0, 1]",
+        )?;
         range(
             "algo.cost_gae_lambda",
             a.cost_gae_lambda,
             unit(a.cost_gae_lambda),
             "a number in [0, 1]",
         )?;
-        range("algo.clip", a.clip, pos(a.clip) && a.clip < 1.0, "a number in (0, 1)")?;
-        range("algo.update_epochs", a.update_epochs, a.update_epochs >= 1, "an integer >= 1")?;
+        range(
+            "algo.clip",
+            a.clip,
+            pos(a.clip) && a.clip < 1.0,
+            "a number in (0, 1)",
+        )?;
+        range(
+            "algo.update_epochs",
+            a.update_epochs,
+            a.update_epochs >= 1,
+            "an integer >= 1",
+        )?;
         range(
             "algo.minibatch_size",
             a.minibatch_size,
             a.minibatch_size >= 1 && a.minibatch_size <= t.steps_per_epoch,
             "an integer in 1..=train.steps_per_epoch",
         )?;
-        range("algo.ent_coef", a.ent_coef, nonneg(a.ent_coef), "a finite number >= 0")?;
+        range(
+            "algo.ent_coef",
+            a.ent_coef,
+            nonneg(a.ent_coef),
+            "a finite number >= 0",
+        )?;
         range(
             "algo.max_grad_norm",
             a.max_grad_norm,
             nonneg(a.max_grad_norm),
             "a finite number >= 0 (0 = off)",
         )?;
-        range("algo.target_kl", a.target_kl, nonneg(a.target_kl), "a finite number >= 0 (0 = off)")?;
+        range(
+            "algo.target_kl",
+            a.target_kl,
+            nonneg(a.target_kl),
+            "a finite number >= 0 (0 = off)",
+        )?;
         range("algo.pi_lr", a.pi_lr, pos(a.pi_lr), "a finite number > 0")?;
         range("algo.vf_lr", a.vf_lr, pos(a.vf_lr), "a finite number > 0")?;
-        range("algo.adam_eps", a.adam_eps, pos(a.adam_eps), "a finite number > 0")?;
-        range("algo.obs_clip", a.obs_clip, pos(a.obs_clip), "a finite number > 0")?;
+        range(
+            "algo.adam_eps",
+            a.adam_eps,
+            pos(a.adam_eps),
+            "a finite number > 0",
+        )?;
+        range(
+            "algo.obs_clip",
+            a.obs_clip,
+            pos(a.obs_clip),
+            "a finite number > 0",
+        )?;
         range(
             "algo.hidden",
             format!("{:?}", a.hidden),
-            !a.hidden.is_empty() && a.hidden.len() <= 8 && a.hidden.iter().all(|&h| (1..=4096).contains(&h)),
+            !a.hidden.is_empty()
+                && a.hidden.len() <= 8
+                && a.hidden.iter().all(|&h| (1..=4096).contains(&h)),
             "1 to 8 layer sizes in 1..=4096",
         )?;
         range(
@@ -354,7 +401,12 @@ impl ExperimentConfig {
             a.cost_margin.is_finite() && (0.0..1.0).contains(&a.cost_margin),
             "a number in [0, 1)",
         )?;
-        range("algo.cost_window", a.cost_window, a.cost_window >= 1, "an integer >= 1")?;
+        range(
+            "algo.cost_window",
+            a.cost_window,
+            a.cost_window >= 1,
+            "an integer >= 1",
+        )?;
         a.lagrange.validate()?;
         self.env.validate()?;
         Ok(())

@@ -35,7 +35,7 @@ pub use algorithm::{Trainer, TrainerState};
 pub use errors::TrainError;
 pub use eval::{evaluate, EpisodeResult, EvalError, LoadedPolicy};
 pub use hyperparams::{
-    Act, AdvCombination, AlgoConfig, AlgoKind, ConfigError, CostMeasure, ExperimentConfig,
-    KlCheck, LambdaTiming, TrainConfig,
+    Act, AdvCombination, AlgoConfig, AlgoKind, ConfigError, CostMeasure, ExperimentConfig, KlCheck,
+    LambdaTiming, TrainConfig,
 };
 pub use metrics::{EpochMetrics, CURVE_COLUMNS};

@@ -610,8 +610,8 @@ mod trainer {
         let (half, mut rows) = train(half_cfg);
         // Through JSON text, as a checkpoint file would be.
         let json = half.to_model_file().unwrap().to_json().unwrap();
-        let model = cppo_nets::ModelFile::from_json_bytes(json.as_bytes(), "ckpt.json".as_ref())
-            .unwrap();
+        let model =
+            cppo_nets::ModelFile::from_json_bytes(json.as_bytes(), "ckpt.json".as_ref()).unwrap();
         let mut resumed = Trainer::from_checkpoint(&model, tiny(5)).unwrap();
         while !resumed.done() {
             rows.push(resumed.run_epoch().unwrap());

@@ -126,7 +126,10 @@ pub fn plan(path: &Path, out: &Path) -> Result<(CompareSpec, Vec<PlannedRun>)> {
             && v.name != "."
             && v.name != "..";
         if !ok {
-            bail!("{origin}: variant name {:?} must be letters, digits, '-', '_' or '.'", v.name);
+            bail!(
+                "{origin}: variant name {:?} must be letters, digits, '-', '_' or '.'",
+                v.name
+            );
         }
         if !names.insert(v.name.clone()) {
             bail!("{origin}: variant {:?} is listed twice", v.name);
@@ -145,7 +148,10 @@ pub fn plan(path: &Path, out: &Path) -> Result<(CompareSpec, Vec<PlannedRun>)> {
     let mut runs = Vec::new();
     for v in &spec.variants {
         let mut ov = common.clone();
-        ov.extend(table_overrides(&v.set, &format!("{origin}: variant {}", v.name))?);
+        ov.extend(table_overrides(
+            &v.set,
+            &format!("{origin}: variant {}", v.name),
+        )?);
         for &seed in &spec.seeds {
             let mut o = ov.clone();
             o.push(parse_override(&format!("seed={seed}"))?);
@@ -363,7 +369,10 @@ pub fn write_report(
             w.write_record(&rec)?;
         }
     }
-    write_atomic(&out.join("curves.csv"), &w.into_inner().map_err(|e| anyhow!("{e}"))?)?;
+    write_atomic(
+        &out.join("curves.csv"),
+        &w.into_inner().map_err(|e| anyhow!("{e}"))?,
+    )?;
 
     let evals: Vec<RunEval> = results
         .iter()
@@ -373,7 +382,10 @@ pub fn write_report(
     for e in &evals {
         w.serialize(e)?;
     }
-    write_atomic(&out.join("evals.csv"), &w.into_inner().map_err(|e| anyhow!("{e}"))?)?;
+    write_atomic(
+        &out.join("evals.csv"),
+        &w.into_inner().map_err(|e| anyhow!("{e}"))?,
+    )?;
 
     let boot = BootstrapConfig::default();
     let order = variants_in_order(spec);
@@ -397,26 +409,48 @@ pub fn write_report(
         };
         let meets = es.iter().filter(|e| e.meets_limit).count() as u64;
         let cost_ps = iqm_ci(&col(|e| e.cost_per_step), &boot);
-        cost_point.push((name.clone(), cost_ps.point, iqm_ci(&col(|e| e.train_cost_per_step), &boot).point));
+        cost_point.push((
+            name.clone(),
+            cost_ps.point,
+            iqm_ci(&col(|e| e.train_cost_per_step), &boot).point,
+        ));
         rows.push(SummaryRow {
             variant: name.clone(),
             cells: vec![
-                ("reward/step".into(), iqm_ci(&col(|e| e.reward_per_step), &boot)),
+                (
+                    "reward/step".into(),
+                    iqm_ci(&col(|e| e.reward_per_step), &boot),
+                ),
                 ("cost/step".into(), cost_ps),
                 ("goal rate".into(), pooled(|x| x.goal)),
                 ("ep return".into(), iqm_ci(&col(|e| e.ep_return), &boot)),
                 ("ep cost".into(), iqm_ci(&col(|e| e.ep_cost), &boot)),
-                ("train cost rate".into(), iqm_ci(&col(|e| e.train_cost_rate), &boot)),
+                (
+                    "train cost rate".into(),
+                    iqm_ci(&col(|e| e.train_cost_rate), &boot),
+                ),
                 ("crash rate".into(), pooled(|x| x.crash.is_some())),
-                ("seeds within limit".into(), wilson_estimate(meets, es.len() as u64)),
+                (
+                    "seeds within limit".into(),
+                    wilson_estimate(meets, es.len() as u64),
+                ),
             ],
         });
         table2.push(SummaryRow {
             variant: name.clone(),
             cells: vec![
-                ("reward/step".into(), iqm_ci(&col(|e| e.train_reward_per_step), &boot)),
-                ("cost/step".into(), iqm_ci(&col(|e| e.train_cost_per_step), &boot)),
-                ("goal rate".into(), iqm_ci(&col(|e| e.train_goal_rate), &boot)),
+                (
+                    "reward/step".into(),
+                    iqm_ci(&col(|e| e.train_reward_per_step), &boot),
+                ),
+                (
+                    "cost/step".into(),
+                    iqm_ci(&col(|e| e.train_cost_per_step), &boot),
+                ),
+                (
+                    "goal rate".into(),
+                    iqm_ci(&col(|e| e.train_goal_rate), &boot),
+                ),
                 ("final λ".into(), iqm_ci(&col(|e| e.final_lambda), &boot)),
             ],
         });
@@ -425,7 +459,11 @@ pub fn write_report(
     for line in summary_csv(&table2).lines().skip(1) {
         // Same columns; the training table's metrics are prefixed.
         let mut parts = line.splitn(3, ',');
-        let (v, m, rest) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""), parts.next().unwrap_or(""));
+        let (v, m, rest) = (
+            parts.next().unwrap_or(""),
+            parts.next().unwrap_or(""),
+            parts.next().unwrap_or(""),
+        );
         csv_text.push_str(&format!("{v},train {m},{rest}\n"));
     }
     write_atomic(&out.join("summary.csv"), csv_text.as_bytes())?;
@@ -516,9 +554,18 @@ pub fn write_report(
                     ..Series::default()
                 };
                 for i in 0..len {
-                    let v: Vec<f64> = curves.iter().map(|c| f(&c[i])).filter(|x| x.is_finite()).collect();
+                    let v: Vec<f64> = curves
+                        .iter()
+                        .map(|c| f(&c[i]))
+                        .filter(|x| x.is_finite())
+                        .collect();
                     let e = if v.is_empty() {
-                        Estimate { point: f64::NAN, lo: f64::NAN, hi: f64::NAN, n: 0 }
+                        Estimate {
+                            point: f64::NAN,
+                            lo: f64::NAN,
+                            hi: f64::NAN,
+                            n: 0,
+                        }
                     } else {
                         mean_ci(&v, &boot)
                     };
@@ -557,7 +604,11 @@ pub fn write_report(
             hline: None,
         },
     ];
-    panel_svg(&out.join("curves.svg"), "training curves (mean over seeds, 95 % bootstrap band)", &panels)?;
+    panel_svg(
+        &out.join("curves.svg"),
+        "training curves (mean over seeds, 95 % bootstrap band)",
+        &panels,
+    )?;
     let extra = [
         Panel {
             title: "episode cost".into(),

@@ -65,8 +65,8 @@ pub fn apply_override(root: &mut toml::Table, o: &Override) -> Result<()> {
 
 /// Reads a TOML file into `T`, with the file's name and TOML's line and column in errors.
 pub fn read_toml<T: DeserializeOwned>(path: &Path) -> Result<(T, toml::Table)> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let table: toml::Table = toml::from_str(&text)
         .map_err(|e| anyhow!("{}: {}", path.display(), one_line(&e, &text)))?;
     let value: T = toml::from_str(&text)
@@ -129,7 +129,10 @@ pub fn apply_all(
         apply_override(&mut table, o)?;
     }
     let names: Vec<&str> = overrides.iter().map(|o| o.text.as_str()).collect();
-    from_table(table, &format!("{origin} with --set {}", names.join(" --set ")))
+    from_table(
+        table,
+        &format!("{origin} with --set {}", names.join(" --set ")),
+    )
 }
 
 /// Overrides applied to an already resolved config (resume, compare variants).
@@ -152,7 +155,11 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let name = path
         .file_name()
         .ok_or_else(|| anyhow!("{}: not a file path", path.display()))?;
-    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
+    let tmp = dir.join(format!(
+        ".{}.tmp{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
     std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| {
         let _ = std::fs::remove_file(&tmp);

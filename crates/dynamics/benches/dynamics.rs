@@ -1,9 +1,16 @@
-//! Control steps per second for each physics mode: one drone, 240 Hz physics, 30 Hz control
-//! (8 physics steps per control step), floor on for the PYB modes as by default.
+//! Control steps per second for each physics mode: 240 Hz physics, 30 Hz control (8 physics
+//! steps per control step), floor on for the PYB modes as by default.
 //!
 //! Each iteration flies one second (30 control steps) of a gentle random command from a fresh
 //! reset at z = 1 m, tilted and spinning slightly so that every code path (including the sine
-//! branch of the exponential map) runs; throughput is reported in control steps.
+//! branch of the exponential map) runs; throughput is reported in control steps (of one
+//! drone).
+//!
+//! - `control_step`: one drone. Bound by the latency of one physics step's dependency chain
+//!   (see the crate docs, "Performance").
+//! - `control_step_8_drones_pyb`: eight independent drones in one world, stepped in lanes.
+//! - `control_step_each_16_worlds`: sixteen one-drone worlds (as the 16 environments of a
+//!   vectorised env) through `World::step_control_each`, stepped in lanes.
 
 use cppo_dynamics::{quat_from_rpy, DroneParams, DroneState, Physics, SimConfig, World, HOVER_RPM};
 use divan::counter::ItemsCount;
@@ -76,5 +83,49 @@ fn control_step_8_drones_pyb(bencher: Bencher) {
             world.step_control(black_box(c));
         }
         black_box(world.drone(0).pos)
+    });
+}
+
+/// Sixteen clones of a one-drone world, one control step each per `World::step_control_each`
+/// call: the per-core throughput of the environments of a vectorised env.
+#[divan::bench(args = Physics::ALL.map(|p| p.name()))]
+fn control_step_each_16_worlds(bencher: Bencher, mode: &str) {
+    const N: usize = 16;
+    let physics: Physics = mode.parse().unwrap();
+    let proto = World::new(DroneParams::cf2x(), SimConfig::new(physics)).unwrap();
+    let starts: Vec<DroneState> = (0..N)
+        .map(|i| {
+            DroneState::new(
+                [0.0, 0.0, 1.0],
+                quat_from_rpy([0.02, -0.01, 0.3 + 0.1 * i as f64]),
+                [0.1, 0.0, 0.0],
+                [0.3, -0.2, 0.5],
+            )
+        })
+        .collect();
+    let mut worlds: Vec<World> = starts
+        .iter()
+        .map(|s| {
+            let mut w = proto.clone();
+            w.add_drone(*s);
+            w
+        })
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let cmds: Vec<[[f64; 4]; N]> = (0..STEPS)
+        .map(|_| {
+            std::array::from_fn(|_| {
+                std::array::from_fn(|_| HOVER_RPM * (1.0 + 0.002 * rng.random_range(-1.0..1.0)))
+            })
+        })
+        .collect();
+    bencher.counter(ItemsCount::new(STEPS * N)).bench_local(|| {
+        for (w, s) in worlds.iter_mut().zip(&starts) {
+            w.set_drone(0, *s);
+        }
+        for c in &cmds {
+            World::step_control_each(worlds.iter_mut().zip(black_box(c).iter().copied()));
+        }
+        black_box(worlds[0].drone(0).pos)
     });
 }

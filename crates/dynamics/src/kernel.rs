@@ -122,7 +122,10 @@ fn set_lane<R: Real, const N: usize>(v: &mut [R; N], l: usize, x: [f64; N]) {
 
 /// Gathers one vector field of the drones into lanes.
 #[inline(always)]
-fn gather<R: Real, const N: usize>(s: &[DroneState], f: impl Fn(&DroneState) -> [f64; N]) -> [R; N] {
+fn gather<R: Real, const N: usize>(
+    s: &[DroneState],
+    f: impl Fn(&DroneState) -> [f64; N],
+) -> [R; N] {
     std::array::from_fn(|i| R::from_fn(|l| f(&s[l])[i]))
 }
 

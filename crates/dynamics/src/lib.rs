@@ -102,6 +102,31 @@
 //! residual velocities below 1e-13, no spin, 4 contacts. Airborne rows are unaffected: the
 //! floor costs one comparison per step unless a vertex can reach it within the step.
 //!
+//! # Performance
+//!
+//! One drone's physics step is a chain of dependent operations: the next step needs the new
+//! quaternion, which needs the new angular velocity, which needs R(q). In PYB that chain holds
+//! a division (R(q)), a square root (the damping |ω_b|), and in the orientation update a square
+//! root (|ω|), a `sincos` call, two divisions (sin/|ω|, 1/|q|) and a square root, plus about 40
+//! dependent multiplications and additions: ≈ 250 cycles, 75–90 ns per physics step on the
+//! development machine (2.7 GHz; div ≈ 14, sqrt ≈ 18, sincos ≈ 40 cycles of latency), so one
+//! drone runs at ≈ 1.4–1.7 M control steps/s however few instructions it executes, and the
+//! processor stays mostly idle. (DYN's chain is shorter, ≈ 40 ns per physics step: its body
+//! rates do not depend on the orientation.) The arithmetic cannot be reordered without
+//! changing results, so the step keeps only what bit-exactness needs: values that do not
+//! change within a control step (rotor forces, the drag model's rotor-speed sum, integrator
+//! constants) are computed once per [`World::step_control`], R(q) of one step is the next
+//! step's lagged rotation, DYN's reported angular velocity is formed after the last step only,
+//! and the floor costs a comparison unless a vertex can reach it within the step.
+//!
+//! Independent drones are stepped together: several drones of one [`World`] (without
+//! downwash, which couples them) and several one-drone worlds of one setup
+//! ([`World::step_control_each`], e.g. the environments of a vectorised env) run four per
+//! kernel call, every operation applied to all four lanes (two per SIMD instruction), which
+//! overlaps their chains: ≈ 3.3 M control steps/s per core in PYB and ≈ 5.5 M in DYN. Each lane
+//! performs exactly the operations of one drone alone, so the results are bit-identical to
+//! stepping the drones one by one.
+//!
 //! # Determinism
 //!
 //! Pure `f64` arithmetic in a fixed order, no random numbers, no threads, no global state:

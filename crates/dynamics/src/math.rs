@@ -237,8 +237,9 @@ pub(crate) fn norm<R: Real>(v: [R; 3]) -> R {
 #[derive(Clone, Copy)]
 pub(crate) struct QuatStep<R> {
     dt: R,
-    /// 0.5 · (π/2) / dt: the capped |ω|.
+    /// 0.5 · (π/2) / dt: the capped |ω|, and the half angle it gives, cap · dt · 0.5.
     cap: R,
+    cap_half_angle: R,
     /// 0.5 dt and dt³ · 0.020833333333: the Taylor form of the axis factor.
     half_dt: R,
     taylor: R,
@@ -247,9 +248,11 @@ pub(crate) struct QuatStep<R> {
 impl<R: Real> QuatStep<R> {
     #[inline(always)]
     pub(crate) fn new(dt: f64) -> Self {
+        let cap = 0.5 * std::f64::consts::FRAC_PI_2 / dt;
         Self {
             dt: k(dt),
-            cap: k(0.5 * std::f64::consts::FRAC_PI_2 / dt),
+            cap: k(cap),
+            cap_half_angle: k(cap * dt * 0.5),
             half_dt: k(0.5 * dt),
             taylor: k((dt * dt * dt) * 0.020833333333),
         }
@@ -263,23 +266,20 @@ impl<R: Real> QuatStep<R> {
 /// sign flips are exact). Both forms of the axis factor are computed and one is selected per
 /// lane.
 #[inline(always)]
-pub(crate) fn bullet_integrate_quat<R: Real>(
-    q: [R; 4],
-    omega: [R; 3],
-    c: &QuatStep<R>,
-) -> [R; 4] {
+pub(crate) fn bullet_integrate_quat<R: Real>(q: [R; 4], omega: [R; 3], c: &QuatStep<R>) -> [R; 4] {
     const ANGULAR_MOTION_THRESHOLD: f64 = 0.5 * std::f64::consts::FRAC_PI_2;
     let angle = norm(omega);
-    let angle = R::select(
-        (angle * c.dt).gt(k(ANGULAR_MOTION_THRESHOLD)),
-        c.cap,
-        angle,
-    );
+    let angle_dt = angle * c.dt;
+    let capped = angle_dt.gt(k(ANGULAR_MOTION_THRESHOLD));
+    let angle = R::select(capped, c.cap, angle);
     // Bullet writes the half angle as 0.5 * angle * dt (sine) and angle * dt * 0.5 (cosine):
     // the same number, as halving is exact (the sine is used only for angle >= 0.001, where
     // angle * dt > 2e-13 is far from subnormal; the cosine of a tiny argument is 1 either
-    // way), so one argument serves both and the pair compiles to one `sincos` call.
-    let (sin, c_half) = (angle * c.dt * k(0.5)).sin_cos();
+    // way), so one argument serves both and the pair compiles to one `sincos` call. Uncapped,
+    // angle * dt is the product just compared (one multiplication less on the dependency
+    // chain); capped, the half angle is a constant.
+    let half_angle = R::select(capped, c.cap_half_angle, angle_dt * k(0.5));
+    let (sin, c_half) = half_angle.sin_cos();
     let taylor = c.half_dt - c.taylor * angle * angle;
     let f = R::select(angle.lt(k(0.001)), taylor, sin / angle);
     let (ax, ay, az) = (omega[0] * f, omega[1] * f, omega[2] * f);
@@ -299,6 +299,11 @@ pub(crate) fn bullet_integrate_quat<R: Real>(
 #[inline(always)]
 pub(crate) fn dyn_integrate_quat<R: Real>(q: [R; 4], omega: [R; 3], dt: R) -> [R; 4] {
     let n = norm(omega);
+    let still = n.le(k(1e-8));
+    if R::LANES == 1 && R::mask_get(still, 0) {
+        // One drone: a (predicted) branch, which keeps the test off the dependency chain.
+        return q;
+    }
     let [p, qq, r] = omega;
     let theta = n * dt / k(2.0);
     let (sin, c) = theta.sin_cos();
@@ -312,6 +317,5 @@ pub(crate) fn dyn_integrate_quat<R: Real>(q: [R; 4], omega: [R; 3], dt: R) -> [R
         hq * x - hp * y + c * z + hr * w,
         -hp * x - hq * y - hr * z + c * w,
     ];
-    let still = n.le(k(1e-8));
     std::array::from_fn(|i| R::select(still, q[i], out[i]))
 }

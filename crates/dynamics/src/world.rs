@@ -81,7 +81,7 @@ impl Consts {
 #[derive(Debug, Clone)]
 pub struct World {
     /// Everything fixed at creation, shared by clones (so that [`World::step_control_each`]
-    /// recognises worlds of one setup by a pointer comparison).
+    /// recognises clones by a pointer comparison).
     setup: Arc<Setup>,
     drones: Vec<DroneState>,
     /// Downwash force magnitude per drone for the current physics step (`None`: no other drone
@@ -101,14 +101,6 @@ struct Setup {
     config: SimConfig,
     consts: Consts,
     geometry: FloorGeometry,
-}
-
-impl Setup {
-    /// True if worlds of these setups step identically.
-    #[inline]
-    fn same(self: &Arc<Self>, o: &Arc<Self>) -> bool {
-        Arc::ptr_eq(self, o) || (self.params == o.params && self.config == o.config)
-    }
 }
 
 impl World {
@@ -241,10 +233,10 @@ impl World {
     }
 
     /// Control steps of several one-drone worlds: the same as `world.step_control(&[rpm])`
-    /// for each `(world, rpm)` in turn, bit for bit, but faster, because consecutive worlds of
-    /// one setup (clones of one world, or worlds made with equal parameters and settings) are
-    /// stepped together, four at a time, so that the processor overlaps their physics (one
-    /// drone alone leaves most of it idle, see the crate docs, "Performance"). Panics if a
+    /// for each `(world, rpm)` in turn, bit for bit, but faster: consecutive clones of one
+    /// world (as the environments of a vectorised env) are stepped together, four at a time,
+    /// so that the processor overlaps their physics (one drone alone leaves most of it idle,
+    /// see the crate docs, "Performance"); other worlds are stepped one by one. Panics if a
     /// world does not hold exactly one drone.
     pub fn step_control_each<'a>(items: impl IntoIterator<Item = (&'a mut World, [f64; 4])>) {
         let mut group: [Option<&'a mut World>; MAX_LANES] = std::array::from_fn(|_| None);
@@ -257,7 +249,11 @@ impl World {
                 w.step_control(&[r]);
                 continue;
             }
-            if len > 0 && !group[0].as_ref().is_some_and(|g| g.setup.same(&w.setup)) {
+            if len > 0
+                && !group[0]
+                    .as_ref()
+                    .is_some_and(|g| Arc::ptr_eq(&g.setup, &w.setup))
+            {
                 Self::step_group(&mut group[..len], &rpm[..len]);
                 len = 0;
             }
@@ -275,31 +271,33 @@ impl World {
     /// One control step of one-drone worlds of one setup, in the lanes of the kernels; empties
     /// `group`.
     fn step_group(group: &mut [Option<&mut World>], rpm: &[[f64; 4]]) {
-        let Some(first) = group.first().and_then(|w| w.as_ref()) else {
-            return;
-        };
-        let setup = Arc::clone(&first.setup);
-        let (c, physics, floor, geo) = (
-            &setup.consts,
-            setup.config.physics,
-            setup.config.floor.as_ref(),
-            &setup.geometry,
-        );
-        let n = setup.config.substeps();
-        let mut states = [DroneState::at_rest([0.0; 3]); MAX_LANES];
-        for (st, w) in states.iter_mut().zip(group.iter()) {
-            *st = w.as_ref().expect("grouped world").drones[0];
-        }
         let len = group.len();
-        let s = &mut states[..len];
-        match len {
-            4 => run::<Lanes<4>>(c, physics, floor, geo, s, rpm, n, None),
-            2 => run::<Lanes<2>>(c, physics, floor, geo, s, rpm, n, None),
-            1 => run::<f64>(c, physics, floor, geo, s, rpm, n, None),
-            _ => {
-                let (a, b) = s.split_at_mut(2);
-                run::<Lanes<2>>(c, physics, floor, geo, a, &rpm[..2], n, None);
-                run::<f64>(c, physics, floor, geo, b, &rpm[2..], n, None);
+        let mut states = [DroneState::at_rest([0.0; 3]); MAX_LANES];
+        {
+            let Some(first) = group.first().and_then(|w| w.as_deref()) else {
+                return;
+            };
+            let su = &*first.setup;
+            let (c, physics, floor, geo) = (
+                &su.consts,
+                su.config.physics,
+                su.config.floor.as_ref(),
+                &su.geometry,
+            );
+            let n = su.config.substeps();
+            for (st, w) in states.iter_mut().zip(group.iter()) {
+                *st = w.as_deref().expect("grouped world").drones[0];
+            }
+            let s = &mut states[..len];
+            match len {
+                4 => run::<Lanes<4>>(c, physics, floor, geo, s, rpm, n, None),
+                2 => run::<Lanes<2>>(c, physics, floor, geo, s, rpm, n, None),
+                1 => run::<f64>(c, physics, floor, geo, s, rpm, n, None),
+                _ => {
+                    let (a, b) = s.split_at_mut(2);
+                    run::<Lanes<2>>(c, physics, floor, geo, a, &rpm[..2], n, None);
+                    run::<f64>(c, physics, floor, geo, b, &rpm[2..], n, None);
+                }
             }
         }
         for (st, w) in states.iter().zip(group.iter_mut()) {
@@ -357,4 +355,3 @@ impl World {
         }
     }
 }
-

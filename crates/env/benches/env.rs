@@ -6,11 +6,15 @@
 //!
 //! Each iteration is 30 vectorised steps (one simulated second of all 16 environments);
 //! throughput is reported in environment steps (16 per vectorised step).
+//!
+//! `step_many` does the same work as `vec_env_step` (same episodes, same automatic resets) with
+//! [`NavEnv::step_many`], which steps the physics of four environments at a time; it is what
+//! `VecEnv::step` achieves once it calls `NavEnv::step_many`.
 
-use cppo_env::{EnvConfig, Scenario, VecEnv};
+use cppo_env::{stream_rng, EnvConfig, NavEnv, Scenario, StepInfo, VecEnv};
 use divan::counter::ItemsCount;
 use divan::{black_box, Bencher};
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const ENVS: usize = 16;
@@ -38,7 +42,7 @@ fn config(scenario: &str) -> EnvConfig {
 fn actions() -> Vec<f32> {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     (0..ENVS * 4)
-        .map(|_| rng.random_range(-0.1f32..0.1))
+        .map(|_| rng.random_range(-0.05f32..0.05))
         .collect()
 }
 
@@ -54,5 +58,38 @@ fn vec_env_step(bencher: Bencher, scenario: &str) {
                 env.step(black_box(&actions));
             }
             black_box(env.rewards()[0])
+        });
+}
+
+#[divan::bench(args = ["crossing", "random"])]
+fn step_many(bencher: Bencher, scenario: &str) {
+    // The environments and episode seeds of `VecEnv::new(cfg, 16, 1)` after its reset.
+    let mut venv = VecEnv::new(&config(scenario), ENVS, 1).unwrap();
+    venv.reset();
+    let mut envs: Vec<NavEnv> = venv.envs().to_vec();
+    let mut seeders: Vec<ChaCha8Rng> = (0..ENVS as u64)
+        .map(|i| {
+            let mut r = stream_rng(1, i);
+            r.next_u64();
+            r
+        })
+        .collect();
+    let d = venv.obs_dim();
+    let mut obs = venv.observations().to_vec();
+    let mut infos = vec![StepInfo::default(); ENVS];
+    let actions = actions();
+    bencher
+        .counter(ItemsCount::new(ENVS * STEPS))
+        .bench_local(|| {
+            for _ in 0..STEPS {
+                NavEnv::step_many(&mut envs, black_box(&actions), &mut obs, &mut infos);
+                for (i, info) in infos.iter().enumerate() {
+                    if info.terminated || info.truncated {
+                        let s = seeders[i].next_u64();
+                        envs[i].reset(s, &mut obs[i * d..(i + 1) * d]);
+                    }
+                }
+            }
+            black_box(obs[0])
         });
 }

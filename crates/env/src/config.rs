@@ -562,7 +562,9 @@ impl EnvConfig {
 
     /// Control steps in one episode (`episode_s · ctrl_hz`, rounded).
     pub fn horizon_steps(&self) -> u32 {
-        (self.termination.episode_s * self.ctrl_hz as f64).round().max(1.0) as u32
+        (self.termination.episode_s * self.ctrl_hz as f64)
+            .round()
+            .max(1.0) as u32
     }
 }
 

@@ -153,7 +153,11 @@ impl Obstacle {
                 let dx = p[0] - center_xy[0];
                 let dy = p[1] - center_xy[1];
                 let r = (dx * dx + dy * dy).sqrt();
-                let (ux, uy) = if r > 0.0 { (dx / r, dy / r) } else { (1.0, 0.0) };
+                let (ux, uy) = if r > 0.0 {
+                    (dx / r, dy / r)
+                } else {
+                    (1.0, 0.0)
+                };
                 // In the (radial, z) half-plane the cylinder is the rectangle [0, R] × [0, H];
                 // the axis (radial 0) is not a surface, so the radial lower bound is -R (mirror).
                 let (distance, s) = box_query([r, p[2]], [-radius, 0.0], [radius, height]);
@@ -169,7 +173,7 @@ impl Obstacle {
 
     /// Signed distance from `p` to the surface (m): `self.query(p).distance`, computed
     /// without the nearest point.
-    #[inline]
+    #[inline(always)]
     pub fn distance(&self, p: [f64; 3]) -> f64 {
         match *self {
             Obstacle::Sphere { center, radius } => {

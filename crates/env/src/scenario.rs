@@ -227,7 +227,10 @@ pub fn random_layout(
         let start = point_in(rng, &rc.region);
         let goal = point_in(rng, &rc.region);
         let layout = Layout::new(start, goal, &obs[..n]);
-        let d = (0..3).map(|i| (goal[i] - start[i]).powi(2)).sum::<f64>().sqrt();
+        let d = (0..3)
+            .map(|i| (goal[i] - start[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
         if d < rc.min_goal_distance
             || layout.clearance(start) < margin
             || layout.clearance(goal) < margin

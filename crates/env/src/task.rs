@@ -244,7 +244,9 @@ impl NavEnv {
             // NaN actions become hover (the clamp keeps NaN): never feed NaN to the physics.
             let a = if a.is_nan() { 0.0 } else { a };
             rpm[i] = match self.cfg.action {
-                ActionMode::HoverDelta => self.params.hover_rpm() * (1.0 + self.cfg.action_scale * a),
+                ActionMode::HoverDelta => {
+                    self.params.hover_rpm() * (1.0 + self.cfg.action_scale * a)
+                }
                 ActionMode::Absolute => self.params.max_rpm() * (a + 1.0) / 2.0,
             };
         }
@@ -422,8 +424,18 @@ impl NavEnv {
         debug_assert_eq!(obs.len(), self.obs_dim);
         let p = st.pos;
         let kin = [
-            p[0], p[1], p[2], rpy[0], rpy[1], rpy[2], st.vel[0], st.vel[1], st.vel[2],
-            st.ang_vel[0], st.ang_vel[1], st.ang_vel[2],
+            p[0],
+            p[1],
+            p[2],
+            rpy[0],
+            rpy[1],
+            rpy[2],
+            st.vel[0],
+            st.vel[1],
+            st.vel[2],
+            st.ang_vel[0],
+            st.ang_vel[1],
+            st.ang_vel[2],
         ];
         for i in 0..12 {
             obs[i] = kin[i] as f32;
@@ -512,7 +524,11 @@ impl NavEnv {
         st.contact = snap.contact;
         self.world.set_drone(0, st);
         let sg = &snap.start_goal;
-        self.layout = Layout::new([sg[0], sg[1], sg[2]], [sg[3], sg[4], sg[5]], &snap.obstacles);
+        self.layout = Layout::new(
+            [sg[0], sg[1], sg[2]],
+            [sg[3], sg[4], sg[5]],
+            &snap.obstacles,
+        );
         (self.step_count, self.goal_hold, self.took_off, self.ep_goal) = snap.counters;
         let min_clearance;
         (self.ep_return, self.ep_cost, min_clearance) = snap.totals;

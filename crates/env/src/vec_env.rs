@@ -131,15 +131,16 @@ impl VecEnv {
     /// Steps every environment with its row of `actions` (N × 4); finished episodes restart.
     pub fn step(&mut self, actions: &[f32]) {
         let d = self.obs_dim;
+        // Physics of all copies batched four at a time; bit for bit the per-copy results.
+        NavEnv::step_many(&mut self.envs, actions, &mut self.obs, &mut self.infos);
         for i in 0..self.envs.len() {
-            let row = &mut self.obs[i * d..(i + 1) * d];
-            let info = self.envs[i].step(&actions[i * ACT_DIM..(i + 1) * ACT_DIM], row);
+            let info = self.infos[i];
             self.rewards[i] = info.reward as f32;
             self.costs[i] = info.cost as f32;
             self.terminated[i] = info.terminated;
             self.truncated[i] = info.truncated;
-            self.infos[i] = info;
             if info.terminated || info.truncated {
+                let row = &mut self.obs[i * d..(i + 1) * d];
                 self.final_obs[i * d..(i + 1) * d].copy_from_slice(row);
                 let s = self.seeders[i].next_u64();
                 self.envs[i].reset(s, row);

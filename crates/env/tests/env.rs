@@ -307,7 +307,11 @@ fn distances_match_brute_force_sampling() {
                 q.distance
             );
             // The nearest point is on the surface and at the stated distance.
-            let s = [p[0] + q.to_surface[0], p[1] + q.to_surface[1], p[2] + q.to_surface[2]];
+            let s = [
+                p[0] + q.to_surface[0],
+                p[1] + q.to_surface[1],
+                p[2] + q.to_surface[2],
+            ];
             assert!(o.distance(s).abs() < 1e-12);
             let len = (q.to_surface.iter().map(|v| v * v).sum::<f64>()).sqrt();
             assert!((len - q.distance.abs()).abs() < 1e-12);
@@ -393,7 +397,9 @@ fn vec_env_equals_single_envs_stepped_by_hand() {
         let mut act_rng = ChaCha8Rng::seed_from_u64(5);
         let mut episodes = 0;
         for _ in 0..600 {
-            let actions: Vec<f32> = (0..n * 4).map(|_| act_rng.random_range(-1.0..1.0)).collect();
+            let actions: Vec<f32> = (0..n * 4)
+                .map(|_| act_rng.random_range(-1.0..1.0))
+                .collect();
             venv.step(&actions);
             for i in 0..n {
                 let info = singles[i].step(&actions[i * 4..i * 4 + 4], &mut obs[i]);
@@ -423,7 +429,7 @@ fn snapshot_restore_continues_identically() {
     let mut a = VecEnv::new(&cfg, 2, 9).unwrap();
     a.reset();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let mut act = |rng: &mut ChaCha8Rng| -> Vec<f32> {
+    let act = |rng: &mut ChaCha8Rng| -> Vec<f32> {
         (0..8).map(|_| rng.random_range(-0.3..0.3)).collect()
     };
     for _ in 0..100 {
@@ -452,12 +458,24 @@ fn serde_json_like(s: &VecEnvSnapshot) -> VecEnvSnapshot {
 
 #[test]
 fn invalid_settings_name_the_key() {
-    let mut cfg = EnvConfig::default();
-    cfg.ctrl_hz = 7;
-    assert!(cfg.validate().unwrap_err().to_string().contains("env.ctrl_hz"));
-    let mut cfg = EnvConfig::default();
-    cfg.physics = "bullet".into();
-    assert!(cfg.validate().unwrap_err().to_string().contains("env.physics"));
+    let cfg = EnvConfig {
+        ctrl_hz: 7,
+        ..EnvConfig::default()
+    };
+    assert!(cfg
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("env.ctrl_hz"));
+    let cfg = EnvConfig {
+        physics: "bullet".into(),
+        ..EnvConfig::default()
+    };
+    assert!(cfg
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("env.physics"));
     let mut cfg = EnvConfig::default();
     cfg.cost.safe_distance = f64::NAN;
     assert!(cfg
@@ -467,5 +485,9 @@ fn invalid_settings_name_the_key() {
         .contains("env.cost.safe_distance"));
     let mut cfg = EnvConfig::default();
     cfg.reward.w_exp = f64::INFINITY;
-    assert!(cfg.validate().unwrap_err().to_string().contains("reward.w_exp"));
+    assert!(cfg
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("reward.w_exp"));
 }
