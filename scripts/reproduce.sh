@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerates everything in results/ from a clean checkout: builds the release binary, runs
 # every comparison, evaluates and plots. Usage: scripts/reproduce.sh [--quick]
-# (--quick: 2 seeds and a third of the epochs, to check the pipeline in a few minutes).
+# (--quick: 2 seeds, to check the pipeline). ONLY="crossing ablations" scripts/reproduce.sh
+# reruns just those comparisons and keeps the others' outputs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --locked
@@ -17,6 +18,7 @@ fi
 
 run_compare() { # name config
   local name=$1 cfg=$2 file=$2
+  if [[ -n "${ONLY:-}" && " $ONLY " != *" $name "* ]]; then return; fi
   if [[ ${#quick[@]} -gt 0 ]]; then
     file="$out/$name.quick.toml"
     sed -e 's/^seeds = .*/seeds = [0, 1]/' "$cfg" > "$file"
@@ -24,10 +26,14 @@ run_compare() { # name config
   fi
   local start=$SECONDS
   "$bin" compare --config "$file" --out "$out/$name" --quiet > "$out/$name.stdout"
-  echo "$name: $((SECONDS - start)) s" | tee -a "$out/timings.txt"
+  grep -v "^$name:" "$out/timings.txt" > "$out/timings.tmp" || true
+  echo "$name: $((SECONDS - start)) s" >> "$out/timings.tmp"
+  mv "$out/timings.tmp" "$out/timings.txt"
+  echo "$name: $((SECONDS - start)) s"
 }
 
-: > "$out/timings.txt"
+[[ -n "${ONLY:-}" ]] || : > "$out/timings.txt"
+touch "$out/timings.txt"
 run_compare crossing configs/compare-crossing.toml
 run_compare report-fixed configs/compare-report-fixed.toml
 run_compare random configs/compare-random.toml
