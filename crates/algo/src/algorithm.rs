@@ -787,6 +787,14 @@ impl Trainer {
                 state.epoch, state.env_steps, steps
             )));
         }
+        // λ is updated at most once per epoch.
+        if state.multiplier.updates() > state.epoch as u64 {
+            return Err(TrainError::Checkpoint(format!(
+                "the multiplier claims {} updates after {} epochs",
+                state.multiplier.updates(),
+                state.epoch
+            )));
+        }
         if state.multiplier.config() != &cfg.algo.lagrange {
             return Err(TrainError::Checkpoint(
                 "the multiplier state was made with other [algo.lagrange] settings than the \
