@@ -377,7 +377,6 @@ impl Trainer {
     fn rollout(&mut self, epoch: usize) -> Result<EpisodeTotals, TrainError> {
         let n = self.cfg.train.num_envs;
         let t_steps = self.cfg.train.steps_per_epoch / n;
-        let d = self.venv.obs_dim();
         let act_dim = self.venv.act_dim();
         let norm_obs = self.cfg.algo.norm_obs;
         let window = self.cfg.algo.cost_window.max(64);
@@ -472,7 +471,6 @@ impl Trainer {
         for (k, v) in vc.iter().enumerate() {
             b.last_c[k] = *v;
         }
-        let _ = d;
         Ok(totals)
     }
 
