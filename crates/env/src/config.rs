@@ -55,8 +55,11 @@ pub enum CostKind {
 }
 
 /// Reward weights (report section III.C). With d the distance to the goal:
+/// ```text
 /// r = w_exp·e^(−exp_rate·d) − w_dist·d − low_penalty·[z < low_z] − far_penalty·[d > far_distance]
-///   + hover_bonus·e^(−|v|)·[d < hover_radius] + goal_bonus·[goal reached] − crash_penalty·[crash].
+///     + hover_bonus·e^(−|v|)·[d < hover_radius] + goal_bonus·[goal reached] − crash_penalty·[crash]
+/// ```
+/// (`[…]` is 1 when the condition holds, else 0).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {

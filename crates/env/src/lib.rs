@@ -18,7 +18,7 @@
 //!   all; we keep gym-pybullet-drones' ±5 % mapping as the default, because a policy that
 //!   starts at a = 0 then starts at hover.
 //! - **Reward** ([`RewardConfig`]), computed after the step, d = distance to the goal:
-//!   r = e^(−2d) − 0.1·d − 5·[z < 0.1] − 2·[d > 3] (+ optional hover bonus, goal bonus,
+//!   `r = e^(−2d) − 0.1·d − 5·[z < 0.1] − 2·[d > 3]` (+ optional hover bonus, goal bonus,
 //!   crash penalty).
 //! - **Cost** ([`CostConfig`]): 1 when the centre is closer than `safe_distance` (0.4 m) to
 //!   any obstacle surface, else 0; or a smooth variant proportional to the intrusion.
