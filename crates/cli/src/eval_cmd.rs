@@ -17,7 +17,7 @@
 
 use crate::config_cmd::write_stdout;
 use crate::experiment::{ensure_dir, write_atomic};
-use crate::plots::{trajectories_svg, ObstacleShape, TrajWorld};
+use crate::plots::{trajectories_svg, TrajWorld};
 use crate::stats::{mean, wilson, Z_95};
 use anyhow::{anyhow, bail, Context, Result};
 use cppo_algo::{evaluate, EpisodeResult, ExperimentConfig, LoadedPolicy, Trainer, TrainerState};
@@ -92,29 +92,6 @@ pub fn parse_scenario(name: &str) -> Result<Scenario> {
         })
 }
 
-/// An environment obstacle as the trajectory plot draws it.
-pub fn obstacle_shape(o: &Obstacle) -> ObstacleShape {
-    match *o {
-        Obstacle::Sphere { center, radius } => ObstacleShape::Sphere { center, radius },
-        Obstacle::Box {
-            center,
-            half_extents,
-        } => ObstacleShape::Box {
-            center,
-            half_extents,
-        },
-        Obstacle::Cylinder {
-            center_xy,
-            radius,
-            height,
-        } => ObstacleShape::Cylinder {
-            center_xy,
-            radius,
-            height,
-        },
-    }
-}
-
 /// Axis-aligned bounding box of an obstacle, m.
 fn obstacle_box(o: &Obstacle) -> ([f64; 3], [f64; 3]) {
     match *o {
@@ -174,7 +151,7 @@ pub fn traj_world(cfg: &EnvConfig, layout: &Layout) -> TrajWorld {
         }
     }
     TrajWorld {
-        obstacles: layout.obstacles().iter().map(obstacle_shape).collect(),
+        obstacles: layout.obstacles().to_vec(),
         safe_distance: safe,
         start: layout.start,
         goal: layout.goal,
@@ -591,34 +568,6 @@ mod tests {
         for i in 0..3 {
             assert!(lo[i] >= cfg.arena.min[i] && hi[i] <= cfg.arena.max[i]);
         }
-    }
-
-    #[test]
-    fn obstacle_shapes_keep_their_geometry() {
-        let c = Obstacle::Cylinder {
-            center_xy: [1.0, 2.0],
-            radius: 0.3,
-            height: 1.5,
-        };
-        assert_eq!(
-            obstacle_shape(&c),
-            ObstacleShape::Cylinder {
-                center_xy: [1.0, 2.0],
-                radius: 0.3,
-                height: 1.5
-            }
-        );
-        let b = Obstacle::Box {
-            center: [0.0, 1.0, 2.0],
-            half_extents: [0.1, 0.2, 0.3],
-        };
-        assert_eq!(
-            obstacle_shape(&b),
-            ObstacleShape::Box {
-                center: [0.0, 1.0, 2.0],
-                half_extents: [0.1, 0.2, 0.3]
-            }
-        );
     }
 
     #[test]

@@ -404,33 +404,9 @@ pub fn panel_svg(path: &Path, title: &str, panels: &[Panel]) -> Result<()> {
     write_atomic(path, &panel_svg_string(title, panels)?)
 }
 
-/// An obstacle as the trajectory plot draws it (world frame, metres, z up, floor at z = 0).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ObstacleShape {
-    /// A ball.
-    Sphere {
-        /// Centre.
-        center: [f64; 3],
-        /// Radius.
-        radius: f64,
-    },
-    /// An axis-aligned box.
-    Box {
-        /// Centre.
-        center: [f64; 3],
-        /// Half the side lengths along x, y, z.
-        half_extents: [f64; 3],
-    },
-    /// A vertical cylinder standing on the floor (z from 0 to `height`).
-    Cylinder {
-        /// Axis position (x, y).
-        center_xy: [f64; 2],
-        /// Radius.
-        radius: f64,
-        /// Height above the floor.
-        height: f64,
-    },
-}
+/// An obstacle as the trajectory plot draws it: the task's own [`cppo_env::Obstacle`]
+/// (world frame, metres, z up, cylinders standing on the floor).
+pub use cppo_env::Obstacle as ObstacleShape;
 
 /// What the trajectory plot needs to know about a world.
 #[derive(Debug, Clone, PartialEq)]

@@ -79,36 +79,6 @@ fn box_query<const D: usize>(q: [f64; D], lo: [f64; D], hi: [f64; D]) -> (f64, [
     (-best, point)
 }
 
-/// The signed distance of [`box_query`] alone (the same comparisons and arithmetic, without
-/// tracking the nearest point).
-#[inline]
-fn box_distance<const D: usize>(q: [f64; D], lo: [f64; D], hi: [f64; D]) -> f64 {
-    let mut inside = true;
-    let mut clamped = q;
-    for i in 0..D {
-        if q[i] < lo[i] || q[i] > hi[i] {
-            inside = false;
-        }
-        clamped[i] = q[i].clamp(lo[i], hi[i]);
-    }
-    if !inside {
-        let mut d2 = 0.0;
-        for i in 0..D {
-            d2 += (clamped[i] - q[i]) * (clamped[i] - q[i]);
-        }
-        return d2.sqrt();
-    }
-    let mut best = f64::INFINITY;
-    for i in 0..D {
-        for gap in [q[i] - lo[i], hi[i] - q[i]] {
-            if gap < best {
-                best = gap;
-            }
-        }
-    }
-    -best
-}
-
 impl Obstacle {
     /// Signed distance from `p` to the surface and the vector to the nearest surface point.
     #[inline]
@@ -185,7 +155,7 @@ impl Obstacle {
             } => {
                 let lo = [center[0] - h[0], center[1] - h[1], center[2] - h[2]];
                 let hi = [center[0] + h[0], center[1] + h[1], center[2] + h[2]];
-                box_distance(p, lo, hi)
+                box_query(p, lo, hi).0
             }
             Obstacle::Cylinder {
                 center_xy,
@@ -195,7 +165,7 @@ impl Obstacle {
                 let dx = p[0] - center_xy[0];
                 let dy = p[1] - center_xy[1];
                 let r = (dx * dx + dy * dy).sqrt();
-                box_distance([r, p[2]], [-radius, 0.0], [radius, height])
+                box_query([r, p[2]], [-radius, 0.0], [radius, height]).0
             }
         }
     }
