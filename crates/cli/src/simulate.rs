@@ -324,13 +324,15 @@ mod tests {
         assert!(parse_init("1,2,inf").is_err());
     }
 
-    fn reference_dir() -> Option<PathBuf> {
-        let dir = std::env::var_os("CPPO_GPD_REFERENCE")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| {
-                Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/gpd")
-            });
-        dir.is_dir().then_some(dir)
+    fn reference_dir() -> PathBuf {
+        // Shipped with the repository; missing data fails the test instead of skipping it.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../dynamics/tests/data/gpd");
+        assert!(
+            dir.is_dir(),
+            "reference folder {} is missing",
+            dir.display()
+        );
+        dir
     }
 
     fn args(out: &Path) -> SimulateArgs {
@@ -349,10 +351,7 @@ mod tests {
     /// row before the first contact must be identical.
     #[test]
     fn replay_writes_the_reference_rows_verbatim() {
-        let Some(dir) = reference_dir() else {
-            println!("SKIPPED: reference folder not found (set CPPO_GPD_REFERENCE)");
-            return;
-        };
+        let dir = reference_dir();
         let tmp = tempfile::tempdir().unwrap();
         for (name, physics, hz) in [
             ("c_roll_pyb_ctrl30.csv", Physics::Pyb, 30),

@@ -10,21 +10,20 @@ fn cppo(args: &[&str]) -> std::process::Output {
         .expect("run cppo")
 }
 
-fn reference_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("CPPO_GPD_REFERENCE")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/gpd")
-        });
-    dir.is_dir().then_some(dir)
+fn reference_dir() -> PathBuf {
+    // Shipped with the repository; missing data fails the test instead of skipping it.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../dynamics/tests/data/gpd");
+    assert!(
+        dir.is_dir(),
+        "reference folder {} is missing",
+        dir.display()
+    );
+    dir
 }
 
 #[test]
 fn replay_reproduces_the_reference_file_while_airborne() {
-    let Some(dir) = reference_dir() else {
-        println!("SKIPPED: reference folder not found (set CPPO_GPD_REFERENCE)");
-        return;
-    };
+    let dir = reference_dir();
     let tmp = tempfile::tempdir().unwrap();
     let input = dir.join("h_random_small_seed3_pyb_gnd_ctrl30.csv");
     let out = tmp.path().join("out.csv");

@@ -15,19 +15,16 @@ use rand_chacha::ChaCha8Rng;
 // Reference files
 // ---------------------------------------------------------------------------------------------
 
-fn reference_dir() -> Result<PathBuf, String> {
-    let dir = match std::env::var_os("CPPO_GPD_REFERENCE") {
-        Some(d) => PathBuf::from(d),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/reference/gpd"),
-    };
-    if dir.is_dir() {
-        Ok(dir)
-    } else {
-        Err(format!(
-            "reference folder {} not found (set CPPO_GPD_REFERENCE)",
-            dir.display()
-        ))
-    }
+/// The gym-pybullet-drones recordings shipped with the crate (`tests/data/gpd`). A missing
+/// folder fails the tests: the bit-exactness claim must never pass vacuously.
+fn reference_dir() -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/gpd");
+    assert!(
+        dir.join("README.md").is_file(),
+        "reference folder {} is missing: it ships with the repository",
+        dir.display()
+    );
+    dir
 }
 
 /// One reference CSV: column name → index, and the rows.
@@ -156,13 +153,7 @@ fn replay(t: &Table, physics: Physics, ctrl_hz: u32) -> Errors {
 
 #[test]
 fn replay_reference_trajectories() {
-    let dir = match reference_dir() {
-        Ok(d) => d,
-        Err(why) => {
-            println!("replay_reference_trajectories SKIPPED: {why}");
-            return;
-        }
-    };
+    let dir = reference_dir();
     let mut names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(|e| e.ok())
@@ -429,11 +420,7 @@ fn euler_and_quaternion_helpers_agree() {
 
 /// (min z, max z after the first contact, final z) of the reference drop, if available.
 fn reference_drop() -> (f64, f64, f64) {
-    let fallback = (0.0002, 0.01349, 0.013488);
-    let Ok(dir) = reference_dir() else {
-        println!("reference drop not found: using {fallback:?}");
-        return fallback;
-    };
+    let dir = reference_dir();
     let t = Table::read(&dir.join("g_drop_pyb_ctrl30.csv"));
     let z: Vec<f64> = (0..t.rows.len()).map(|k| t.get(k, ["z"])[0]).collect();
     let first = (0..t.rows.len())

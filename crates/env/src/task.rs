@@ -2,7 +2,7 @@
 
 use crate::config::{ActionMode, CostKind, EnvConfig, EnvConfigError, Scenario};
 use crate::scenario::{fixed_layout, random_layout, GridScratch, Layout};
-use cppo_dynamics::{quat_from_rpy, DroneParams, DroneState, SimConfig, World};
+use cppo_dynamics::{quat_from_rpy, reported_quat, DroneParams, DroneState, SimConfig, World};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -223,8 +223,11 @@ impl NavEnv {
         let pos = [s[0] + u(n.pos), s[1] + u(n.pos), s[2] + u(n.pos)];
         let rpy = [u(n.rpy), u(n.rpy), u(n.rpy)];
         let vel = [u(n.vel), u(n.vel), u(n.vel)];
+        // PyBullet stores a reset orientation after its rotation-matrix round trip, so the
+        // start quaternion is the reported one, bit for bit.
+        let quat = reported_quat(quat_from_rpy(rpy));
         self.world
-            .set_drone(0, DroneState::new(pos, quat_from_rpy(rpy), vel, [0.0; 3]));
+            .set_drone(0, DroneState::new(pos, quat, vel, [0.0; 3]));
         self.step_count = 0;
         self.goal_hold = 0;
         self.took_off = pos[2] > self.cfg.termination.floor_z;
