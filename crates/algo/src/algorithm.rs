@@ -321,7 +321,6 @@ impl Trainer {
         if multiplier_active && a.lambda_timing == LambdaTiming::After {
             self.multiplier.try_update(j, target)?;
         }
-        self.check_finite(epoch, &up)?;
         self.epoch = epoch;
         let epoch_s = started.elapsed().as_secs_f64();
         let wall = self.cfg.train.wall_clock;
@@ -339,7 +338,7 @@ impl Trainer {
         let pid =
             matches!(a.lagrange.rule, crate::lagrange::UpdateRule::Pid) && a.kind == AlgoKind::Cppo;
         let log_std = self.policy.log_std();
-        Ok(EpochMetrics {
+        let metrics = EpochMetrics {
             epoch,
             env_steps: self.env_steps,
             wall_s: if wall { self.wall_s } else { 0.0 },
@@ -371,7 +370,9 @@ impl Trainer {
             value_loss_reward: up.value_loss_r,
             value_loss_cost: up.value_loss_c,
             update_iters: up.iters,
-        })
+        };
+        self.check_finite(&metrics, &up)?;
+        Ok(metrics)
     }
 
     fn rollout(&mut self, epoch: usize) -> Result<EpisodeTotals, TrainError> {
@@ -603,7 +604,8 @@ impl Trainer {
                         clip,
                         ent,
                     );
-                    self.pi_opt.step_model_clipped(&mut self.policy, max_norm);
+                    let norm = self.pi_opt.step_model_clipped(&mut self.policy, max_norm);
+                    st.note_grad_norm(norm, "the policy gradient norm");
                     st.iters += 1;
                     st.kl += s.approx_kl;
                     st.clip_frac += s.clip_frac;
@@ -626,7 +628,8 @@ impl Trainer {
                         b.mb_ret_r.slice_axis(Axis(0), Slice::from(0..m)),
                         1.0,
                     );
-                    self.vr_opt.step_model_clipped(&mut self.vf_r, max_norm);
+                    let norm = self.vr_opt.step_model_clipped(&mut self.vf_r, max_norm);
+                    st.note_grad_norm(norm, "the reward-critic gradient norm");
                     vr_n += 1;
                     if train_cost {
                         self.vf_c.zero_grad();
@@ -635,7 +638,8 @@ impl Trainer {
                             b.mb_ret_c.slice_axis(Axis(0), Slice::from(0..m)),
                             1.0,
                         );
-                        self.vc_opt.step_model_clipped(&mut self.vf_c, max_norm);
+                        let norm = self.vc_opt.step_model_clipped(&mut self.vf_c, max_norm);
+                        st.note_grad_norm(norm, "the cost-critic gradient norm");
                         vc_n += 1;
                     }
                 }
@@ -661,14 +665,16 @@ impl Trainer {
                 st.value_loss_r +=
                     self.vf_r
                         .value_loss_and_grad(b.obs.view(), b.ret_r_full.view(), 1.0);
-                self.vr_opt.step_model_clipped(&mut self.vf_r, max_norm);
+                let norm = self.vr_opt.step_model_clipped(&mut self.vf_r, max_norm);
+                st.note_grad_norm(norm, "the reward-critic gradient norm");
                 vr_n += 1;
                 if train_cost {
                     self.vf_c.zero_grad();
                     st.value_loss_c +=
                         self.vf_c
                             .value_loss_and_grad(b.obs.view(), b.ret_c_full.view(), 1.0);
-                    self.vc_opt.step_model_clipped(&mut self.vf_c, max_norm);
+                    let norm = self.vc_opt.step_model_clipped(&mut self.vf_c, max_norm);
+                    st.note_grad_norm(norm, "the cost-critic gradient norm");
                     vc_n += 1;
                 }
             }
@@ -687,28 +693,29 @@ impl Trainer {
         st
     }
 
-    fn check_finite(&self, epoch: usize, up: &UpdateStats) -> Result<(), TrainError> {
+    /// Divergence check, once per epoch: every gradient norm, loss, statistic of the row,
+    /// parameter of the policy and both critics, and λ must be finite.
+    fn check_finite(&self, m: &EpochMetrics, up: &UpdateStats) -> Result<(), TrainError> {
         let bad = |p: &[f32]| p.iter().any(|v| !v.is_finite());
-        let what = if !up.loss_finite || !up.policy_loss.is_finite() {
-            Some("the policy loss is not finite")
-        } else if !up.value_loss_r.is_finite() {
-            Some("the reward-critic loss is not finite")
+        let what = if let Some(g) = up.bad_grad {
+            format!("{g} is not finite")
+        } else if !up.loss_finite {
+            "the policy loss is not finite".into()
+        } else if let Some((col, v)) = m.first_non_finite(self.cfg.algo.kind == AlgoKind::Cppo) {
+            format!("{col} = {v} is not finite")
         } else if bad(self.policy.params()) {
-            Some("a policy parameter is not finite")
-        } else if bad(self.vf_r.params()) || bad(self.vf_c.params()) {
-            Some("a critic parameter is not finite")
-        } else if !self.lambda().is_finite() {
-            Some("the multiplier is not finite")
+            "a policy parameter is not finite".into()
+        } else if bad(self.vf_r.params()) {
+            "a reward-critic parameter is not finite".into()
+        } else if bad(self.vf_c.params()) {
+            "a cost-critic parameter is not finite".into()
         } else {
-            None
+            return Ok(());
         };
-        match what {
-            Some(w) => Err(TrainError::Diverged {
-                epoch,
-                what: w.into(),
-            }),
-            None => Ok(()),
-        }
+        Err(TrainError::Diverged {
+            epoch: m.epoch,
+            what,
+        })
     }
 
     /// The run as a model file: networks, normaliser, observation layout, trainer state.
@@ -883,6 +890,16 @@ struct UpdateStats {
     value_loss_r: f64,
     value_loss_c: f64,
     loss_finite: bool,
+    /// The first gradient whose norm was not finite (Adam skipped that step).
+    bad_grad: Option<&'static str>,
+}
+
+impl UpdateStats {
+    fn note_grad_norm(&mut self, norm: f64, what: &'static str) {
+        if !norm.is_finite() && self.bad_grad.is_none() {
+            self.bad_grad = Some(what);
+        }
+    }
 }
 
 impl Default for UpdateStats {
@@ -896,6 +913,7 @@ impl Default for UpdateStats {
             value_loss_r: 0.0,
             value_loss_c: 0.0,
             loss_finite: true,
+            bad_grad: None,
         }
     }
 }

@@ -21,7 +21,7 @@ pub enum TrainError {
     #[error(transparent)]
     Nets(#[from] NetsError),
     /// Training produced a non-finite number.
-    #[error("training diverged in epoch {epoch}: {what}; the last good checkpoint is kept")]
+    #[error("training diverged in epoch {epoch}: {what}")]
     Diverged {
         /// The epoch that failed.
         epoch: usize,

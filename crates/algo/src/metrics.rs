@@ -68,6 +68,33 @@ pub struct EpochMetrics {
     pub update_iters: usize,
 }
 
+impl EpochMetrics {
+    /// The first training statistic of this row that is not finite, with its column name: every
+    /// loss, the KL, clip fraction, entropy, policy std and λ (the cost critic's loss only when
+    /// `cost_critic`, PPO leaves it NaN). Episode statistics are NaN by design when no episode
+    /// finished, so they are not checked. The trainer calls this once per epoch: a row that
+    /// fails is a divergence.
+    pub fn first_non_finite(&self, cost_critic: bool) -> Option<(&'static str, f64)> {
+        let checked = [
+            ("kl", self.kl),
+            ("clip_frac", self.clip_frac),
+            ("entropy", self.entropy),
+            ("policy_std", self.policy_std),
+            ("policy_loss", self.policy_loss),
+            ("value_loss_reward", self.value_loss_reward),
+            ("lambda", self.lambda),
+            ("reward_per_step", self.reward_per_step),
+            ("cost_per_step", self.cost_per_step),
+            ("j_cost", self.j_cost),
+        ];
+        let cost = cost_critic.then_some(("value_loss_cost", self.value_loss_cost));
+        checked
+            .into_iter()
+            .chain(cost)
+            .find(|(_, v)| !v.is_finite())
+    }
+}
+
 /// Column names of `curve.csv`, in order.
 pub const CURVE_COLUMNS: [&str; 30] = [
     "epoch",
