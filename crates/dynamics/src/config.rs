@@ -188,6 +188,55 @@ impl FloorParams {
     }
 }
 
+/// Rotor dynamics: a first-order lag from the commanded to the actual rotor speed, and an
+/// optional limit on how fast the speed can change (see the crate docs, "Disturbances").
+///
+/// Each physics step (dt = 1/`pyb_hz`), with u the commanded RPM held over the control step and
+/// ω the speed of the previous physics step ([`crate::DroneState::last_rpm`]):
+/// ω ← u + (ω − u)·e^(−dt/τ) (the exact zero-order-hold discretisation of τ ω̇ = u − ω, so a
+/// step from 0 gives ω(k dt) = u (1 − e^(−k dt/τ)) at every sampled time), then the change is
+/// clipped to ±`rate_limit`·dt. The thrust and torque of the step use the new ω.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotorParams {
+    /// Time constant τ of the lag in s; 0 = no lag (default: 0).
+    pub tau: f64,
+    /// Largest rotor acceleration in RPM/s; infinity = no limit (default: infinity).
+    pub rate_limit: f64,
+}
+
+impl Default for MotorParams {
+    fn default() -> Self {
+        Self {
+            tau: 0.0,
+            rate_limit: f64::INFINITY,
+        }
+    }
+}
+
+impl MotorParams {
+    /// Checks τ ≥ 0 finite and `rate_limit` > 0 (infinity allowed).
+    pub fn validate(&self) -> Result<(), SimConfigError> {
+        if !(self.tau.is_finite() && self.tau >= 0.0) {
+            return Err(SimConfigError(format!(
+                "motor time constant must be finite and >= 0 s (got {})",
+                self.tau
+            )));
+        }
+        if self.rate_limit.is_nan() || self.rate_limit <= 0.0 {
+            return Err(SimConfigError(format!(
+                "motor rate limit must be > 0 RPM/s or infinite (got {})",
+                self.rate_limit
+            )));
+        }
+        Ok(())
+    }
+
+    /// True if the model changes anything (τ > 0 or a finite rate limit).
+    pub fn is_active(&self) -> bool {
+        self.tau > 0.0 || self.rate_limit.is_finite()
+    }
+}
+
 /// Simulator settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimConfig {
@@ -200,6 +249,9 @@ pub struct SimConfig {
     /// Floor contact model; `None` = no floor (default: `Some(FloorParams::default())` for the
     /// PYB modes, `None` for DYN, which has no collisions in gym-pybullet-drones).
     pub floor: Option<FloorParams>,
+    /// Rotor dynamics; `None` = the commanded RPMs act at once, as in gym-pybullet-drones
+    /// (default: `None`).
+    pub motor: Option<MotorParams>,
 }
 
 impl SimConfig {
@@ -211,6 +263,7 @@ impl SimConfig {
             pyb_hz: 240,
             ctrl_hz: 30,
             floor: physics.is_pyb().then(FloorParams::default),
+            motor: None,
         }
     }
 
@@ -224,8 +277,8 @@ impl SimConfig {
         1.0 / f64::from(self.pyb_hz)
     }
 
-    /// Checks pyb_hz > 0, ctrl_hz > 0, pyb_hz a multiple of ctrl_hz (as gym-pybullet-drones)
-    /// and the floor parameters.
+    /// Checks pyb_hz > 0, ctrl_hz > 0, pyb_hz a multiple of ctrl_hz (as gym-pybullet-drones),
+    /// the floor parameters and the motor model.
     pub fn validate(&self) -> Result<(), SimConfigError> {
         if self.pyb_hz == 0 {
             return Err(SimConfigError("physics rate must be > 0 Hz".into()));
@@ -241,6 +294,9 @@ impl SimConfig {
         }
         if let Some(floor) = &self.floor {
             floor.validate()?;
+        }
+        if let Some(motor) = &self.motor {
+            motor.validate()?;
         }
         Ok(())
     }

@@ -10,7 +10,7 @@
 //! between). Floor contact is handled per lane, and only for lanes that can reach the floor
 //! within the step (the same bound as [`floor::solve`]).
 
-use crate::config::{FloorParams, Physics};
+use crate::config::{FloorParams, MotorParams, Physics};
 use crate::floor::{self, Body, FloorGeometry};
 use crate::lanes::{k, Real, MAX_LANES};
 use crate::math::{
@@ -23,13 +23,60 @@ use crate::world::{Consts, BULLET_DAMPING, BULLET_MAX_COORDINATE_VELOCITY};
 /// Rotation matrix, row-major.
 type Mat<R> = [[R; 3]; 3];
 
-/// `n` physics steps of the `R::LANES` independent drones `s`, drone `l` with the rotor speeds
-/// `rpm[l]` held, in the kernel of `physics`; `downwash` (one lane only) is the downwash force
-/// magnitude of every step. Sets each `contact` to the largest contact count seen after any
-/// of the steps.
+/// The rotor model of [`MotorParams`] for one physics step dt.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct MotorStep {
+    /// e^(−dt/τ) (0 without lag).
+    keep: f64,
+    /// Largest speed change per physics step, RPM (infinity: no limit).
+    max_step: f64,
+}
+
+impl MotorStep {
+    /// The step of `m` for the time step `dt`; `None` if the model changes nothing.
+    pub(crate) fn new(m: Option<&MotorParams>, dt: f64) -> Option<Self> {
+        let m = m.filter(|m| m.is_active())?;
+        Some(Self {
+            keep: if m.tau > 0.0 {
+                (-dt / m.tau).exp()
+            } else {
+                0.0
+            },
+            max_step: m.rate_limit * dt,
+        })
+    }
+
+    /// Rotor speeds after one physics step from `w` towards the command `u`.
+    #[inline(always)]
+    fn advance(&self, w: [f64; 4], u: &[f64; 4]) -> [f64; 4] {
+        std::array::from_fn(|i| {
+            let lagged = u[i] + (w[i] - u[i]) * self.keep;
+            if self.max_step.is_finite() {
+                w[i] + (lagged - w[i]).clamp(-self.max_step, self.max_step)
+            } else {
+                lagged
+            }
+        })
+    }
+}
+
+/// What acts on the drones besides the rotor commands: an external world-frame force at the
+/// centre of mass per lane (N, held over the call; wind), and the rotor model.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Extras<'a> {
+    pub(crate) force: Option<&'a [[f64; 3]]>,
+    pub(crate) motor: Option<MotorStep>,
+}
+
+/// `n` physics steps of the `R::LANES` independent drones `s`, drone `l` with the airframe
+/// constants `c[l]` and the rotor speeds `rpm[l]` held (or commanded, with a motor model), in
+/// the kernel of `physics`; `downwash` (one lane only) is the downwash force magnitude of every
+/// step; `extras` adds external forces and rotor dynamics. Sets each `contact` to the largest
+/// contact count seen after any of the steps. With lanes of equal constants and no extras,
+/// every lane computes exactly what one drone alone does.
 #[inline]
 pub(crate) fn run<R: Real>(
-    c: &Consts,
+    c: &[&Consts],
     physics: Physics,
     floor: Option<&FloorParams>,
     geo: &FloorGeometry,
@@ -37,8 +84,10 @@ pub(crate) fn run<R: Real>(
     rpm: &[[f64; 4]],
     n: u32,
     downwash: Option<f64>,
+    extras: Extras<'_>,
 ) {
     assert!(s.len() == R::LANES && rpm.len() == R::LANES && R::LANES <= MAX_LANES);
+    assert!(c.len() == R::LANES && extras.force.is_none_or(|f| f.len() == R::LANES));
     debug_assert!(downwash.is_none() || R::LANES == 1);
     if n == 0 {
         for d in s.iter_mut() {
@@ -48,13 +97,15 @@ pub(crate) fn run<R: Real>(
     }
     let dw = downwash.map(R::splat);
     match physics {
-        Physics::Dyn => run_dyn::<R>(c, floor, geo, s, rpm, n),
+        Physics::Dyn => run_dyn::<R>(c, floor, geo, s, rpm, n, extras),
         Physics::Pyb | Physics::PybDw => {
-            run_pyb::<R, false, false, false>(c, floor, geo, s, rpm, n, dw)
+            run_pyb::<R, false, false, false>(c, floor, geo, s, rpm, n, dw, extras)
         }
-        Physics::PybGnd => run_pyb::<R, true, false, false>(c, floor, geo, s, rpm, n, dw),
-        Physics::PybDrag => run_pyb::<R, false, true, false>(c, floor, geo, s, rpm, n, dw),
-        Physics::PybGndDragDw => run_pyb::<R, true, true, true>(c, floor, geo, s, rpm, n, dw),
+        Physics::PybGnd => run_pyb::<R, true, false, false>(c, floor, geo, s, rpm, n, dw, extras),
+        Physics::PybDrag => run_pyb::<R, false, true, false>(c, floor, geo, s, rpm, n, dw, extras),
+        Physics::PybGndDragDw => {
+            run_pyb::<R, true, true, true>(c, floor, geo, s, rpm, n, dw, extras)
+        }
     }
 }
 
@@ -219,24 +270,30 @@ struct Splat<R> {
 }
 
 impl<R: Real> Splat<R> {
+    /// Lane `l` holds the constants of `c[l]` (one time step for all).
     #[inline(always)]
-    fn new(c: &Consts) -> Self {
-        let v3 = |v: [f64; 3]| v.map(R::splat);
+    fn new(c: &[&Consts]) -> Self {
+        let s = |f: fn(&Consts) -> f64| R::from_fn(|l| f(c[l]));
+        let v3 = |f: fn(&Consts) -> [f64; 3]| -> [R; 3] {
+            std::array::from_fn(|i| R::from_fn(|l| f(c[l])[i]))
+        };
         Self {
-            dt: k(c.dt),
-            mass: k(c.mass),
-            weight: k(c.weight),
-            gravity_force_z: k(c.gravity_force_z),
-            inertia: v3(c.inertia),
-            inv_inertia_np: v3(c.inv_inertia_np),
-            inv_inertia_bt: v3(c.inv_inertia_bt),
-            inv_mass_bt: k(c.inv_mass_bt),
-            prop_pos: c.prop_pos.map(v3),
-            gnd_coeff: k(c.gnd_coeff),
-            prop_radius: k(c.prop_radius),
-            gnd_clip: k(c.gnd_clip),
-            drag: v3(c.drag),
-            quat: QuatStep::new(c.dt),
+            dt: k(c[0].dt),
+            mass: s(|c| c.mass),
+            weight: s(|c| c.weight),
+            gravity_force_z: s(|c| c.gravity_force_z),
+            inertia: v3(|c| c.inertia),
+            inv_inertia_np: v3(|c| c.inv_inertia_np),
+            inv_inertia_bt: v3(|c| c.inv_inertia_bt),
+            inv_mass_bt: s(|c| c.inv_mass_bt),
+            prop_pos: std::array::from_fn(|p| {
+                std::array::from_fn(|i| R::from_fn(|l| c[l].prop_pos[p][i]))
+            }),
+            gnd_coeff: s(|c| c.gnd_coeff),
+            prop_radius: s(|c| c.prop_radius),
+            gnd_clip: s(|c| c.gnd_clip),
+            drag: v3(|c| c.drag),
+            quat: QuatStep::new(c[0].dt),
         }
     }
 }
@@ -276,13 +333,14 @@ fn lane_contact(fp: &FloorParams, geo: &FloorGeometry, z: f64, q: [f64; 4], load
 /// instead of the one-step-old one. Downwash is applied when `downwash` is `Some`.
 #[inline(never)]
 fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
-    c: &Consts,
+    c: &[&Consts],
     floor: Option<&FloorParams>,
     geo: &FloorGeometry,
     s: &mut [DroneState],
     rpm: &[[f64; 4]],
     n: u32,
     downwash: Option<R>,
+    extras: Extras<'_>,
 ) {
     let kc = Splat::<R>::new(c);
     let dt = kc.dt;
@@ -293,7 +351,7 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
     let mut k_rot = R::splat(0.0);
     let mut k_held = R::splat(0.0);
     for l in 0..R::LANES {
-        let (fl, tl) = rotor_forces(c, &rpm[l]);
+        let (fl, tl) = rotor_forces(c[l], &rpm[l]);
         set_lane(&mut f, l, fl);
         tz.set(l, -tl[0] + tl[1] - tl[2] + tl[3]);
         if DRAG {
@@ -301,6 +359,15 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
             k_held.set(l, drag_speed_sum(&rpm[l]));
         }
     }
+    // Rotor model: the actual speeds, from those of the last physics step.
+    let motor = extras.motor;
+    let mut speed = [[0.0; 4]; MAX_LANES];
+    for l in 0..R::LANES {
+        speed[l] = s[l].last_rpm;
+    }
+    let ext: Option<[R; 3]> = extras
+        .force
+        .map(|e| std::array::from_fn(|i| R::from_fn(|l| e[l][i])));
     let mut pos: [R; 3] = gather(s, |d| d.pos);
     let mut q: [R; 4] = gather(s, |d| d.quat);
     let mut v: [R; 3] = gather(s, |d| d.vel);
@@ -321,6 +388,14 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
     };
     let mut contact = [0u32; MAX_LANES];
     for _ in 0..n {
+        if let Some(m) = motor {
+            for l in 0..R::LANES {
+                speed[l] = m.advance(speed[l], &rpm[l]);
+                let (fl, tl) = rotor_forces(c[l], &speed[l]);
+                set_lane(&mut f, l, fl);
+                tz.set(l, -tl[0] + tl[1] - tl[2] + tl[3]);
+            }
+        }
         let r = rotation(q);
 
         // World forces on links 0..3 (props) and 4 (centre of mass); world torque on link 4.
@@ -370,6 +445,13 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
             f4 = Some(match f4 {
                 Some(a) => [a[0] + wd[0], a[1] + wd[1], a[2] + wd[2]],
                 None => wd,
+            });
+        }
+        if let Some(e) = ext {
+            // Wind: an external force at the centre of mass, world frame.
+            f4 = Some(match f4 {
+                Some(a) => [a[0] + e[0], a[1] + e[1], a[2] + e[2]],
+                None => e,
             });
         }
 
@@ -443,11 +525,11 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
                         let body = Body {
                             pos: lane(&pos, l),
                             rot: &rl,
-                            inv_mass: c.inv_mass,
-                            inv_inertia: c.inv_inertia_np,
+                            inv_mass: c[l].inv_mass,
+                            inv_inertia: c[l].inv_inertia_np,
                         };
                         let (mut vl, mut wl) = (lane(&v, l), lane(&w, l));
-                        let t = floor::solve(fp, geo, &body, &mut vl, &mut wl, c.dt);
+                        let t = floor::solve(fp, geo, &body, &mut vl, &mut wl, c[l].dt);
                         if t > 0 {
                             vl = clamp_velocity(vl);
                             wl = clamp_velocity(wl);
@@ -479,7 +561,13 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
             r_lag = r;
         }
         if DRAG {
-            k_rot = k_held;
+            if motor.is_some() {
+                for l in 0..R::LANES {
+                    k_rot.set(l, drag_speed_sum(&speed[l]));
+                }
+            } else {
+                k_rot = k_held;
+            }
         }
     }
     for (l, d) in s.iter_mut().enumerate() {
@@ -489,38 +577,50 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
         d.pos = lane(&pos, l);
         d.vel = lane(&v, l);
         d.ang_vel = lane(&w, l);
-        d.last_rpm = rpm[l];
+        d.last_rpm = if motor.is_some() { speed[l] } else { rpm[l] };
     }
 }
 
 /// `n` physics steps in DYN: gym-pybullet-drones' `_dynamics`, in NumPy's arithmetic.
 #[inline(never)]
 fn run_dyn<R: Real>(
-    c: &Consts,
+    c: &[&Consts],
     floor: Option<&FloorParams>,
     geo: &FloorGeometry,
     s: &mut [DroneState],
     rpm: &[[f64; 4]],
     n: u32,
+    extras: Extras<'_>,
 ) {
     let kc = Splat::<R>::new(c);
     let dt = kc.dt;
     // Total thrust and body torques of the held RPMs.
     let mut thrust = R::splat(0.0);
     let mut torque = [R::splat(0.0); 3];
-    for l in 0..R::LANES {
-        let (f, t) = rotor_forces(c, &rpm[l]);
+    let set_rotors = |thrust: &mut R, torque: &mut [R; 3], l: usize, rpm: &[f64; 4]| {
+        let (f, t) = rotor_forces(c[l], rpm);
         thrust.set(l, f[0] + f[1] + f[2] + f[3]);
         set_lane(
-            &mut torque,
+            torque,
             l,
             [
-                (-f[0] - f[1] + f[2] + f[3]) * c.arm_dyn,
-                (-f[0] + f[1] + f[2] - f[3]) * c.arm_dyn,
+                (-f[0] - f[1] + f[2] + f[3]) * c[l].arm_dyn,
+                (-f[0] + f[1] + f[2] - f[3]) * c[l].arm_dyn,
                 -t[0] + t[1] - t[2] + t[3],
             ],
         );
+    };
+    for l in 0..R::LANES {
+        set_rotors(&mut thrust, &mut torque, l, &rpm[l]);
     }
+    let motor = extras.motor;
+    let mut speed = [[0.0; 4]; MAX_LANES];
+    for l in 0..R::LANES {
+        speed[l] = s[l].last_rpm;
+    }
+    let ext: Option<[R; 3]> = extras
+        .force
+        .map(|e| std::array::from_fn(|i| R::from_fn(|l| e[l][i])));
     let mut pos: [R; 3] = gather(s, |d| d.pos);
     let mut q: [R; 4] = gather(s, |d| d.quat);
     let mut v: [R; 3] = gather(s, |d| d.vel);
@@ -529,12 +629,22 @@ fn run_dyn<R: Real>(
     let mut r_prev = [[R::splat(0.0); 3]; 3];
     let mut contact = [0u32; MAX_LANES];
     for _ in 0..n {
+        if let Some(m) = motor {
+            for l in 0..R::LANES {
+                speed[l] = m.advance(speed[l], &rpm[l]);
+                set_rotors(&mut thrust, &mut torque, l, &speed[l]);
+            }
+        }
         let r = rotation(q);
-        let force = [
+        let mut force = [
             r[0][2] * thrust,
             r[1][2] * thrust,
             r[2][2] * thrust - kc.weight,
         ];
+        if let Some(e) = ext {
+            // Wind: an external force at the centre of mass, world frame.
+            force = [force[0] + e[0], force[1] + e[1], force[2] + e[2]];
+        }
         let jw = [
             kc.inertia[0] * wb[0],
             kc.inertia[1] * wb[1],
@@ -568,11 +678,11 @@ fn run_dyn<R: Real>(
                     let body = Body {
                         pos: lane(&pos, l),
                         rot: &rl,
-                        inv_mass: c.inv_mass,
-                        inv_inertia: c.inv_inertia_np,
+                        inv_mass: c[l].inv_mass,
+                        inv_inertia: c[l].inv_inertia_np,
                     };
                     let (mut vl, mut wl) = (lane(&v, l), lane(&w, l));
-                    let t = floor::solve(fp, geo, &body, &mut vl, &mut wl, c.dt);
+                    let t = floor::solve(fp, geo, &body, &mut vl, &mut wl, c[l].dt);
                     set_lane(&mut v, l, vl);
                     if t > 0 {
                         set_lane(&mut wb_new, l, mat_t_vec(&rl, wl));
@@ -609,6 +719,6 @@ fn run_dyn<R: Real>(
         d.quat = lane(&q, l);
         d.pos = lane(&pos, l);
         d.vel = lane(&v, l);
-        d.last_rpm = rpm[l];
+        d.last_rpm = if motor.is_some() { speed[l] } else { rpm[l] };
     }
 }

@@ -102,6 +102,33 @@
 //! residual velocities below 1e-13, no spin, 4 contacts. Airborne rows are unaffected: the
 //! floor costs one comparison per step unless a vertex can reach it within the step.
 //!
+//! # Disturbances (all off by default)
+//!
+//! Three effects that gym-pybullet-drones does not have, for robustness studies. Off, the
+//! code paths above run unchanged (the reference trajectories replay bit for bit).
+//!
+//! - **Motor dynamics** ([`SimConfig::motor`], [`MotorParams`]): a first-order lag from the
+//!   commanded to the actual rotor speed with time constant τ, discretised exactly per physics
+//!   step, and an optional rate limit. The actual speeds are [`DroneState::last_rpm`], so
+//!   they start from that field after a reset (zeros unless the caller sets them).
+//! - **External force** ([`World::set_external_force`]): a world-frame force at the centre of
+//!   mass (wind), held until changed, in every physics mode: in the PYB modes it is added to
+//!   the force on the centre-of-mass link after drag and downwash, in DYN to the thrust minus
+//!   the weight.
+//! - **Airframe per drone** ([`World::set_params`]): worlds with different parameters but
+//!   the same settings still share kernel calls (every lane has its own constants).
+//!
+//! ```
+//! use cppo_dynamics::{DroneParams, DroneState, Physics, SimConfig, World, HOVER_RPM};
+//!
+//! let mut world = World::new(DroneParams::cf2x(), SimConfig::new(Physics::Pyb)).unwrap();
+//! world.add_drone(DroneState::at_rest([0.0, 0.0, 1.0]));
+//! world.set_external_force(0, Some([0.0027, 0.0, 0.0])); // 1 % of the weight, along +x
+//! world.step_physics(&[[HOVER_RPM; 4]]);
+//! let a = world.drone(0).vel[0] * 240.0; // one step of 1/240 s
+//! assert!((a - 0.1).abs() < 1e-9); // F/m = 0.0027 / 0.027 m/s²
+//! ```
+//!
 //! # Performance
 //!
 //! One drone's physics step is a chain of dependent operations: the next step needs the new
@@ -144,7 +171,9 @@ mod params;
 mod state;
 mod world;
 
-pub use config::{FloorParams, Physics, SimConfig, SimConfigError, FLOOR_RIM_SEGMENTS};
+pub use config::{
+    FloorParams, MotorParams, Physics, SimConfig, SimConfigError, FLOOR_RIM_SEGMENTS,
+};
 pub use math::{euler_from_quat, quat_from_matrix, quat_from_rpy, reported_quat, rotation_matrix};
 pub use params::{DroneParams, GND_EFF_H_CLIP, HOVER_RPM, MAX_RPM, MAX_THRUST};
 pub use state::DroneState;

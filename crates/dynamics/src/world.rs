@@ -2,7 +2,7 @@
 
 use crate::config::{SimConfig, SimConfigError};
 use crate::floor::FloorGeometry;
-use crate::kernel::run;
+use crate::kernel::{run, Extras, MotorStep};
 use crate::lanes::{Lanes, MAX_LANES};
 use crate::params::DroneParams;
 use crate::state::DroneState;
@@ -89,6 +89,9 @@ pub struct World {
     downwash: Vec<Option<f64>>,
     /// Largest contact count per drone over the current control step.
     max_contact: Vec<u32>,
+    /// External force at each drone's centre of mass, world frame, N (wind); `None` = none,
+    /// and the physics is exactly gym-pybullet-drones'.
+    external_force: Vec<Option<[f64; 3]>>,
 }
 
 // `World::step_group` splits groups for kernels of 4, 2 and 1 lanes.
@@ -101,6 +104,27 @@ struct Setup {
     config: SimConfig,
     consts: Consts,
     geometry: FloorGeometry,
+    motor: Option<MotorStep>,
+}
+
+impl Setup {
+    fn new(params: DroneParams, config: SimConfig) -> Self {
+        Self {
+            consts: Consts::new(&params, &config),
+            geometry: FloorGeometry::new(params.collision_radius, params.collision_height),
+            motor: MotorStep::new(config.motor.as_ref(), config.dt()),
+            params,
+            config,
+        }
+    }
+
+    /// True if drones of `self` and `other` can share a kernel call: the same settings and
+    /// collision body (the airframe constants may differ lane by lane).
+    fn same_kernel(&self, other: &Setup) -> bool {
+        self.config == other.config
+            && self.params.collision_radius == other.params.collision_radius
+            && self.params.collision_height == other.params.collision_height
+    }
 }
 
 impl World {
@@ -108,16 +132,37 @@ impl World {
     pub fn new(params: DroneParams, config: SimConfig) -> Result<Self, SimConfigError> {
         config.validate()?;
         Ok(Self {
-            setup: Arc::new(Setup {
-                consts: Consts::new(&params, &config),
-                geometry: FloorGeometry::new(params.collision_radius, params.collision_height),
-                params,
-                config,
-            }),
+            setup: Arc::new(Setup::new(params, config)),
             drones: Vec::new(),
             downwash: Vec::new(),
             max_contact: Vec::new(),
+            external_force: Vec::new(),
         })
+    }
+
+    /// Replaces the airframe parameters (e.g. a randomised airframe per episode), keeping the
+    /// drones and settings. Allocates only while the setup is shared with clones.
+    pub fn set_params(&mut self, params: DroneParams) {
+        if self.setup.params == params {
+            return;
+        }
+        let config = self.setup.config;
+        match Arc::get_mut(&mut self.setup) {
+            Some(su) => *su = Setup::new(params, config),
+            None => self.setup = Arc::new(Setup::new(params, config)),
+        }
+    }
+
+    /// Sets the external force on drone `i`'s centre of mass, world frame, in N, applied in
+    /// every physics step until changed (wind); `None` removes it. Panics if there is no such
+    /// drone.
+    pub fn set_external_force(&mut self, i: usize, force: Option<[f64; 3]>) {
+        self.external_force[i] = force;
+    }
+
+    /// The external force on drone `i` (see [`World::set_external_force`]).
+    pub fn external_force(&self, i: usize) -> Option<[f64; 3]> {
+        self.external_force[i]
     }
 
     /// Adds a drone (as after a reset, see [`DroneState::new`]) and returns its index.
@@ -125,6 +170,7 @@ impl World {
         self.drones.push(state);
         self.downwash.push(None);
         self.max_contact.push(0);
+        self.external_force.push(None);
         self.drones.len() - 1
     }
 
@@ -172,8 +218,13 @@ impl World {
         );
         for (i, (s, r)) in self.drones.iter_mut().zip(rpm).enumerate() {
             let d = if dw { self.downwash[i] } else { None };
+            let ext = self.external_force[i].as_ref();
+            let extras = Extras {
+                force: ext.map(std::slice::from_ref),
+                motor: su.motor,
+            };
             run::<f64>(
-                c,
+                &[c],
                 physics,
                 floor,
                 geo,
@@ -181,6 +232,7 @@ impl World {
                 std::slice::from_ref(r),
                 1,
                 d,
+                extras,
             );
         }
     }
@@ -216,28 +268,47 @@ impl World {
                 su.config.floor.as_ref(),
                 &su.geometry,
             );
+            let cs = [c; MAX_LANES];
+            if self.external_force.iter().any(Option::is_some) {
+                // Wind on some drones: one by one, each with its own force (or none).
+                for ((s, r), e) in self.drones.iter_mut().zip(rpm).zip(&self.external_force) {
+                    let extras = Extras {
+                        force: e.as_ref().map(std::slice::from_ref),
+                        motor: su.motor,
+                    };
+                    let (s, r) = (std::slice::from_mut(s), std::slice::from_ref(r));
+                    run::<f64>(&cs[..1], physics, floor, geo, s, r, n, None, extras);
+                }
+                return;
+            }
+            let extras = Extras {
+                force: None,
+                motor: su.motor,
+            };
             let mut drones = self.drones.chunks_exact_mut(MAX_LANES);
             let mut rows = rpm.chunks_exact(MAX_LANES);
             for (s, r) in drones.by_ref().zip(rows.by_ref()) {
-                run::<Lanes<MAX_LANES>>(c, physics, floor, geo, s, r, n, None);
+                run::<Lanes<MAX_LANES>>(&cs, physics, floor, geo, s, r, n, None, extras);
             }
             let (s, r) = (drones.into_remainder(), rows.remainder());
             for (s, r) in s.chunks_exact_mut(2).zip(r.chunks_exact(2)) {
-                run::<Lanes<2>>(c, physics, floor, geo, s, r, n, None);
+                run::<Lanes<2>>(&cs[..2], physics, floor, geo, s, r, n, None, extras);
             }
             if s.len() % 2 == 1 {
                 let l = s.len() - 1;
-                run::<f64>(c, physics, floor, geo, &mut s[l..], &r[l..], n, None);
+                let (s, r) = (&mut s[l..], &r[l..]);
+                run::<f64>(&cs[..1], physics, floor, geo, s, r, n, None, extras);
             }
         }
     }
 
     /// Control steps of several one-drone worlds: the same as `world.step_control(&[rpm])`
-    /// for each `(world, rpm)` in turn, bit for bit, but faster: consecutive clones of one
-    /// world (as the environments of a vectorised env) are stepped together, four at a time,
-    /// so that the processor overlaps their physics (one drone alone leaves most of it idle,
-    /// see the crate docs, "Performance"); other worlds are stepped one by one. Panics if a
-    /// world does not hold exactly one drone.
+    /// for each `(world, rpm)` in turn, bit for bit, but faster: consecutive worlds with the
+    /// same settings and collision body (as the environments of a vectorised env, even with
+    /// randomised airframes) and with or without external forces alike are stepped together,
+    /// four at a time, so that the processor overlaps their physics (one drone alone leaves
+    /// most of it idle, see the crate docs, "Performance"); other worlds are stepped one by
+    /// one. Panics if a world does not hold exactly one drone.
     pub fn step_control_each<'a>(items: impl IntoIterator<Item = (&'a mut World, [f64; 4])>) {
         let mut group: [Option<&'a mut World>; MAX_LANES] = std::array::from_fn(|_| None);
         let mut rpm = [[0.0; 4]; MAX_LANES];
@@ -250,9 +321,10 @@ impl World {
                 continue;
             }
             if len > 0
-                && !group[0]
-                    .as_ref()
-                    .is_some_and(|g| Arc::ptr_eq(&g.setup, &w.setup))
+                && !group[0].as_ref().is_some_and(|g| {
+                    (Arc::ptr_eq(&g.setup, &w.setup) || g.setup.same_kernel(&w.setup))
+                        && g.external_force[0].is_some() == w.external_force[0].is_some()
+                })
             {
                 Self::step_group(&mut group[..len], &rpm[..len]);
                 len = 0;
@@ -278,25 +350,31 @@ impl World {
                 return;
             };
             let su = &*first.setup;
-            let (c, physics, floor, geo) = (
-                &su.consts,
-                su.config.physics,
-                su.config.floor.as_ref(),
-                &su.geometry,
-            );
+            let (physics, floor, geo) = (su.config.physics, su.config.floor.as_ref(), &su.geometry);
             let n = su.config.substeps();
-            for (st, w) in states.iter_mut().zip(group.iter()) {
-                *st = w.as_deref().expect("grouped world").drones[0];
+            let mut cs = [&su.consts; MAX_LANES];
+            let mut forces = [[0.0; 3]; MAX_LANES];
+            let with_force = first.external_force[0].is_some();
+            for (l, w) in group.iter().enumerate() {
+                let w = w.as_deref().expect("grouped world");
+                states[l] = w.drones[0];
+                cs[l] = &w.setup.consts;
+                forces[l] = w.external_force[0].unwrap_or([0.0; 3]);
             }
+            let extras = |a: usize, b: usize| Extras {
+                force: with_force.then_some(&forces[a..b]),
+                motor: su.motor,
+            };
             let s = &mut states[..len];
             match len {
-                4 => run::<Lanes<4>>(c, physics, floor, geo, s, rpm, n, None),
-                2 => run::<Lanes<2>>(c, physics, floor, geo, s, rpm, n, None),
-                1 => run::<f64>(c, physics, floor, geo, s, rpm, n, None),
+                4 => run::<Lanes<4>>(&cs, physics, floor, geo, s, rpm, n, None, extras(0, 4)),
+                2 => run::<Lanes<2>>(&cs[..2], physics, floor, geo, s, rpm, n, None, extras(0, 2)),
+                1 => run::<f64>(&cs[..1], physics, floor, geo, s, rpm, n, None, extras(0, 1)),
                 _ => {
                     let (a, b) = s.split_at_mut(2);
-                    run::<Lanes<2>>(c, physics, floor, geo, a, &rpm[..2], n, None);
-                    run::<f64>(c, physics, floor, geo, b, &rpm[2..], n, None);
+                    let (ra, rb) = (&rpm[..2], &rpm[2..]);
+                    run::<Lanes<2>>(&cs[..2], physics, floor, geo, a, ra, n, None, extras(0, 2));
+                    run::<f64>(&cs[2..3], physics, floor, geo, b, rb, n, None, extras(2, 3));
                 }
             }
         }

@@ -1,0 +1,257 @@
+//! Known-answer tests of the disturbances (motor lag and rate limit, external force, per-world
+//! airframes), and their agreement between one-by-one and batched stepping.
+
+use cppo_dynamics::{DroneParams, DroneState, MotorParams, Physics, SimConfig, World, HOVER_RPM};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn world_with(physics: Physics, params: DroneParams, motor: Option<MotorParams>) -> World {
+    let mut cfg = SimConfig::new(physics);
+    cfg.motor = motor;
+    let mut w = World::new(params, cfg).unwrap();
+    w.add_drone(DroneState::at_rest([0.0, 0.0, 1.0]));
+    w
+}
+
+#[test]
+fn motor_lag_step_response_is_one_minus_exp() {
+    let tau = 0.03;
+    for physics in [Physics::Dyn, Physics::Pyb, Physics::PybGndDragDw] {
+        let motor = MotorParams {
+            tau,
+            ..MotorParams::default()
+        };
+        let mut w = world_with(physics, DroneParams::cf2x(), Some(motor));
+        let dt = w.config().dt();
+        let cmd = 20000.0;
+        // From standstill (last_rpm = 0 after a reset), physics step by physics step.
+        for k in 1..=48 {
+            w.step_physics(&[[cmd; 4]]);
+            let expect = cmd * (1.0 - (-(k as f64) * dt / tau).exp());
+            for r in w.drone(0).last_rpm {
+                assert!(
+                    (r - expect).abs() < 1e-9 * cmd,
+                    "{physics} step {k}: {r} vs {expect}"
+                );
+            }
+        }
+        // Control steps sample every 8th physics step.
+        let mut w = world_with(physics, DroneParams::cf2x(), Some(motor));
+        for j in 1..=6 {
+            w.step_control(&[[cmd; 4]]);
+            let expect = cmd * (1.0 - (-(8 * j) as f64 * dt / tau).exp());
+            let r = w.drone(0).last_rpm[0];
+            assert!((r - expect).abs() < 1e-9 * cmd, "{physics} control {j}");
+        }
+    }
+}
+
+#[test]
+fn motor_lag_delays_the_climb() {
+    // Same command, with and without lag: the lagged drone is lower after one control step
+    // (its thrust builds up), and the unlagged one matches gym-pybullet-drones' instant rotors.
+    let lag = MotorParams {
+        tau: 0.05,
+        ..MotorParams::default()
+    };
+    let mut fast = world_with(Physics::Pyb, DroneParams::cf2x(), None);
+    let mut slow = world_with(Physics::Pyb, DroneParams::cf2x(), Some(lag));
+    // Both start at hover speed, then get a 5 % step up.
+    for w in [&mut fast, &mut slow] {
+        let mut s = *w.drone(0);
+        s.last_rpm = [HOVER_RPM; 4];
+        w.set_drone(0, s);
+        w.step_control(&[[1.05 * HOVER_RPM; 4]]);
+    }
+    assert!(fast.drone(0).pos[2] > 1.0);
+    assert!(slow.drone(0).pos[2] > 1.0);
+    assert!(slow.drone(0).vel[2] < 0.6 * fast.drone(0).vel[2]);
+}
+
+#[test]
+fn motor_rate_limit_ramps_linearly() {
+    let motor = MotorParams {
+        tau: 0.0,
+        rate_limit: 24_000.0, // RPM/s: 100 RPM per 1/240 s step
+    };
+    let mut w = world_with(Physics::Pyb, DroneParams::cf2x(), Some(motor));
+    for k in 1..=10 {
+        w.step_physics(&[[15_000.0, 500.0, 0.0, 15_000.0]]);
+        let r = w.drone(0).last_rpm;
+        let ramp = 100.0 * k as f64;
+        assert!((r[0] - ramp).abs() < 1e-9, "{k}: {r:?}");
+        assert!((r[1] - ramp.min(500.0)).abs() < 1e-9, "{k}: {r:?}");
+        assert_eq!(r[2], 0.0);
+    }
+}
+
+#[test]
+fn inactive_motor_model_is_bit_identical_to_none() {
+    for physics in Physics::ALL {
+        let mut a = world_with(physics, DroneParams::cf2x(), None);
+        let mut b = world_with(physics, DroneParams::cf2x(), Some(MotorParams::default()));
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..30 {
+            let r: [f64; 4] = std::array::from_fn(|_| HOVER_RPM * rng.random_range(0.95..1.05));
+            a.step_control(&[r]);
+            b.step_control(&[r]);
+            assert_eq!(a.drone(0), b.drone(0), "{physics}");
+        }
+    }
+}
+
+#[test]
+fn motor_validation_rejects_bad_values() {
+    for (tau, rate) in [
+        (-0.01, f64::INFINITY),
+        (f64::NAN, 1.0),
+        (0.02, 0.0),
+        (0.02, -5.0),
+    ] {
+        let mut cfg = SimConfig::new(Physics::Pyb);
+        cfg.motor = Some(MotorParams {
+            tau,
+            rate_limit: rate,
+        });
+        assert!(
+            World::new(DroneParams::cf2x(), cfg).is_err(),
+            "{tau} {rate}"
+        );
+    }
+}
+
+#[test]
+fn constant_wind_force_gives_f_over_m_in_the_first_step() {
+    let force = [0.004, -0.0025, 0.0015]; // N
+    for physics in Physics::ALL {
+        for mass_scale in [1.0, 1.2] {
+            let mut p = DroneParams::cf2x();
+            p.mass *= mass_scale;
+            let mut calm = world_with(physics, p, None);
+            let mut windy = world_with(physics, p, None);
+            windy.set_external_force(0, Some(force));
+            assert_eq!(windy.external_force(0), Some(force));
+            let rpm = [[p.hover_rpm(); 4]];
+            calm.step_physics(&rpm);
+            windy.step_physics(&rpm);
+            let dt = calm.config().dt();
+            for i in 0..3 {
+                let a = (windy.drone(0).vel[i] - calm.drone(0).vel[i]) / dt;
+                let expect = force[i] / p.mass;
+                assert!(
+                    (a - expect).abs() < 1e-9,
+                    "{physics} ×{mass_scale} axis {i}: {a} vs {expect}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn zero_external_force_removed_is_bit_identical() {
+    let mut a = world_with(Physics::PybDrag, DroneParams::cf2x(), None);
+    let mut b = world_with(Physics::PybDrag, DroneParams::cf2x(), None);
+    b.set_external_force(0, Some([0.01, 0.0, 0.0]));
+    b.set_external_force(0, None);
+    for _ in 0..10 {
+        a.step_control(&[[HOVER_RPM * 1.01; 4]]);
+        b.step_control(&[[HOVER_RPM * 1.01; 4]]);
+    }
+    assert_eq!(a.drone(0), b.drone(0));
+}
+
+#[test]
+fn hover_rpm_scales_with_sqrt_mass_and_holds_the_heavier_drone() {
+    let nominal = DroneParams::cf2x();
+    for scale in [0.8, 0.9, 1.1, 1.2] {
+        let mut p = nominal;
+        p.mass *= scale;
+        let ratio = p.hover_rpm() / nominal.hover_rpm();
+        assert!((ratio - f64::sqrt(scale)).abs() < 1e-12, "{scale}: {ratio}");
+        // The scaled airframe hovers at its own hover RPM, and sinks (or climbs) at the
+        // nominal one.
+        let mut own = world_with(Physics::Pyb, p, None);
+        let mut nom = world_with(Physics::Pyb, p, None);
+        for _ in 0..30 {
+            own.step_control(&[[p.hover_rpm(); 4]]);
+            nom.step_control(&[[HOVER_RPM; 4]]);
+        }
+        assert!((own.drone(0).pos[2] - 1.0).abs() < 1e-9, "{scale}");
+        let dz = nom.drone(0).pos[2] - 1.0;
+        assert!(
+            dz.signum() == (1.0 - scale).signum() && dz.abs() > 0.05,
+            "{scale}: {dz}"
+        );
+    }
+}
+
+/// Airframes with every parameter of the spread changed.
+fn random_params(rng: &mut ChaCha8Rng) -> DroneParams {
+    let mut p = DroneParams::cf2x();
+    let mut f = || rng.random_range(0.85..1.15);
+    p.mass *= f();
+    p.inertia = p.inertia.map(|j| j * f());
+    p.kf *= f();
+    p.km *= f();
+    let arm = f();
+    p.arm *= arm;
+    p.prop_pos = p.prop_pos.map(|v| v.map(|x| x * arm));
+    p
+}
+
+#[test]
+fn batched_worlds_with_different_airframes_match_one_by_one() {
+    for physics in Physics::ALL {
+        for extras in [false, true] {
+            let mut rng = ChaCha8Rng::seed_from_u64(9);
+            let motor = extras.then_some(MotorParams {
+                tau: 0.02,
+                rate_limit: 2.0e6,
+            });
+            let mut worlds: Vec<World> = (0..7)
+                .map(|i| {
+                    let mut w = world_with(physics, DroneParams::cf2x(), motor);
+                    w.set_params(random_params(&mut rng));
+                    let mut s = *w.drone(0);
+                    s.pos = [0.1 * i as f64, 0.0, 0.02 + 0.3 * i as f64];
+                    w.set_drone(0, s);
+                    if extras {
+                        w.set_external_force(0, Some([0.002 * i as f64, -0.001, 0.0005]));
+                    }
+                    w
+                })
+                .collect();
+            let mut single = worlds.clone();
+            for step in 0..40 {
+                let rpm: Vec<[f64; 4]> = (0..worlds.len())
+                    .map(|_| std::array::from_fn(|_| HOVER_RPM * rng.random_range(0.9..1.1)))
+                    .collect();
+                World::step_control_each(worlds.iter_mut().zip(rpm.iter().copied()));
+                for (w, r) in single.iter_mut().zip(&rpm) {
+                    w.step_control(&[*r]);
+                }
+                for (i, (a, b)) in worlds.iter().zip(&single).enumerate() {
+                    assert_eq!(a.drone(0), b.drone(0), "{physics} {extras} step {step} {i}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn set_params_changes_the_physics_and_back() {
+    let mut a = world_with(Physics::Pyb, DroneParams::cf2x(), None);
+    let b = a.clone();
+    let mut heavy = DroneParams::cf2x();
+    heavy.mass *= 1.1;
+    a.set_params(heavy);
+    assert_eq!(a.params().mass, heavy.mass);
+    assert_eq!(b.params().mass, DroneParams::cf2x().mass);
+    a.set_params(DroneParams::cf2x());
+    let mut b = b;
+    for _ in 0..5 {
+        a.step_control(&[[HOVER_RPM * 1.02; 4]]);
+        b.step_control(&[[HOVER_RPM * 1.02; 4]]);
+    }
+    assert_eq!(a.drone(0), b.drone(0));
+}
