@@ -5,6 +5,7 @@ pub mod compare;
 pub mod config_cmd;
 pub mod eval_cmd;
 pub mod experiment;
+pub mod export;
 pub mod plots;
 pub mod simulate;
 pub mod stats;

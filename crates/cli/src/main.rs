@@ -1,4 +1,4 @@
-//! The `cppo` command: simulate, train, compare, eval, config.
+//! The `cppo` command: simulate, train, compare, eval, config, export.
 
 use clap::{Parser, Subcommand};
 use cppo_cli::experiment::parse_override;
@@ -26,6 +26,8 @@ enum Command {
     Eval(cppo_cli::eval_cmd::EvalArgs),
     /// Print the default experiment, every key documented.
     Config(cppo_cli::config_cmd::ConfigArgs),
+    /// Export a trained policy: C99 for microcontrollers, ONNX, or JSON for numpy.
+    Export(cppo_cli::export::ExportArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -102,6 +104,7 @@ fn run() -> anyhow::Result<()> {
         }
         Command::Eval(args) => cppo_cli::eval_cmd::run(&args),
         Command::Config(args) => cppo_cli::config_cmd::run(&args),
+        Command::Export(args) => cppo_cli::export::run(&args),
     }
 }
 
