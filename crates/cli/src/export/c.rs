@@ -117,6 +117,12 @@ fn header(m: &ExportModel) -> String {
         "#define CPPO_MACS {}  /* multiply-accumulates per inference */",
         m.macs()
     );
+    let ops = op_count(m);
+    let _ = writeln!(
+        h,
+        "#define CPPO_OPS_MUL_ADD {}  /* float multiplies and adds per inference (a MAC counts 2) */\n#define CPPO_OPS_DIV {}  /* float divisions per inference (one per tanh) */\n#define CPPO_OPS_CMP {}  /* float comparisons per inference (clamps) */",
+        ops.mul_add, ops.div, ops.cmp
+    );
     let _ = writeln!(h, "#define CPPO_CTRL_HZ {}", m.cfg.env.ctrl_hz);
     let _ = writeln!(
         h,
