@@ -38,4 +38,4 @@ pub use hyperparams::{
     Act, AdvCombination, AlgoConfig, AlgoKind, ConfigError, CostMeasure, ExperimentConfig, KlCheck,
     LambdaTiming, TrainConfig,
 };
-pub use metrics::{EpochMetrics, CURVE_COLUMNS};
+pub use metrics::EpochMetrics;

@@ -94,37 +94,3 @@ impl EpochMetrics {
             .find(|(_, v)| !v.is_finite())
     }
 }
-
-/// Column names of `curve.csv`, in order.
-pub const CURVE_COLUMNS: [&str; 30] = [
-    "epoch",
-    "env_steps",
-    "wall_s",
-    "steps_per_s",
-    "rollout_s",
-    "update_s",
-    "episodes",
-    "ep_return",
-    "ep_len",
-    "reward_per_step",
-    "ep_cost",
-    "cost_per_step",
-    "cost_rate",
-    "goal_rate",
-    "crash_rate",
-    "j_cost",
-    "cost_limit",
-    "cost_target",
-    "lambda",
-    "pid_p",
-    "pid_i",
-    "pid_d",
-    "kl",
-    "clip_frac",
-    "entropy",
-    "policy_std",
-    "policy_loss",
-    "value_loss_reward",
-    "value_loss_cost",
-    "update_iters",
-];

@@ -355,7 +355,7 @@ pub fn write_report(
     // Long-format curves.
     let mut w = csv::Writer::from_writer(Vec::new());
     let mut header = vec!["variant".to_string(), "seed".to_string()];
-    header.extend(cppo_algo::CURVE_COLUMNS.iter().map(|s| s.to_string()));
+    header.extend(crate::train::curve_columns()?);
     w.write_record(&header)?;
     for r in results {
         for m in &r.curve {

@@ -2,7 +2,7 @@
 
 use crate::experiment::{ensure_dir, load_experiment, override_config, write_atomic, Override};
 use anyhow::{anyhow, bail, Context, Result};
-use cppo_algo::{EpochMetrics, ExperimentConfig, Trainer, CURVE_COLUMNS};
+use cppo_algo::{EpochMetrics, ExperimentConfig, Trainer};
 use cppo_nets::ModelFile;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
@@ -20,11 +20,21 @@ pub const CONFIG_FILE: &str = "config.toml";
 /// Summary file name.
 pub const SUMMARY_FILE: &str = "summary.json";
 
-/// The curve as CSV text (header [`CURVE_COLUMNS`]).
+/// Column names of `curve.csv`, in order: the fields of [`EpochMetrics`], as csv's serde
+/// support writes them (so the header cannot drift from the struct).
+pub fn curve_columns() -> Result<Vec<String>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.serialize(EpochMetrics::default())?;
+    let text = w.into_inner().map_err(|e| anyhow!("{e}"))?;
+    let mut r = csv::Reader::from_reader(text.as_slice());
+    Ok(r.headers()?.iter().map(str::to_string).collect())
+}
+
+/// The curve as CSV text (header [`curve_columns`]).
 pub fn curve_csv(rows: &[EpochMetrics]) -> Result<Vec<u8>> {
     let mut w = csv::Writer::from_writer(Vec::new());
     if rows.is_empty() {
-        w.write_record(CURVE_COLUMNS)?;
+        w.write_record(curve_columns()?)?;
     }
     for r in rows {
         w.serialize(r)?;
@@ -346,4 +356,43 @@ pub fn default_out(cfg: &ExperimentConfig) -> PathBuf {
         cfg.env.scenario.name(),
         cfg.seed
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn curve_header_is_the_metrics_fields_and_rows_round_trip() {
+        let columns = curve_columns().unwrap();
+        assert_eq!(&columns[..3], ["epoch", "env_steps", "wall_s"]);
+        assert_eq!(columns.last().map(String::as_str), Some("update_iters"));
+        let mut unique = columns.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), columns.len(), "{columns:?}");
+
+        let empty = String::from_utf8(curve_csv(&[]).unwrap()).unwrap();
+        assert_eq!(empty.trim_end(), columns.join(","));
+        let rows = [
+            EpochMetrics {
+                epoch: 1,
+                env_steps: 256,
+                lambda: 0.5,
+                ..Default::default()
+            },
+            EpochMetrics {
+                epoch: 2,
+                env_steps: 512,
+                ep_return: -3.25,
+                ..Default::default()
+            },
+        ];
+        let text = String::from_utf8(curve_csv(&rows).unwrap()).unwrap();
+        assert_eq!(text.lines().next(), Some(columns.join(",").as_str()));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(CURVE_FILE);
+        std::fs::write(&path, &text).unwrap();
+        assert_eq!(read_curve(&path).unwrap(), rows);
+    }
 }

@@ -2,7 +2,8 @@
 //! seeded fuzz of the experiment and checkpoint loaders. Budgets are tiny: every run here is
 //! a few hundred environment steps.
 
-use cppo_algo::{ExperimentConfig, Trainer, CURVE_COLUMNS};
+use cppo_algo::{ExperimentConfig, Trainer};
+use cppo_cli::train::curve_columns;
 use cppo_nets::ModelFile;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -142,12 +143,13 @@ fn train_writes_curve_checkpoint_config_and_summary() {
 
     let curve = String::from_utf8(read(&out.join("curve.csv"))).expect("UTF-8 curve");
     let mut lines = curve.lines();
-    assert_eq!(lines.next(), Some(CURVE_COLUMNS.join(",").as_str()));
+    let columns = curve_columns().unwrap();
+    assert_eq!(lines.next(), Some(columns.join(",").as_str()));
     let rows: Vec<&str> = lines.collect();
     assert_eq!(rows.len(), 2, "{curve}");
     for (i, r) in rows.iter().enumerate() {
         let cells: Vec<&str> = r.split(',').collect();
-        assert_eq!(cells.len(), CURVE_COLUMNS.len(), "row {r}");
+        assert_eq!(cells.len(), columns.len(), "row {r}");
         assert_eq!(cells[0], (i + 1).to_string());
         assert_eq!(cells[1], (256 * (i + 1)).to_string());
         // wall_clock = false: the four timing columns are zero.
@@ -627,8 +629,8 @@ fn compare_writes_tables_and_plots_independent_of_jobs() {
         assert!(md.contains("| variant |"), "{md}");
         assert!(md.contains("2 variants × 2 seeds"), "{md}");
         let curves = text(&read(&out.join("curves.csv")));
-        let mut header = vec!["variant", "seed"];
-        header.extend(CURVE_COLUMNS);
+        let mut header = vec!["variant".to_string(), "seed".to_string()];
+        header.extend(curve_columns().unwrap());
         assert_eq!(curves.lines().next(), Some(header.join(",").as_str()));
         assert_eq!(curves.lines().count(), 1 + 2 * 2 * 2, "{curves}");
         assert_eq!(text(&read(&out.join("evals.csv"))).lines().count(), 1 + 4);
