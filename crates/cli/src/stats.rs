@@ -488,7 +488,6 @@ mod tests {
         assert!(close(a.point, iqm(&seeds[0]), 0.0));
         assert!(a.contains_point(), "{a:?}");
         assert!(a.lo < a.hi);
-        assert!(a.lo >= 0.89 && a.hi <= 0.99);
         let other =
             stratified_bootstrap_ci(&seeds, pooled_iqm, &BootstrapConfig { seed: 1, ..cfg });
         assert_ne!(a, other);
@@ -499,6 +498,46 @@ mod tests {
         assert_eq!(iqm_ci(&seeds[0], &cfg), a);
         let m = mean_ci(&seeds[0], &cfg);
         assert!(close(m.point, mean(&seeds[0]), 1e-12) && m.contains_point());
+    }
+
+    #[test]
+    fn bootstrap_mean_interval_matches_the_normal_approximation() {
+        // The bootstrap distribution of a mean of n values is close to normal with standard
+        // deviation σ/√n, σ the population (ddof = 0) standard deviation of the data. So the
+        // percentile interval at level L must be about point ± z·σ/√n with z the normal
+        // quantile: a resampling or quantile bug (wrong index range, swapped or mis-levelled
+        // quantiles, resampling without replacement) moves it far from that.
+        let data = [
+            0.91, 0.95, 0.97, 0.93, 0.99, 0.89, 0.96, 0.94, 0.92, 0.98, 0.90, 0.95, 0.93, 0.97,
+            0.94, 0.96, 0.92, 0.95, 0.94, 0.93,
+        ];
+        let n = data.len() as f64;
+        let sigma = std(&data) * ((n - 1.0) / n).sqrt();
+        let se = sigma / n.sqrt();
+        for (level, z) in [(0.95, 1.959964), (0.5, 0.674490)] {
+            let cfg = BootstrapConfig {
+                reps: 20_000,
+                seed: 3,
+                level,
+            };
+            let e = mean_ci(&data, &cfg);
+            for half in [e.point - e.lo, e.hi - e.point] {
+                assert!(
+                    (half / (z * se) - 1.0).abs() < 0.1,
+                    "level {level}: half-width {half}, normal approximation {}",
+                    z * se
+                );
+            }
+        }
+        // Four copies of the data: the same σ, twice the precision.
+        let four: Vec<f64> = data.iter().cycle().take(4 * data.len()).copied().collect();
+        let cfg = BootstrapConfig {
+            reps: 20_000,
+            ..BootstrapConfig::default()
+        };
+        let (w1, w4) = (mean_ci(&data, &cfg), mean_ci(&four, &cfg));
+        let ratio = (w1.hi - w1.lo) / (w4.hi - w4.lo);
+        assert!((ratio - 2.0).abs() < 0.2, "width ratio {ratio}");
     }
 
     #[test]

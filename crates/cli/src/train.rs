@@ -90,17 +90,9 @@ pub struct RunSummary {
     pub final_epoch: EpochMetrics,
 }
 
+/// Mean of the finite values (NaN marks an epoch in which no episode finished); NaN if none.
 fn nanmean(v: impl Iterator<Item = f64>) -> f64 {
-    let (mut s, mut n) = (0.0, 0usize);
-    for x in v.filter(|x| x.is_finite()) {
-        s += x;
-        n += 1;
-    }
-    if n == 0 {
-        f64::NAN
-    } else {
-        s / n as f64
-    }
+    crate::stats::mean(&v.filter(|x| x.is_finite()).collect::<Vec<_>>())
 }
 
 /// Summary of a finished curve.
