@@ -7,6 +7,10 @@
 //! Each iteration is 30 vectorised steps (one simulated second of all 16 environments);
 //! throughput is reported in environment steps (16 per vectorised step).
 //!
+//! `vec_env_step_perturbed` is `vec_env_step` on `crossing` with every robustness effect of
+//! `configs/cppo-robust.toml` on (motor lag, action delay, airframe spread, wind with gusts,
+//! observation noise): its cost over `vec_env_step` is the price of robust training.
+//!
 //! `step_many` does the same work as `vec_env_step` (same episodes, same automatic resets) with
 //! [`NavEnv::step_many`], which steps the physics of four environments at a time; it is what
 //! `VecEnv::step` achieves once it calls `NavEnv::step_many`.
@@ -49,6 +53,42 @@ fn actions() -> Vec<f32> {
 #[divan::bench(args = ["crossing", "random"])]
 fn vec_env_step(bencher: Bencher, scenario: &str) {
     let mut env = VecEnv::new(&config(scenario), ENVS, 1).unwrap();
+    env.reset();
+    let actions = actions();
+    bencher
+        .counter(ItemsCount::new(ENVS * STEPS))
+        .bench_local(|| {
+            for _ in 0..STEPS {
+                env.step(black_box(&actions));
+            }
+            black_box(env.rewards()[0])
+        });
+}
+
+/// `crossing` with the perturbations of `configs/cppo-robust.toml`.
+fn perturbed() -> EnvConfig {
+    let mut cfg = config("crossing");
+    let p = &mut cfg.perturb;
+    p.motor.tau = 0.03;
+    p.action_delay = 1;
+    p.airframe.mass_spread = 0.1;
+    p.airframe.inertia_spread = 0.1;
+    p.airframe.kf_spread = 0.05;
+    p.airframe.km_spread = 0.05;
+    p.airframe.arm_spread = 0.02;
+    p.wind.speed = 1.0;
+    p.wind.speed_spread = 1.0;
+    p.wind.gust_sigma = 0.3;
+    p.obs_noise.pos = 0.01;
+    p.obs_noise.rpy = 0.01;
+    p.obs_noise.vel = 0.03;
+    p.obs_noise.rate = 0.05;
+    cfg
+}
+
+#[divan::bench]
+fn vec_env_step_perturbed(bencher: Bencher) {
+    let mut env = VecEnv::new(&perturbed(), ENVS, 1).unwrap();
     env.reset();
     let actions = actions();
     bencher

@@ -1,6 +1,7 @@
 //! Task settings: raw serde structs with defaults, checked by [`EnvConfig::validate`].
 
 use crate::geometry::{Arena, Obstacle};
+use crate::perturb::PerturbConfig;
 use cppo_dynamics::Physics;
 use serde::{Deserialize, Serialize};
 
@@ -302,6 +303,10 @@ pub struct EnvConfig {
     pub random: RandomConfig,
     /// `custom` scenario layout.
     pub custom: CustomLayout,
+    /// Robustness perturbations: motor lag, action delay, airframe spread, wind, observation
+    /// noise (default: all off; see [`crate::perturb`]). Left out of written configs when off.
+    #[serde(skip_serializing_if = "PerturbConfig::is_off")]
+    pub perturb: PerturbConfig,
 }
 
 impl Default for EnvConfig {
@@ -324,6 +329,7 @@ impl Default for EnvConfig {
             },
             random: RandomConfig::default(),
             custom: CustomLayout::default(),
+            perturb: PerturbConfig::default(),
         }
     }
 }
@@ -489,6 +495,7 @@ impl EnvConfig {
             check(key, v, fin_nonneg(v), "a finite number >= 0")?;
         }
         check_arena("arena", &self.arena)?;
+        self.perturb.validate()?;
         if self.scenario == Scenario::Random {
             let rc = &self.random;
             check(

@@ -36,6 +36,11 @@
 //! `obs.last_actions` = k > 0, the last k clipped actions, oldest first (cleared at reset,
 //! unlike gym-pybullet-drones' buffer). [`obs_layout`] names every entry; checkpoints store it.
 //!
+//! # Robustness perturbations
+//! `[env.perturb]` ([`PerturbConfig`], module [`perturb`]) adds rotor lag and rate limit, an
+//! action delay, a per-episode airframe spread, wind with gusts and observation noise; all
+//! off by default, and then nothing changes, to the bit.
+//!
 //! # Determinism
 //! Every random draw comes from ChaCha8 streams: environment `i` of a [`VecEnv`] draws its
 //! episode seeds from stream `i` of the run seed, and an episode (layout and start noise) is a
@@ -59,6 +64,7 @@
 
 pub mod config;
 pub mod geometry;
+pub mod perturb;
 pub mod scenario;
 pub mod task;
 pub mod vec_env;
@@ -68,6 +74,10 @@ pub use config::{
     RandomConfig, RewardConfig, Scenario, StartNoise, TerminationConfig, MAX_OBSTACLES,
 };
 pub use geometry::{Arena, Obstacle, SurfaceQuery};
+pub use perturb::{
+    AirframeConfig, MotorConfig, ObsNoiseConfig, PerturbConfig, PerturbSnapshot, Perturber,
+    SpreadKind, WindConfig,
+};
 pub use scenario::{random_layout, safe_path_exists, GridScratch, Layout};
 pub use task::{
     obs_dim, obs_layout, CrashKind, EnvSnapshot, NavEnv, StepInfo, ACT_DIM, OBSTACLE_FEATURES,

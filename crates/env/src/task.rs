@@ -1,6 +1,7 @@
 //! One navigation environment: a drone, a layout, reward, cost and episode ends.
 
 use crate::config::{ActionMode, CostKind, EnvConfig, EnvConfigError, Scenario};
+use crate::perturb::{PerturbSnapshot, Perturber};
 use crate::scenario::{fixed_layout, random_layout, GridScratch, Layout};
 use cppo_dynamics::{quat_from_rpy, reported_quat, DroneParams, DroneState, SimConfig, World};
 use rand::{Rng, SeedableRng};
@@ -90,6 +91,9 @@ pub struct EnvSnapshot {
     pub totals: (f64, f64, Option<f64>),
     /// Past actions.
     pub last_actions: Vec<f32>,
+    /// Perturbation state (absent when `env.perturb` is off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturb: Option<PerturbSnapshot>,
 }
 
 /// One environment. Step with [`NavEnv::step`], start episodes with [`NavEnv::reset`].
@@ -98,6 +102,7 @@ pub struct NavEnv {
     cfg: EnvConfig,
     params: DroneParams,
     world: World,
+    perturb: Perturber,
     layout: Layout,
     scratch: GridScratch,
     obs_dim: usize,
@@ -155,6 +160,7 @@ impl NavEnv {
         let mut sim = SimConfig::new(physics);
         sim.pyb_hz = cfg.pyb_hz;
         sim.ctrl_hz = cfg.ctrl_hz;
+        sim.motor = cfg.perturb.motor.sim();
         let mut world = World::new(params, sim).map_err(|e| EnvConfigError::Layout {
             key: "ctrl_hz",
             reason: e.0,
@@ -165,6 +171,7 @@ impl NavEnv {
             cfg: cfg.clone(),
             params,
             world,
+            perturb: Perturber::new(&cfg.perturb, params, cfg.ctrl_hz),
             layout,
             scratch: GridScratch::default(),
             obs_dim: obs_dim(cfg),
@@ -205,6 +212,16 @@ impl NavEnv {
         self.world.drone(0)
     }
 
+    /// The perturbations of the current episode (`env.perturb`).
+    pub fn perturbation(&self) -> &Perturber {
+        &self.perturb
+    }
+
+    /// The simulated world (its airframe is the episode's, see [`Perturber`]).
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
     /// Starts an episode whose layout (for `random`) and start noise come from `episode_seed`;
     /// writes the first observation.
     pub fn reset(&mut self, episode_seed: u64, obs: &mut [f32]) {
@@ -228,6 +245,7 @@ impl NavEnv {
         let quat = reported_quat(quat_from_rpy(rpy));
         self.world
             .set_drone(0, DroneState::new(pos, quat, vel, [0.0; 3]));
+        self.perturb.reset(episode_seed, &mut self.world);
         self.step_count = 0;
         self.goal_hold = 0;
         self.took_off = pos[2] > self.cfg.termination.floor_z;
@@ -259,6 +277,7 @@ impl NavEnv {
     /// Applies `action` for one control step; writes the next observation.
     pub fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
         let rpm = self.action_to_rpm(action);
+        let rpm = self.perturb.command(rpm, &mut self.world);
         self.world.step_control(&[rpm]);
         self.finish_step(action, obs)
     }
@@ -284,10 +303,11 @@ impl NavEnv {
         for (g, chunk) in envs.chunks_mut(GROUP).enumerate() {
             let base = g * GROUP;
             let mut rpm = [[0.0; 4]; GROUP];
-            for (j, e) in chunk.iter().enumerate() {
+            for (j, e) in chunk.iter_mut().enumerate() {
                 assert_eq!(e.obs_dim, d, "step_many: observation lengths differ");
                 let i = base + j;
-                rpm[j] = e.action_to_rpm(&actions[i * ACT_DIM..(i + 1) * ACT_DIM]);
+                let r = e.action_to_rpm(&actions[i * ACT_DIM..(i + 1) * ACT_DIM]);
+                rpm[j] = e.perturb.command(r, &mut e.world);
             }
             World::step_control_each(chunk.iter_mut().zip(rpm).map(|(e, r)| (&mut e.world, r)));
             for (j, e) in chunk.iter_mut().enumerate() {
@@ -379,6 +399,7 @@ impl NavEnv {
         let truncated = !terminated && self.step_count >= self.horizon;
         self.ep_return += reward;
         self.ep_cost += cost;
+        self.perturb.after_step();
         self.write_obs_from(obs, &st, rpy, &dists);
         StepInfo {
             reward,
@@ -425,6 +446,16 @@ impl NavEnv {
         dists: &[f64; crate::config::MAX_OBSTACLES],
     ) {
         debug_assert_eq!(obs.len(), self.obs_dim);
+        // Observation noise: everything below is computed from the state the policy believes.
+        let (noisy, noisy_dists);
+        let (st, rpy, dists) = if self.perturb.perturbs_observations() {
+            let (s, r) = self.perturb.observe(st, rpy);
+            noisy = s;
+            noisy_dists = self.obstacle_distances(noisy.pos);
+            (&noisy, r, &noisy_dists)
+        } else {
+            (st, rpy, dists)
+        };
         let p = st.pos;
         let kin = [
             p[0],
@@ -505,6 +536,7 @@ impl NavEnv {
                 Some(self.ep_min_clearance).filter(|v| v.is_finite()),
             ),
             last_actions: self.last_actions.clone(),
+            perturb: self.perturb.snapshot(),
         }
     }
 
@@ -526,6 +558,8 @@ impl NavEnv {
         st.last_rpm = a4(20);
         st.contact = snap.contact;
         self.world.set_drone(0, st);
+        self.perturb
+            .restore(snap.perturb.as_ref(), &mut self.world)?;
         let sg = &snap.start_goal;
         self.layout = Layout::new(
             [sg[0], sg[1], sg[2]],

@@ -1,0 +1,668 @@
+//! Robustness perturbations (`[env.perturb]`): rotor lag, action delay, a randomised
+//! airframe, wind with gusts, and observation noise — every one off by default.
+//!
+//! Each effect is drawn per episode from the episode's own seed (stream 1 of
+//! `ChaCha8Rng::seed_from_u64(episode_seed)`, so the layout and start-noise draws of stream 0
+//! are unchanged), and its state is part of the environment snapshot, so a resumed run is
+//! byte-exact. With every effect off, nothing here runs, draws or is stored: physics,
+//! observations, checkpoints and resolved configs are bit-identical to a build without it.
+//!
+//! Per episode, in this order: the airframe factors (mass, inertia, KF, KM, arm), the wind
+//! (speed, azimuth, the gusts' start), the observation biases. Per control step: the gusts
+//! (before the physics), the observation noise (after it).
+//!
+//! The controller does not know the true airframe: the action mapping and the hover RPM
+//! stay those of the nominal Crazyflie 2.x, as on a real drone whose firmware assumes the
+//! nominal mass.
+
+use crate::config::EnvConfigError;
+use crate::vec_env::RngState;
+use cppo_dynamics::{DroneParams, DroneState, MotorParams, World};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Stream of the episode seed from which the perturbations are drawn (stream 0 draws the
+/// layout and the start noise).
+pub const STREAM_PERTURB: u64 = 1;
+
+/// Rotor drag of the Crazyflie 2.x at hover, as gym-pybullet-drones models it (`pyb_drag`:
+/// c_xy · Σ ω_i with c_xy = 9.1785e-7 N s/m per rad/s, four rotors at 14468 RPM = 1515 rad/s):
+/// the force of 1 m/s of wind, N s/m. From Förster's system identification of the Crazyflie 2.0.
+pub const WIND_COEFF_XY: f64 =
+    9.1785e-7 * 4.0 * (2.0 * std::f64::consts::PI * 14468.429183500699 / 60.0);
+/// The same along z (c_z = 10.311e-7 N s/m per rad/s), N s/m.
+pub const WIND_COEFF_Z: f64 =
+    10.311e-7 * 4.0 * (2.0 * std::f64::consts::PI * 14468.429183500699 / 60.0);
+
+/// How a relative spread is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SpreadKind {
+    /// factor = scale · (1 + spread · u), u uniform in [−1, 1].
+    #[default]
+    Uniform,
+    /// factor = scale · (1 + spread · u), u standard normal clipped to [−3, 3].
+    Normal,
+}
+
+/// Rotor dynamics (`[env.perturb.motor]`), see [`MotorParams`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct MotorConfig {
+    /// Time constant of the first-order lag from commanded to actual rotor speed, s; 0 = off
+    /// (default: 0).
+    pub tau: f64,
+    /// Largest rotor acceleration, RPM/s; 0 = no limit (default: 0).
+    pub rate_limit: f64,
+}
+
+impl MotorConfig {
+    /// The simulator's motor model, `None` when off.
+    pub fn sim(&self) -> Option<MotorParams> {
+        let m = MotorParams {
+            tau: self.tau,
+            rate_limit: if self.rate_limit > 0.0 {
+                self.rate_limit
+            } else {
+                f64::INFINITY
+            },
+        };
+        m.is_active().then_some(m)
+    }
+}
+
+/// Airframe spread per episode (`[env.perturb.airframe]`): each parameter is the nominal
+/// value times `<name>_scale · (1 + <name>_spread · u)` (see [`SpreadKind`]). `*_scale` moves
+/// the centre (a sweep's fixed offset), `*_spread` is the relative half-width (uniform) or σ
+/// (normal). The arm factor scales the DYN arm length and the PYB rotor positions alike.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AirframeConfig {
+    /// Distribution of u (default: uniform).
+    pub distribution: SpreadKind,
+    /// Mass factor centre (default: 1).
+    pub mass_scale: f64,
+    /// Mass relative spread (default: 0).
+    pub mass_spread: f64,
+    /// Inertia factor centre, all three axes (default: 1).
+    pub inertia_scale: f64,
+    /// Inertia relative spread (default: 0).
+    pub inertia_spread: f64,
+    /// Thrust coefficient KF factor centre (default: 1).
+    pub kf_scale: f64,
+    /// KF relative spread (default: 0).
+    pub kf_spread: f64,
+    /// Torque coefficient KM factor centre (default: 1).
+    pub km_scale: f64,
+    /// KM relative spread (default: 0).
+    pub km_spread: f64,
+    /// Arm length factor centre (default: 1).
+    pub arm_scale: f64,
+    /// Arm relative spread (default: 0).
+    pub arm_spread: f64,
+}
+
+impl Default for AirframeConfig {
+    fn default() -> Self {
+        Self {
+            distribution: SpreadKind::Uniform,
+            mass_scale: 1.0,
+            mass_spread: 0.0,
+            inertia_scale: 1.0,
+            inertia_spread: 0.0,
+            kf_scale: 1.0,
+            kf_spread: 0.0,
+            km_scale: 1.0,
+            km_spread: 0.0,
+            arm_scale: 1.0,
+            arm_spread: 0.0,
+        }
+    }
+}
+
+impl AirframeConfig {
+    fn pairs(&self) -> [(&'static str, &'static str, f64, f64); 5] {
+        [
+            (
+                "mass_scale",
+                "mass_spread",
+                self.mass_scale,
+                self.mass_spread,
+            ),
+            (
+                "inertia_scale",
+                "inertia_spread",
+                self.inertia_scale,
+                self.inertia_spread,
+            ),
+            ("kf_scale", "kf_spread", self.kf_scale, self.kf_spread),
+            ("km_scale", "km_spread", self.km_scale, self.km_spread),
+            ("arm_scale", "arm_spread", self.arm_scale, self.arm_spread),
+        ]
+    }
+
+    fn is_off(&self) -> bool {
+        self.pairs()
+            .iter()
+            .all(|&(_, _, s, w)| s == 1.0 && w == 0.0)
+    }
+}
+
+/// Wind (`[env.perturb.wind]`): per episode a horizontal wind of speed `speed ± speed_spread`
+/// (uniform) from a uniform random azimuth, plus 3-D gusts, an Ornstein–Uhlenbeck process per
+/// axis (stationary σ `gust_sigma`, correlation time `gust_tau`; the first-order Dryden
+/// model's form), stepped exactly at the control rate and started from its stationary law.
+/// The wind velocity w becomes a force at the centre of mass F = (c_xy w_x, c_xy w_y, c_z w_z),
+/// in every physics mode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WindConfig {
+    /// Mean wind speed, m/s (default: 0).
+    pub speed: f64,
+    /// Half-width of the per-episode uniform spread of the speed, m/s (default: 0).
+    pub speed_spread: f64,
+    /// Stationary standard deviation of the gusts per axis, m/s (default: 0).
+    pub gust_sigma: f64,
+    /// Correlation time of the gusts, s (default: 0.5).
+    pub gust_tau: f64,
+    /// Horizontal force per m/s of wind, N s/m (default: [`WIND_COEFF_XY`] ≈ 5.56e-3, the
+    /// Crazyflie's rotor drag at hover).
+    pub coeff_xy: f64,
+    /// Vertical force per m/s of wind, N s/m (default: [`WIND_COEFF_Z`] ≈ 6.25e-3).
+    pub coeff_z: f64,
+}
+
+impl Default for WindConfig {
+    fn default() -> Self {
+        Self {
+            speed: 0.0,
+            speed_spread: 0.0,
+            gust_sigma: 0.0,
+            gust_tau: 0.5,
+            coeff_xy: WIND_COEFF_XY,
+            coeff_z: WIND_COEFF_Z,
+        }
+    }
+}
+
+impl WindConfig {
+    fn is_off(&self) -> bool {
+        self.speed == 0.0 && self.speed_spread == 0.0 && self.gust_sigma == 0.0
+    }
+}
+
+/// Observation noise (`[env.perturb.obs_noise]`): Gaussian white noise of standard deviation
+/// σ per group on every observation, plus a Gaussian bias per episode. Position noise moves
+/// the position the policy believes in, so the goal-relative and obstacle entries are
+/// computed from the noisy position too.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObsNoiseConfig {
+    /// Position σ, m (default: 0).
+    pub pos: f64,
+    /// Roll, pitch, yaw σ, rad (default: 0).
+    pub rpy: f64,
+    /// Linear velocity σ, m/s (default: 0).
+    pub vel: f64,
+    /// Angular velocity σ, rad/s (default: 0).
+    pub rate: f64,
+    /// Per-episode position bias σ, m (default: 0).
+    pub bias_pos: f64,
+    /// Per-episode attitude bias σ, rad (default: 0).
+    pub bias_rpy: f64,
+    /// Per-episode velocity bias σ, m/s (default: 0).
+    pub bias_vel: f64,
+    /// Per-episode angular velocity bias σ, rad/s (default: 0).
+    pub bias_rate: f64,
+}
+
+impl ObsNoiseConfig {
+    fn sigmas(&self) -> [f64; 4] {
+        [self.pos, self.rpy, self.vel, self.rate]
+    }
+    fn bias_sigmas(&self) -> [f64; 4] {
+        [self.bias_pos, self.bias_rpy, self.bias_vel, self.bias_rate]
+    }
+    fn is_off(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// Every perturbation (`[env.perturb]`); the default is all off.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct PerturbConfig {
+    /// Rotor dynamics.
+    pub motor: MotorConfig,
+    /// Control steps between the policy's action and the rotors receiving it; the first
+    /// steps of an episode replay the nominal hover command (default: 0).
+    pub action_delay: u32,
+    /// Airframe spread.
+    pub airframe: AirframeConfig,
+    /// Wind and gusts.
+    pub wind: WindConfig,
+    /// Observation noise.
+    pub obs_noise: ObsNoiseConfig,
+}
+
+fn range(
+    key: &'static str,
+    value: f64,
+    ok: bool,
+    expected: &'static str,
+) -> Result<(), EnvConfigError> {
+    if ok && !value.is_nan() {
+        Ok(())
+    } else {
+        Err(EnvConfigError::Range {
+            key,
+            value,
+            expected,
+        })
+    }
+}
+
+impl PerturbConfig {
+    /// True when every effect is off (the default): nothing is drawn or stored.
+    pub fn is_off(&self) -> bool {
+        self.motor.sim().is_none()
+            && self.action_delay == 0
+            && self.airframe.is_off()
+            && self.wind.is_off()
+            && self.obs_noise.is_off()
+    }
+
+    /// Checks every field; errors name the key under `env.`.
+    pub fn validate(&self) -> Result<(), EnvConfigError> {
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let m = &self.motor;
+        range(
+            "perturb.motor.tau",
+            m.tau,
+            nonneg(m.tau) && m.tau <= 10.0,
+            "a time constant in [0, 10] s",
+        )?;
+        range(
+            "perturb.motor.rate_limit",
+            m.rate_limit,
+            nonneg(m.rate_limit),
+            "a finite number >= 0 RPM/s (0 = no limit)",
+        )?;
+        range(
+            "perturb.action_delay",
+            f64::from(self.action_delay),
+            self.action_delay <= 100,
+            "an integer in 0..=100 control steps",
+        )?;
+        let a = &self.airframe;
+        let limit = match a.distribution {
+            SpreadKind::Uniform => 1.0,
+            SpreadKind::Normal => 1.0 / 3.0,
+        };
+        let keys = [
+            (
+                "perturb.airframe.mass_scale",
+                "perturb.airframe.mass_spread",
+            ),
+            (
+                "perturb.airframe.inertia_scale",
+                "perturb.airframe.inertia_spread",
+            ),
+            ("perturb.airframe.kf_scale", "perturb.airframe.kf_spread"),
+            ("perturb.airframe.km_scale", "perturb.airframe.km_spread"),
+            ("perturb.airframe.arm_scale", "perturb.airframe.arm_spread"),
+        ];
+        for ((ks, kw), (_, _, s, w)) in keys.into_iter().zip(a.pairs()) {
+            range(
+                ks,
+                s,
+                s.is_finite() && s > 0.0 && s <= 10.0,
+                "a factor in (0, 10]",
+            )?;
+            range(
+                kw,
+                w,
+                nonneg(w) && w < limit,
+                "a relative spread >= 0 and < 1 (uniform) or < 1/3 (normal)",
+            )?;
+        }
+        let w = &self.wind;
+        range(
+            "perturb.wind.speed",
+            w.speed,
+            nonneg(w.speed),
+            "a finite speed >= 0 m/s",
+        )?;
+        range(
+            "perturb.wind.speed_spread",
+            w.speed_spread,
+            nonneg(w.speed_spread) && w.speed_spread <= w.speed,
+            "a finite number >= 0 and <= perturb.wind.speed",
+        )?;
+        range(
+            "perturb.wind.gust_sigma",
+            w.gust_sigma,
+            nonneg(w.gust_sigma),
+            "a finite σ >= 0 m/s",
+        )?;
+        range(
+            "perturb.wind.gust_tau",
+            w.gust_tau,
+            w.gust_tau.is_finite() && w.gust_tau > 0.0,
+            "a finite time > 0 s",
+        )?;
+        range(
+            "perturb.wind.coeff_xy",
+            w.coeff_xy,
+            nonneg(w.coeff_xy),
+            "a finite number >= 0 N s/m",
+        )?;
+        range(
+            "perturb.wind.coeff_z",
+            w.coeff_z,
+            nonneg(w.coeff_z),
+            "a finite number >= 0 N s/m",
+        )?;
+        let o = &self.obs_noise;
+        for (key, v) in [
+            ("perturb.obs_noise.pos", o.pos),
+            ("perturb.obs_noise.rpy", o.rpy),
+            ("perturb.obs_noise.vel", o.vel),
+            ("perturb.obs_noise.rate", o.rate),
+            ("perturb.obs_noise.bias_pos", o.bias_pos),
+            ("perturb.obs_noise.bias_rpy", o.bias_rpy),
+            ("perturb.obs_noise.bias_vel", o.bias_vel),
+            ("perturb.obs_noise.bias_rate", o.bias_rate),
+        ] {
+            range(key, v, nonneg(v), "a finite σ >= 0")?;
+        }
+        Ok(())
+    }
+}
+
+/// A standard normal sample (Box–Muller, one value per two uniforms).
+pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1 = 1.0 - rng.random::<f64>(); // (0, 1]
+    let u2 = rng.random::<f64>();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+/// Snapshot of a [`Perturber`] (absent from checkpoints when every effect is off).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerturbSnapshot {
+    /// The episode's perturbation stream.
+    pub rng: RngState,
+    /// Airframe factors: mass, inertia, KF, KM, arm.
+    pub factors: Vec<f64>,
+    /// Mean wind of the episode, m/s.
+    pub wind: Vec<f64>,
+    /// Current gust, m/s.
+    pub gust: Vec<f64>,
+    /// Observation bias of the episode (12 kinematic entries).
+    pub bias: Vec<f64>,
+    /// Bias plus noise of the current observation (12).
+    pub offset: Vec<f64>,
+    /// Delayed rotor commands, oldest first (4 per step).
+    pub delayed: Vec<f64>,
+}
+
+/// The per-environment state of the perturbations.
+#[derive(Debug, Clone)]
+pub struct Perturber {
+    cfg: PerturbConfig,
+    nominal: DroneParams,
+    active: bool,
+    airframe: bool,
+    wind_on: bool,
+    noise: bool,
+    /// e^(−dt/τ) and σ √(1 − e^(−2dt/τ)) of the gust process at the control rate.
+    gust_keep: f64,
+    gust_kick: f64,
+    rng: ChaCha8Rng,
+    factors: [f64; 5],
+    wind: [f64; 3],
+    gust: [f64; 3],
+    bias: [f64; 12],
+    offset: [f64; 12],
+    /// Ring buffer of delayed commands; `head` is the oldest.
+    delayed: Vec<[f64; 4]>,
+    head: usize,
+}
+
+impl Perturber {
+    /// The perturbations of `cfg` (already validated) for the nominal airframe `nominal` at
+    /// control rate `ctrl_hz`.
+    pub fn new(cfg: &PerturbConfig, nominal: DroneParams, ctrl_hz: u32) -> Self {
+        let dt = 1.0 / f64::from(ctrl_hz.max(1));
+        let keep = (-dt / cfg.wind.gust_tau).exp();
+        Self {
+            cfg: *cfg,
+            nominal,
+            active: !cfg.is_off(),
+            airframe: !cfg.airframe.is_off(),
+            wind_on: !cfg.wind.is_off(),
+            noise: !cfg.obs_noise.is_off(),
+            gust_keep: keep,
+            gust_kick: cfg.wind.gust_sigma * (1.0 - keep * keep).sqrt(),
+            rng: ChaCha8Rng::seed_from_u64(0),
+            factors: [1.0; 5],
+            wind: [0.0; 3],
+            gust: [0.0; 3],
+            bias: [0.0; 12],
+            offset: [0.0; 12],
+            delayed: vec![[nominal.hover_rpm(); 4]; cfg.action_delay as usize],
+            head: 0,
+        }
+    }
+
+    /// True if any effect is on.
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// True if observations are perturbed.
+    pub fn perturbs_observations(&self) -> bool {
+        self.noise
+    }
+
+    /// The airframe factors of the episode: mass, inertia, KF, KM, arm.
+    pub fn factors(&self) -> [f64; 5] {
+        self.factors
+    }
+
+    /// Mean wind of the episode plus the current gust, m/s.
+    pub fn wind_velocity(&self) -> [f64; 3] {
+        std::array::from_fn(|i| self.wind[i] + self.gust[i])
+    }
+
+    /// Bias plus noise of the current observation's 12 kinematic entries.
+    pub fn obs_offset(&self) -> &[f64; 12] {
+        &self.offset
+    }
+
+    fn airframe_params(&self) -> DroneParams {
+        let [m, j, kf, km, arm] = self.factors;
+        let mut p = self.nominal;
+        p.mass *= m;
+        p.inertia = p.inertia.map(|x| x * j);
+        p.kf *= kf;
+        p.km *= km;
+        p.arm *= arm;
+        p.prop_pos = p.prop_pos.map(|v| v.map(|x| x * arm));
+        p
+    }
+
+    fn wind_force(&self) -> [f64; 3] {
+        let w = self.wind_velocity();
+        let c = &self.cfg.wind;
+        [c.coeff_xy * w[0], c.coeff_xy * w[1], c.coeff_z * w[2]]
+    }
+
+    fn draw_noise(&mut self) {
+        if !self.noise {
+            return;
+        }
+        let s = self.cfg.obs_noise.sigmas();
+        for i in 0..12 {
+            self.offset[i] = self.bias[i] + s[i / 3] * standard_normal(&mut self.rng);
+        }
+    }
+
+    /// Starts an episode: draws the airframe, wind and biases from `episode_seed` and applies
+    /// them to drone 0 of `world` (already reset); draws the first observation's noise.
+    pub fn reset(&mut self, episode_seed: u64, world: &mut World) {
+        if !self.active {
+            return;
+        }
+        self.rng = ChaCha8Rng::seed_from_u64(episode_seed);
+        self.rng.set_stream(STREAM_PERTURB);
+        if self.airframe {
+            let a = self.cfg.airframe;
+            for (f, (_, _, scale, spread)) in self.factors.iter_mut().zip(a.pairs()) {
+                let u = match a.distribution {
+                    SpreadKind::Uniform => 2.0 * self.rng.random::<f64>() - 1.0,
+                    SpreadKind::Normal => standard_normal(&mut self.rng).clamp(-3.0, 3.0),
+                };
+                *f = scale * (1.0 + spread * u);
+            }
+            world.set_params(self.airframe_params());
+        }
+        if self.wind_on {
+            let w = self.cfg.wind;
+            let speed = w.speed + w.speed_spread * (2.0 * self.rng.random::<f64>() - 1.0);
+            let az = 2.0 * std::f64::consts::PI * self.rng.random::<f64>();
+            self.wind = [speed * az.cos(), speed * az.sin(), 0.0];
+            for g in self.gust.iter_mut() {
+                *g = w.gust_sigma * standard_normal(&mut self.rng);
+            }
+            world.set_external_force(0, Some(self.wind_force()));
+        }
+        if self.noise {
+            let b = self.cfg.obs_noise.bias_sigmas();
+            for i in 0..12 {
+                self.bias[i] = b[i / 3] * standard_normal(&mut self.rng);
+            }
+        }
+        if self.cfg.motor.sim().is_some() {
+            // The rotors already spin at the (nominal) hover command: a drone that starts in
+            // the air does not start with its motors stopped.
+            let mut s = *world.drone(0);
+            s.last_rpm = [self.nominal.hover_rpm(); 4];
+            world.set_drone(0, s);
+        }
+        self.delayed.fill([self.nominal.hover_rpm(); 4]);
+        self.head = 0;
+        self.draw_noise();
+    }
+
+    /// Before the physics of a step: advances the gusts (setting the wind force of drone 0)
+    /// and returns the rotor command that reaches the rotors now (`rpm` delayed).
+    #[inline]
+    pub fn command(&mut self, rpm: [f64; 4], world: &mut World) -> [f64; 4] {
+        if !self.active {
+            return rpm;
+        }
+        if self.wind_on {
+            if self.cfg.wind.gust_sigma > 0.0 {
+                for i in 0..3 {
+                    let n = standard_normal(&mut self.rng);
+                    self.gust[i] = self.gust[i] * self.gust_keep + self.gust_kick * n;
+                }
+            }
+            world.set_external_force(0, Some(self.wind_force()));
+        }
+        if self.delayed.is_empty() {
+            return rpm;
+        }
+        let out = std::mem::replace(&mut self.delayed[self.head], rpm);
+        self.head = (self.head + 1) % self.delayed.len();
+        out
+    }
+
+    /// After the physics of a step: draws the noise of the next observation.
+    #[inline]
+    pub fn after_step(&mut self) {
+        if self.active {
+            self.draw_noise();
+        }
+    }
+
+    /// The state and Euler angles as the policy observes them (bias and noise added).
+    pub fn observe(&self, st: &DroneState, rpy: [f64; 3]) -> (DroneState, [f64; 3]) {
+        let o = &self.offset;
+        let mut s = *st;
+        let mut r = rpy;
+        for i in 0..3 {
+            s.pos[i] += o[i];
+            r[i] += o[3 + i];
+            s.vel[i] += o[6 + i];
+            s.ang_vel[i] += o[9 + i];
+        }
+        (s, r)
+    }
+
+    /// Checkpoint state; `None` when every effect is off.
+    pub fn snapshot(&self) -> Option<PerturbSnapshot> {
+        if !self.active {
+            return None;
+        }
+        let n = self.delayed.len();
+        Some(PerturbSnapshot {
+            rng: RngState::capture(&self.rng),
+            factors: self.factors.to_vec(),
+            wind: self.wind.to_vec(),
+            gust: self.gust.to_vec(),
+            bias: self.bias.to_vec(),
+            offset: self.offset.to_vec(),
+            delayed: (0..n)
+                .flat_map(|k| self.delayed[(self.head + k) % n])
+                .collect(),
+        })
+    }
+
+    /// Restores a [`Perturber::snapshot`] and applies the airframe and wind to `world`.
+    pub fn restore(
+        &mut self,
+        snap: Option<&PerturbSnapshot>,
+        world: &mut World,
+    ) -> Result<(), String> {
+        let snap = match (self.active, snap) {
+            (false, None) => return Ok(()),
+            (true, Some(s)) => s,
+            (false, Some(_)) => {
+                return Err("the snapshot has perturbation state but env.perturb is off".into())
+            }
+            (true, None) => {
+                return Err("the snapshot has no perturbation state but env.perturb is on".into())
+            }
+        };
+        if snap.factors.len() != 5
+            || snap.wind.len() != 3
+            || snap.gust.len() != 3
+            || snap.bias.len() != 12
+            || snap.offset.len() != 12
+            || snap.delayed.len() != 4 * self.delayed.len()
+        {
+            return Err("the perturbation snapshot does not match env.perturb".into());
+        }
+        self.rng = snap.rng.restore()?;
+        self.factors.copy_from_slice(&snap.factors);
+        self.wind.copy_from_slice(&snap.wind);
+        self.gust.copy_from_slice(&snap.gust);
+        self.bias.copy_from_slice(&snap.bias);
+        self.offset.copy_from_slice(&snap.offset);
+        for (d, c) in self.delayed.iter_mut().zip(snap.delayed.chunks_exact(4)) {
+            d.copy_from_slice(c);
+        }
+        self.head = 0;
+        if self.airframe {
+            world.set_params(self.airframe_params());
+        }
+        if self.wind_on {
+            world.set_external_force(0, Some(self.wind_force()));
+        }
+        Ok(())
+    }
+}

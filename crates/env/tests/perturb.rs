@@ -1,0 +1,372 @@
+//! Tests of the robustness perturbations (`env.perturb`): known answers, determinism, resume.
+
+use cppo_dynamics::HOVER_RPM;
+use cppo_env::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Crossing without start noise.
+fn base() -> EnvConfig {
+    EnvConfig {
+        start_noise: StartNoise {
+            pos: 0.0,
+            rpy: 0.0,
+            vel: 0.0,
+        },
+        ..EnvConfig::default()
+    }
+}
+
+/// Every effect on, at realistic strength.
+fn everything() -> EnvConfig {
+    let perturb = PerturbConfig {
+        motor: MotorConfig {
+            tau: 0.03,
+            rate_limit: 2.0e5,
+        },
+        action_delay: 1,
+        airframe: AirframeConfig {
+            distribution: SpreadKind::Normal,
+            mass_spread: 0.05,
+            inertia_spread: 0.1,
+            kf_spread: 0.05,
+            km_spread: 0.05,
+            arm_spread: 0.02,
+            ..AirframeConfig::default()
+        },
+        wind: WindConfig {
+            speed: 1.0,
+            speed_spread: 0.5,
+            gust_sigma: 0.3,
+            ..WindConfig::default()
+        },
+        obs_noise: ObsNoiseConfig {
+            pos: 0.01,
+            rpy: 0.01,
+            vel: 0.03,
+            rate: 0.05,
+            bias_pos: 0.01,
+            ..ObsNoiseConfig::default()
+        },
+    };
+    EnvConfig {
+        perturb,
+        ..EnvConfig::default()
+    }
+}
+
+fn actions(n: usize, seed: u64) -> Vec<[f32; 4]> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| std::array::from_fn(|_| rng.random_range(-0.3f32..0.3)))
+        .collect()
+}
+
+#[test]
+fn default_is_off_and_leaves_no_trace() {
+    let cfg = EnvConfig::default();
+    assert!(cfg.perturb.is_off());
+    let text = toml::to_string(&cfg).unwrap();
+    assert!(!text.contains("perturb"), "{text}");
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    env.reset(5, &mut obs);
+    env.step(&[0.1, 0.0, 0.0, 0.0], &mut obs);
+    let snap = serde_json::to_string(&env.snapshot()).unwrap();
+    assert!(!snap.contains("perturb"), "{snap}");
+    assert!(!env.perturbation().is_active());
+    assert_eq!(env.world().external_force(0), None);
+    assert!(!toml::to_string(&everything()).unwrap().is_empty());
+    assert!(toml::to_string(&everything())
+        .unwrap()
+        .contains("[perturb.wind]"));
+}
+
+#[test]
+fn inactive_settings_are_bit_identical_to_the_default() {
+    // Settings that change nothing (a gust time without gusts, a spread of zero) are off.
+    let mut cfg = base();
+    cfg.perturb.wind.gust_tau = 3.0;
+    cfg.perturb.airframe.distribution = SpreadKind::Normal;
+    assert!(cfg.perturb.is_off());
+    let mut a = NavEnv::new(&base()).unwrap();
+    let mut b = NavEnv::new(&cfg).unwrap();
+    let (mut oa, mut ob) = (vec![0.0; a.obs_dim()], vec![0.0; b.obs_dim()]);
+    a.reset(1, &mut oa);
+    b.reset(1, &mut ob);
+    for act in actions(100, 2) {
+        let ia = a.step(&act, &mut oa);
+        let ib = b.step(&act, &mut ob);
+        assert_eq!(ia, ib);
+        assert_eq!(oa, ob);
+        if ia.terminated {
+            break;
+        }
+    }
+}
+
+#[test]
+fn same_seed_same_perturbations_other_seed_other_ones() {
+    let cfg = everything();
+    let mut a = NavEnv::new(&cfg).unwrap();
+    let mut b = NavEnv::new(&cfg).unwrap();
+    let (mut oa, mut ob) = (vec![0.0; a.obs_dim()], vec![0.0; b.obs_dim()]);
+    a.reset(42, &mut oa);
+    b.reset(42, &mut ob);
+    assert_eq!(oa, ob);
+    assert_eq!(a.perturbation().factors(), b.perturbation().factors());
+    assert_eq!(a.world().params(), b.world().params());
+    assert_eq!(a.world().external_force(0), b.world().external_force(0));
+    for act in actions(60, 3) {
+        assert_eq!(a.step(&act, &mut oa), b.step(&act, &mut ob));
+        assert_eq!(oa, ob);
+    }
+    b.reset(43, &mut ob);
+    assert_ne!(a.perturbation().factors(), b.perturbation().factors());
+    assert_ne!(a.world().external_force(0), b.world().external_force(0));
+    // The layout and start noise of stream 0 do not depend on the perturbations.
+    let mut plain = NavEnv::new(&EnvConfig::default()).unwrap();
+    let mut op = vec![0.0; plain.obs_dim()];
+    plain.reset(42, &mut op);
+    a.reset(42, &mut oa);
+    assert_eq!(plain.drone().pos, a.drone().pos);
+}
+
+#[test]
+fn airframe_factors_stay_in_range_and_hover_follows_the_nominal_airframe() {
+    let mut cfg = base();
+    cfg.perturb.airframe.mass_scale = 1.1;
+    cfg.perturb.airframe.mass_spread = 0.05;
+    cfg.perturb.airframe.kf_spread = 0.1;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for seed in 0..200 {
+        env.reset(seed, &mut obs);
+        let f = env.perturbation().factors();
+        assert!(f[0] >= 1.1 * 0.95 && f[0] <= 1.1 * 1.05, "{f:?}");
+        assert!(f[2] >= 0.9 && f[2] <= 1.1, "{f:?}");
+        assert_eq!([f[1], f[3], f[4]], [1.0; 3]);
+        lo = lo.min(f[0]);
+        hi = hi.max(f[0]);
+        let p = env.world().params();
+        assert_eq!(p.mass, 0.027 * f[0]);
+        // The command for a = 0 is the nominal hover RPM, not the true airframe's.
+        assert_eq!(env.action_to_rpm(&[0.0; 4]), [HOVER_RPM; 4]);
+        let ratio = p.hover_rpm() / HOVER_RPM;
+        assert!((ratio - (f[0] / f[2]).sqrt()).abs() < 1e-12);
+    }
+    assert!(lo < 1.06 && hi > 1.14, "{lo} {hi}");
+    // A heavier drone at the nominal hover command sinks.
+    let mut cfg = base();
+    cfg.perturb.airframe.mass_scale = 1.2;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    env.reset(0, &mut obs);
+    for _ in 0..10 {
+        env.step(&[0.0; 4], &mut obs);
+    }
+    // a = g (1/1.2 − 1), z = 1 + a t²/2 at t = 1/3 s (up to Bullet's damping).
+    let expect = 1.0 + 0.5 * 9.8 * (1.0 / 1.2 - 1.0) / 9.0;
+    let z = env.drone().pos[2];
+    assert!((z - expect).abs() < 0.005, "{z} vs {expect}");
+}
+
+#[test]
+fn constant_wind_pushes_with_f_over_m() {
+    let mut cfg = base();
+    cfg.perturb.wind.speed = 2.0;
+    let mut windy = NavEnv::new(&cfg).unwrap();
+    let mut calm = NavEnv::new(&base()).unwrap();
+    let mut obs = vec![0.0; windy.obs_dim()];
+    windy.reset(7, &mut obs);
+    calm.reset(7, &mut obs);
+    let f = windy.world().external_force(0).unwrap();
+    let w = windy.perturbation().wind_velocity();
+    assert!(((w[0] * w[0] + w[1] * w[1]).sqrt() - 2.0).abs() < 1e-12);
+    assert_eq!(w[2], 0.0);
+    assert!((f[0] - 2.0 * perturb::WIND_COEFF_XY * w[0] / 2.0).abs() < 1e-15);
+    windy.step(&[0.0; 4], &mut obs);
+    calm.step(&[0.0; 4], &mut obs);
+    // One control step (1/30 s): Δv = F/m · t up to Bullet's velocity damping (≈ 4 % of v).
+    for i in 0..2 {
+        let dv = windy.drone().vel[i] - calm.drone().vel[i];
+        let expect = f[i] / 0.027 / 30.0;
+        assert!(
+            (dv - expect).abs() < 0.01 * expect.abs() + 1e-12,
+            "{i}: {dv} vs {expect}"
+        );
+    }
+}
+
+#[test]
+fn gusts_and_noise_have_the_configured_sigma() {
+    let mut cfg = base();
+    cfg.perturb.wind.gust_sigma = 0.4;
+    cfg.perturb.obs_noise.pos = 0.02;
+    cfg.perturb.obs_noise.rate = 0.1;
+    // Tilt-proof: no crash ends these episodes early in 30 steps of hover.
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    let (mut gust, mut pos, mut rate) = (Vec::new(), Vec::new(), Vec::new());
+    for seed in 0..300 {
+        env.reset(seed, &mut obs);
+        for _ in 0..30 {
+            env.step(&[0.0; 4], &mut obs);
+            let d = env.drone();
+            gust.push(env.perturbation().wind_velocity()[0]);
+            pos.push(obs[0] as f64 - d.pos[0]);
+            rate.push(obs[9] as f64 - d.ang_vel[0]);
+        }
+    }
+    let sd = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        ((v.iter().map(|x| (x - m) * (x - m)).sum::<f64>()) / (v.len() - 1) as f64).sqrt()
+    };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    // 9000 samples: σ's standard error is 0.75 %; the gusts are correlated within an episode
+    // (300 episodes of 1 s with τ = 0.5 s), so their tolerance is wider.
+    assert!((sd(&pos) / 0.02 - 1.0).abs() < 0.04, "{}", sd(&pos));
+    assert!((sd(&rate) / 0.1 - 1.0).abs() < 0.04, "{}", sd(&rate));
+    assert!(mean(&pos).abs() < 0.001, "{}", mean(&pos));
+    assert!((sd(&gust) / 0.4 - 1.0).abs() < 0.12, "{}", sd(&gust));
+    // The biases are per episode: constant within one.
+    let mut cfg = base();
+    cfg.perturb.obs_noise.bias_vel = 0.05;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    env.reset(3, &mut obs);
+    let b = env.perturbation().obs_offset()[6];
+    assert!(b != 0.0);
+    for _ in 0..5 {
+        env.step(&[0.0; 4], &mut obs);
+        assert_eq!(env.perturbation().obs_offset()[6], b);
+    }
+}
+
+#[test]
+fn action_delay_shifts_the_commands() {
+    let mut cfg = base();
+    cfg.perturb.action_delay = 2;
+    let mut late = NavEnv::new(&cfg).unwrap();
+    let mut now = NavEnv::new(&base()).unwrap();
+    let mut obs = vec![0.0; now.obs_dim()];
+    late.reset(1, &mut obs);
+    now.reset(1, &mut obs);
+    let acts = actions(40, 5);
+    // The undelayed env gets two hover steps first, then the same actions.
+    now.step(&[0.0; 4], &mut obs);
+    now.step(&[0.0; 4], &mut obs);
+    for (k, a) in acts.iter().enumerate() {
+        // `late` has now flown hover, hover, a_0, …, a_{k−2}.
+        late.step(a, &mut obs);
+        if k >= 2 {
+            now.step(&acts[k - 2], &mut obs);
+            assert_eq!(late.drone(), now.drone(), "step {k}");
+        }
+    }
+}
+
+#[test]
+fn motor_lag_starts_at_hover_and_lags_the_command() {
+    let mut cfg = base();
+    cfg.perturb.motor.tau = 0.05;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    env.reset(0, &mut obs);
+    assert_eq!(env.drone().last_rpm, [HOVER_RPM; 4]);
+    env.step(&[1.0; 4], &mut obs);
+    let target = HOVER_RPM * 1.05;
+    let expect = target - (target - HOVER_RPM) * (-(1.0 / 30.0) / 0.05f64).exp();
+    for r in env.drone().last_rpm {
+        assert!((r - expect).abs() < 1e-6, "{r} vs {expect}");
+    }
+}
+
+#[test]
+fn resume_from_a_snapshot_is_byte_exact() {
+    let cfg = everything();
+    let mut venv = VecEnv::new(&cfg, 5, 11).unwrap();
+    venv.reset();
+    let acts = actions(400, 8);
+    let flat = |k: usize| -> Vec<f32> { (0..5).flat_map(|i| acts[(k + 13 * i) % 400]).collect() };
+    for k in 0..150 {
+        venv.step(&flat(k));
+    }
+    let snap = venv.snapshot();
+    let json = serde_json::to_string(&snap).unwrap();
+    let back: VecEnvSnapshot = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, snap);
+    let mut resumed = VecEnv::new(&cfg, 5, 999).unwrap();
+    resumed.restore(&back).unwrap();
+    assert_eq!(resumed.observations(), venv.observations());
+    for k in 150..400 {
+        venv.step(&flat(k));
+        resumed.step(&flat(k));
+        assert_eq!(resumed.observations(), venv.observations(), "step {k}");
+        assert_eq!(resumed.rewards(), venv.rewards());
+        assert_eq!(resumed.infos(), venv.infos());
+    }
+    // A snapshot with perturbation state does not fit an unperturbed env, and vice versa.
+    let mut plain = VecEnv::new(&EnvConfig::default(), 5, 11).unwrap();
+    assert!(plain.restore(&back).is_err());
+    let plain_snap = plain.snapshot();
+    assert!(resumed.restore(&plain_snap).is_err());
+}
+
+#[test]
+fn batched_steps_match_one_by_one_with_every_effect() {
+    let cfg = everything();
+    let mut many: Vec<NavEnv> = (0..6).map(|_| NavEnv::new(&cfg).unwrap()).collect();
+    let mut one = many.clone();
+    let d = many[0].obs_dim();
+    let mut obs_many = vec![0.0; 6 * d];
+    let mut obs_one = vec![0.0; 6 * d];
+    for (i, (a, b)) in many.iter_mut().zip(one.iter_mut()).enumerate() {
+        a.reset(i as u64, &mut obs_many[i * d..(i + 1) * d]);
+        b.reset(i as u64, &mut obs_one[i * d..(i + 1) * d]);
+    }
+    let mut infos = vec![StepInfo::default(); 6];
+    for k in 0..60 {
+        let acts: Vec<f32> = actions(6, k).into_iter().flatten().collect();
+        NavEnv::step_many(&mut many, &acts, &mut obs_many, &mut infos);
+        for (i, e) in one.iter_mut().enumerate() {
+            let info = e.step(&acts[i * 4..i * 4 + 4], &mut obs_one[i * d..(i + 1) * d]);
+            assert_eq!(info, infos[i], "step {k} env {i}");
+        }
+        assert_eq!(obs_many, obs_one);
+    }
+}
+
+#[test]
+fn bad_settings_name_their_key() {
+    type Edit = fn(&mut PerturbConfig);
+    let cases: [(Edit, &str); 7] = [
+        (|p| p.motor.tau = -0.1, "perturb.motor.tau"),
+        (
+            |p| p.motor.rate_limit = f64::NAN,
+            "perturb.motor.rate_limit",
+        ),
+        (|p| p.action_delay = 1000, "perturb.action_delay"),
+        (
+            |p| p.airframe.mass_scale = 0.0,
+            "perturb.airframe.mass_scale",
+        ),
+        (|p| p.airframe.kf_spread = 1.5, "perturb.airframe.kf_spread"),
+        (|p| p.wind.gust_tau = 0.0, "perturb.wind.gust_tau"),
+        (|p| p.obs_noise.vel = -1.0, "perturb.obs_noise.vel"),
+    ];
+    for (f, key) in cases {
+        let mut cfg = EnvConfig::default();
+        f(&mut cfg.perturb);
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains(&format!("env.{key}")), "{e}");
+        assert!(NavEnv::new(&cfg).is_err());
+    }
+    // Normal spreads above 1/3 could make a factor negative.
+    let mut cfg = EnvConfig::default();
+    cfg.perturb.airframe.distribution = SpreadKind::Normal;
+    cfg.perturb.airframe.mass_spread = 0.4;
+    assert!(cfg.validate().is_err());
+    // Unknown keys are refused by the parser.
+    let bad = "[perturb.wind]\nspeeed = 1.0\n";
+    assert!(toml::from_str::<EnvConfig>(bad).is_err());
+}
