@@ -81,21 +81,44 @@ impl FromStr for Physics {
             .find(|p| p.name() == s)
             .ok_or_else(|| {
                 let names: Vec<&str> = Physics::ALL.iter().map(|p| p.name()).collect();
-                SimConfigError(format!(
-                    "unknown physics mode {s:?}: expected one of {}",
-                    names.join(", ")
-                ))
+                SimConfigError::new(
+                    "physics",
+                    format!("{s:?}"),
+                    format!("one of {}", names.join(", ")),
+                )
             })
     }
 }
 
-/// Error in a simulator setting.
+/// An invalid simulator setting: which one, the value given and what was expected.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SimConfigError(pub String);
+pub struct SimConfigError {
+    /// The setting, as its field path from [`SimConfig`] (`pyb_hz`, `floor.erp`, `motor.tau`,
+    /// …; `physics` for a mode name).
+    pub key: &'static str,
+    /// The value given, as text.
+    pub value: String,
+    /// What was expected.
+    pub expected: String,
+}
+
+impl SimConfigError {
+    fn new(key: &'static str, value: impl fmt::Display, expected: impl Into<String>) -> Self {
+        Self {
+            key,
+            value: value.to_string(),
+            expected: expected.into(),
+        }
+    }
+}
 
 impl fmt::Display for SimConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
+        write!(
+            f,
+            "{} = {}: expected {}",
+            self.key, self.value, self.expected
+        )
     }
 }
 
@@ -147,42 +170,42 @@ impl Default for FloorParams {
 impl FloorParams {
     /// Checks that every parameter is finite and in range.
     pub fn validate(&self) -> Result<(), SimConfigError> {
-        let check = |ok: bool, what: &str, requirement: &str, value: f64| {
-            if ok {
-                Ok(())
-            } else {
-                Err(SimConfigError(format!(
-                    "floor {what} must be {requirement} (got {value})"
-                )))
-            }
+        let check = |ok: bool, key: &'static str, value: f64, expected: &str| {
+            ok.then_some(())
+                .ok_or_else(|| SimConfigError::new(key, value, expected))
         };
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        let finite_nonneg = "a finite number >= 0";
         check(
             nonneg(self.friction),
-            "friction",
-            "finite and >= 0",
+            "floor.friction",
             self.friction,
+            finite_nonneg,
         )?;
         check(
             nonneg(self.margin),
-            "margin",
-            "finite and >= 0",
+            "floor.margin",
             self.margin,
+            finite_nonneg,
         )?;
         check(
             nonneg(self.rest_penetration),
-            "rest_penetration",
-            "finite and >= 0",
+            "floor.rest_penetration",
             self.rest_penetration,
+            finite_nonneg,
         )?;
         check(
             self.erp > 0.0 && self.erp <= 1.0,
-            "erp",
-            "in (0, 1]",
+            "floor.erp",
             self.erp,
+            "a number in (0, 1]",
         )?;
         if self.iterations == 0 {
-            return Err(SimConfigError("floor iterations must be > 0".into()));
+            return Err(SimConfigError::new(
+                "floor.iterations",
+                self.iterations,
+                "an integer > 0",
+            ));
         }
         Ok(())
     }
@@ -217,16 +240,18 @@ impl MotorParams {
     /// Checks τ ≥ 0 finite and `rate_limit` > 0 (infinity allowed).
     pub fn validate(&self) -> Result<(), SimConfigError> {
         if !(self.tau.is_finite() && self.tau >= 0.0) {
-            return Err(SimConfigError(format!(
-                "motor time constant must be finite and >= 0 s (got {})",
-                self.tau
-            )));
+            return Err(SimConfigError::new(
+                "motor.tau",
+                self.tau,
+                "a finite time constant >= 0 s",
+            ));
         }
         if self.rate_limit.is_nan() || self.rate_limit <= 0.0 {
-            return Err(SimConfigError(format!(
-                "motor rate limit must be > 0 RPM/s or infinite (got {})",
-                self.rate_limit
-            )));
+            return Err(SimConfigError::new(
+                "motor.rate_limit",
+                self.rate_limit,
+                "a rotor acceleration > 0 RPM/s, or infinity for no limit",
+            ));
         }
         Ok(())
     }
@@ -281,16 +306,17 @@ impl SimConfig {
     /// the floor parameters and the motor model.
     pub fn validate(&self) -> Result<(), SimConfigError> {
         if self.pyb_hz == 0 {
-            return Err(SimConfigError("physics rate must be > 0 Hz".into()));
+            return Err(SimConfigError::new("pyb_hz", 0, "a physics rate > 0 Hz"));
         }
         if self.ctrl_hz == 0 {
-            return Err(SimConfigError("control rate must be > 0 Hz".into()));
+            return Err(SimConfigError::new("ctrl_hz", 0, "a control rate > 0 Hz"));
         }
         if self.pyb_hz % self.ctrl_hz != 0 {
-            return Err(SimConfigError(format!(
-                "physics rate {} Hz must be a multiple of control rate {} Hz",
-                self.pyb_hz, self.ctrl_hz
-            )));
+            return Err(SimConfigError::new(
+                "pyb_hz",
+                self.pyb_hz,
+                format!("a multiple of control rate ctrl_hz = {} Hz", self.ctrl_hz),
+            ));
         }
         if let Some(floor) = &self.floor {
             floor.validate()?;
@@ -306,5 +332,88 @@ impl Default for SimConfig {
     /// `SimConfig::new(Physics::Pyb)`.
     fn default() -> Self {
         Self::new(Physics::Pyb)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_name_the_setting_its_value_and_what_was_expected() {
+        let key_of = |c: SimConfig| c.validate().unwrap_err().key;
+        let base = SimConfig::new(Physics::Pyb);
+        assert!(base.validate().is_ok());
+        assert_eq!(key_of(SimConfig { pyb_hz: 0, ..base }), "pyb_hz");
+        assert_eq!(key_of(SimConfig { ctrl_hz: 0, ..base }), "ctrl_hz");
+        let e = SimConfig { ctrl_hz: 7, ..base }.validate().unwrap_err();
+        assert_eq!((e.key, e.value.as_str()), ("pyb_hz", "240"));
+        assert_eq!(
+            e.to_string(),
+            "pyb_hz = 240: expected a multiple of control rate ctrl_hz = 7 Hz"
+        );
+        let floor = FloorParams::default();
+        for (f, key) in [
+            (
+                FloorParams {
+                    friction: -1.0,
+                    ..floor
+                },
+                "floor.friction",
+            ),
+            (
+                FloorParams {
+                    margin: f64::NAN,
+                    ..floor
+                },
+                "floor.margin",
+            ),
+            (
+                FloorParams {
+                    rest_penetration: f64::INFINITY,
+                    ..floor
+                },
+                "floor.rest_penetration",
+            ),
+            (FloorParams { erp: 1.5, ..floor }, "floor.erp"),
+            (
+                FloorParams {
+                    iterations: 0,
+                    ..floor
+                },
+                "floor.iterations",
+            ),
+        ] {
+            assert_eq!(
+                key_of(SimConfig {
+                    floor: Some(f),
+                    ..base
+                }),
+                key
+            );
+        }
+        let motor = MotorParams::default();
+        for (m, key, value) in [
+            (MotorParams { tau: -0.1, ..motor }, "motor.tau", "-0.1"),
+            (
+                MotorParams {
+                    rate_limit: 0.0,
+                    ..motor
+                },
+                "motor.rate_limit",
+                "0",
+            ),
+        ] {
+            let e = SimConfig {
+                motor: Some(m),
+                ..base
+            }
+            .validate()
+            .unwrap_err();
+            assert_eq!((e.key, e.value.as_str()), (key, value));
+        }
+        let e = "pyb_fast".parse::<Physics>().unwrap_err();
+        assert_eq!((e.key, e.value.as_str()), ("physics", "\"pyb_fast\""));
+        assert!(e.expected.contains("pyb_gnd_drag_dw"), "{e}");
     }
 }

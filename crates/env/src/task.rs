@@ -163,7 +163,7 @@ impl NavEnv {
         sim.motor = cfg.perturb.motor.sim();
         let mut world = World::new(params, sim).map_err(|e| EnvConfigError::Layout {
             key: "ctrl_hz",
-            reason: e.0,
+            reason: e.to_string(),
         })?;
         let layout = fixed_layout(cfg).unwrap_or_else(|| Layout::new([0.0; 3], [0.0; 3], &[]));
         world.add_drone(DroneState::at_rest(layout.start));
