@@ -5,7 +5,17 @@
 //! Matrix-product work per sample: forward 2·(30·64 + 64·64 + 64·4) = 12 544 FLOP, backward
 //! (weight gradients 12 544 + input gradients of layers 2 and 3: 2·(64·64 + 64·4) = 8 704)
 //! 21 248 FLOP, so one forward+backward is ≈ 33 800 FLOP per sample (tanh, bias, loss and the
-//! Adam step are extra and not counted). GFLOP/s = samples/s × 33 792 / 1e9.
+//! Adam step are extra and not counted). GFLOP/s = samples/s × 33 792 / 1e9. A critic
+//! (64 → 1 head) costs 32 640 FLOP per sample.
+//!
+//! The ceiling: `matmul_peak_*` time the wide matrix products of one minibatch (the 30/64 ×
+//! 64 forward, weight-gradient and input-gradient products, which hold 96 % of the FLOP) as
+//! bare `f32` GEMMs through the same `matrixmultiply` calls the layers make (ndarray's
+//! `general_mat_mul`; the `gemm` crate was measured slower at these shapes, see
+//! crates/nets/src/kernels.rs). The counters are FLOP, so divan's `Gitem/s` column reads
+//! GFLOP/s. `cppo_update_minibatch` runs the trainer's whole minibatch step (policy
+//! and both critics: loss, gradient, clipping, Adam) with the same FLOP counter: its
+//! `Gitem/s` over the peak's is the fraction of the matrix-product ceiling the update reaches.
 
 use cppo_nets::{
     clip_grad_norm, fill_standard_normal, tanh_f32, Activation, Adam, GaussianPolicy, Mlp, MlpSpec,
@@ -154,4 +164,100 @@ fn tanh_std(bencher: Bencher) {
         }
         black_box(&y);
     });
+}
+
+/// FLOP per sample of a policy (30 → 64 → 64 → 4) and of a critic (→ 1) forward + backward.
+const POLICY_FLOP: usize = 33_792;
+const CRITIC_FLOP: usize = 32_640;
+
+/// The wide products of one 64-row minibatch of one network: (m, k, n, transpose a,
+/// transpose b) for C (m × n) += op(A) (m × k) · op(B) (k × n).
+const WIDE: [(usize, usize, usize, bool, bool); 5] = [
+    (64, 30, 64, false, false), // forward layer 1
+    (64, 64, 64, false, false), // forward layer 2
+    (30, 64, 64, true, false),  // ∂W1 = xᵀ δ
+    (64, 64, 64, true, false),  // ∂W2
+    (64, 64, 64, false, true),  // ∂h1 = δ W2ᵀ
+];
+
+fn wide_flop() -> usize {
+    WIDE.iter().map(|&(m, k, n, _, _)| 2 * m * k * n).sum()
+}
+
+/// Operands A, B and result C of each product in [`WIDE`].
+type Operands = (Vec<Array2<f32>>, Vec<Array2<f32>>, Vec<Array2<f32>>);
+
+fn operands() -> Operands {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut a = Vec::new();
+    let mut b = Vec::new();
+    let mut c = Vec::new();
+    for &(m, k, n, ta, tb) in &WIDE {
+        a.push(if ta {
+            randn(&mut rng, k, m)
+        } else {
+            randn(&mut rng, m, k)
+        });
+        b.push(if tb {
+            randn(&mut rng, n, k)
+        } else {
+            randn(&mut rng, k, n)
+        });
+        c.push(Array2::zeros((m, n)));
+    }
+    (a, b, c)
+}
+
+/// The wide products of one minibatch with `matrixmultiply` (what the layers call).
+#[divan::bench]
+fn matmul_peak_matrixmultiply(bencher: Bencher) {
+    let (a, b, mut c) = operands();
+    bencher
+        .counter(ItemsCount::new(wide_flop()))
+        .bench_local(|| {
+            for (i, &(_, _, _, ta, tb)) in WIDE.iter().enumerate() {
+                let av = if ta { a[i].t() } else { a[i].view() };
+                let bv = if tb { b[i].t() } else { b[i].view() };
+                ndarray::linalg::general_mat_mul(1.0, &av, &bv, 1.0, &mut c[i]);
+            }
+            black_box(&c);
+        });
+}
+
+/// The trainer's CPPO minibatch step at 64 rows: policy (clipped loss, gradient, clipping,
+/// Adam) and both critics (MSE, gradient, clipping, Adam). Counter: matrix-product FLOP.
+#[divan::bench]
+fn cppo_update_minibatch(bencher: Bencher) {
+    let batch = 64;
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let mut policy = GaussianPolicy::<f32>::new(spec(), 0.0, &mut rng).unwrap();
+    let mut vr = ValueNet::<f32>::new(OBS, &[64, 64], Activation::Tanh, &mut rng).unwrap();
+    let mut vc = ValueNet::<f32>::new(OBS, &[64, 64], Activation::Tanh, &mut rng).unwrap();
+    policy.reserve(batch);
+    vr.reserve(batch);
+    vc.reserve(batch);
+    let mut pa = Adam::new(policy.num_params(), 3e-4, 1e-5);
+    let mut ra = Adam::new(vr.num_params(), 1e-3, 1e-5);
+    let mut ca = Adam::new(vc.num_params(), 1e-3, 1e-5);
+    let obs = randn(&mut rng, batch, OBS);
+    let mut act = Array2::zeros((batch, ACT));
+    let mut logp = Array1::zeros(batch);
+    policy.act_rng(obs.view(), &mut rng, act.view_mut(), logp.view_mut());
+    let col = |rng: &mut ChaCha8Rng| randn(rng, batch, 1).into_shape_with_order(batch).unwrap();
+    let (adv, ret_r, ret_c) = (col(&mut rng), col(&mut rng), col(&mut rng));
+    bencher
+        .counter(ItemsCount::new(batch * (POLICY_FLOP + 2 * CRITIC_FLOP)))
+        .bench_local(|| {
+            policy.zero_grad();
+            let s =
+                policy.ppo_loss_and_grad(obs.view(), act.view(), logp.view(), adv.view(), 0.2, 0.0);
+            pa.step_model_clipped(&mut policy, Some(0.5));
+            vr.zero_grad();
+            let lr = vr.value_loss_and_grad(obs.view(), ret_r.view(), 1.0);
+            ra.step_model_clipped(&mut vr, Some(0.5));
+            vc.zero_grad();
+            let lc = vc.value_loss_and_grad(obs.view(), ret_c.view(), 1.0);
+            ca.step_model_clipped(&mut vc, Some(0.5));
+            black_box((s, lr, lc))
+        });
 }

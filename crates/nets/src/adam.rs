@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Float, NetsError, Trainable};
+use crate::{kernels, Float, NetsError, Trainable};
 
 /// Adam (Kingma & Ba) with bias correction, exactly PyTorch's `torch.optim.Adam` update
 /// (no weight decay, no AMSGrad). With gradient g at step t (starting at 1):
@@ -123,17 +123,15 @@ impl<F: Float> Adam<F> {
         let (b1, b2) = (F::from_f64(self.beta1), F::from_f64(self.beta2));
         let (c1, c2) = (F::from_f64(1.0 - self.beta1), F::from_f64(1.0 - self.beta2));
         let eps = F::from_f64(self.eps);
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(&mut self.m)
-            .zip(&mut self.v)
-        {
-            *m = b1 * *m + c1 * g;
-            *v = b2 * *v + c2 * g * g;
-            let denom = v.sqrt() * inv_sqrt_bc2 + eps;
-            *p -= step_size * *m / denom;
-        }
+        let (ms, vs) = (&mut self.m, &mut self.v);
+        kernels::vectorized(|| {
+            for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(ms).zip(vs) {
+                *m = b1 * *m + c1 * g;
+                *v = b2 * *v + c2 * g * g;
+                let denom = v.sqrt() * inv_sqrt_bc2 + eps;
+                *p -= step_size * *m / denom;
+            }
+        });
     }
 
     /// [`Adam::step`] on a model's own parameters and gradients.
@@ -230,13 +228,9 @@ impl<F: Float> Adam<F> {
     }
 }
 
-/// Global L2 norm of the gradients (accumulated in `f64`).
+/// Global L2 norm of the gradients (squares accumulated in `f64`, eight lanes in a fixed order).
 pub fn grad_norm<F: Float>(grads: &[F]) -> f64 {
-    grads
-        .iter()
-        .map(|g| g.to_f64() * g.to_f64())
-        .sum::<f64>()
-        .sqrt()
+    kernels::vectorized(|| kernels::sum_sq_f64(grads)).sqrt()
 }
 
 /// Rescales `grads` so that their global L2 norm is at most `max_norm` (PyTorch's

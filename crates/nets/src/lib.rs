@@ -157,9 +157,11 @@ mod adam;
 mod error;
 mod float;
 mod init;
+mod kernels;
 mod mlp;
 mod model_file;
 mod normalizer;
+pub mod parallel;
 mod policy;
 mod value;
 
@@ -167,13 +169,14 @@ pub use adam::{clip_grad_norm, clip_grad_norm_joint, grad_norm, linear_decay, Ad
 pub use error::NetsError;
 pub use float::{tanh_f32, Float};
 pub use init::{fill_standard_normal, orthogonal, standard_normal_pair, uniform01};
-pub use mlp::{Activation, Mlp, MlpSpec, Trainable};
+pub use mlp::{Activation, Mlp, MlpSpec, MlpWorkspace, Trainable};
 pub use model_file::{LayerRecord, MlpRecord, ModelFile, PolicyRecord, FORMAT_VERSION};
 pub use normalizer::{
     NormalizerRecord, RunningMeanStd, DEFAULT_CLIP, DEFAULT_EPSILON, INITIAL_COUNT,
 };
 pub use policy::{
     approx_kl, diag_gaussian_kl, gaussian_entropy, gaussian_log_prob, gaussian_log_prob_grad,
-    GaussianPolicy, PpoStats, HIDDEN_GAIN, LN_2PI, POLICY_HEAD_GAIN, VALUE_HEAD_GAIN,
+    GaussianPolicy, PolicyWorkspace, PpoBatch, PpoStats, PpoSums, HIDDEN_GAIN, LN_2PI,
+    POLICY_HEAD_GAIN, VALUE_HEAD_GAIN,
 };
-pub use value::ValueNet;
+pub use value::{ValueNet, ValueWorkspace};

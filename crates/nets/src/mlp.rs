@@ -5,7 +5,7 @@ use ndarray::{ArrayView1, ArrayView2, ArrayViewMut1, ArrayViewMut2};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
 
-use crate::{init, Float, NetsError};
+use crate::{init, kernels, Float, NetsError};
 
 /// Element-wise activation of a layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -182,44 +182,45 @@ pub(crate) fn ensure_len<F: Float>(v: &mut Vec<F>, len: usize) {
     }
 }
 
-/// Layout and workspaces of an MLP, independent of where its parameters live: the forward and
-/// backward passes take the flat parameter (and gradient) slices as arguments. [`Mlp`] and the
-/// policy (whose flat vector also holds the log-std) wrap it.
-#[derive(Clone, Debug)]
-pub(crate) struct MlpCore<F: Float> {
-    spec: MlpSpec,
-    /// Offset of each layer's weight block in the flat parameter vector.
-    w_off: Vec<usize>,
-    n_params: usize,
-    /// Rows the workspaces can hold.
+/// Workspace of an MLP's batched forward and backward passes: every layer's outputs of the last
+/// forward (which the backward pass needs), the backward pass's deltas and scratch for the
+/// narrow kernels. Each network owns one; data-parallel training gives every chunk of rows
+/// its own ([`Mlp::forward_with`], [`Mlp::backward_with`]), so that chunks can run on
+/// different threads against the same, shared, parameters.
+#[derive(Clone, Debug, Default)]
+pub struct MlpWorkspace<F: Float> {
+    /// Rows the buffers can hold.
     cap: usize,
     /// Rows in the last forward pass.
     batch: usize,
     /// acts[0]: copy of the input; acts[l+1]: output (post-activation) of layer l.
-    acts: Vec<Vec<F>>,
+    pub(crate) acts: Vec<Vec<F>>,
     /// deltas[l]: ∂L/∂z of layer l (pre-activation).
     deltas: Vec<Vec<F>>,
     /// ∂L/∂x.
     grad_in: Vec<F>,
+    /// Transposed weights / weight gradients of the narrow layers.
+    scratch: Vec<F>,
 }
 
-impl<F: Float> MlpCore<F> {
-    pub(crate) fn new(spec: MlpSpec) -> Result<Self, NetsError> {
-        spec.validate()?;
-        let nl = spec.num_layers();
-        let w_off = (0..nl).map(|l| spec.weight_offset(l)).collect();
-        Ok(Self {
-            n_params: spec.num_params(),
-            w_off,
-            cap: 0,
-            batch: 0,
-            acts: vec![Vec::new(); nl + 1],
-            deltas: vec![Vec::new(); nl],
-            grad_in: Vec::new(),
-            spec,
-        })
+impl<F: Float> MlpWorkspace<F> {
+    /// Rows the buffers currently hold.
+    pub fn capacity(&self) -> usize {
+        self.cap
     }
+}
 
+/// Layout of an MLP, independent of where its parameters and workspaces live: the forward and
+/// backward passes take the flat parameter (and gradient) slices and a workspace as arguments.
+#[derive(Clone, Debug)]
+pub(crate) struct MlpLayout {
+    spec: MlpSpec,
+    /// Offset of each layer's weight block in the flat parameter vector.
+    w_off: Vec<usize>,
+    n_params: usize,
+}
+
+impl MlpLayout {
     #[inline]
     pub(crate) fn spec(&self) -> &MlpSpec {
         &self.spec
@@ -230,51 +231,67 @@ impl<F: Float> MlpCore<F> {
         self.n_params
     }
 
-    #[inline]
-    pub(crate) fn capacity(&self) -> usize {
-        self.cap
+    pub(crate) fn new(spec: MlpSpec) -> Result<Self, NetsError> {
+        spec.validate()?;
+        let nl = spec.num_layers();
+        let w_off = (0..nl).map(|l| spec.weight_offset(l)).collect();
+        Ok(Self {
+            n_params: spec.num_params(),
+            w_off,
+            spec,
+        })
     }
 
-    #[inline]
-    pub(crate) fn batch(&self) -> usize {
-        self.batch
+    /// An empty workspace for this layout (grows on first use or with [`Self::reserve`]).
+    pub(crate) fn workspace<F: Float>(&self) -> MlpWorkspace<F> {
+        let nl = self.spec.num_layers();
+        let scratch = self
+            .spec
+            .sizes
+            .windows(2)
+            .filter(|w| w[1] <= kernels::NARROW)
+            .map(|w| w[0] * w[1])
+            .max()
+            .unwrap_or(0);
+        MlpWorkspace {
+            cap: 0,
+            batch: 0,
+            acts: vec![Vec::new(); nl + 1],
+            deltas: vec![Vec::new(); nl],
+            grad_in: Vec::new(),
+            scratch: vec![F::ZERO; scratch],
+        }
     }
 
-    /// Sizes the workspaces for `n` rows (never shrinks).
-    pub(crate) fn reserve(&mut self, n: usize) {
-        if n <= self.cap {
+    /// Sizes `ws` for `n` rows (never shrinks).
+    pub(crate) fn reserve<F: Float>(&self, ws: &mut MlpWorkspace<F>, n: usize) {
+        if n <= ws.cap {
             return;
         }
         let s = &self.spec.sizes;
-        for (l, a) in self.acts.iter_mut().enumerate() {
+        for (l, a) in ws.acts.iter_mut().enumerate() {
             ensure_len(a, n * s[l]);
         }
-        for (l, d) in self.deltas.iter_mut().enumerate() {
+        for (l, d) in ws.deltas.iter_mut().enumerate() {
             ensure_len(d, n * s[l + 1]);
         }
-        ensure_len(&mut self.grad_in, n * s[0]);
-        self.cap = n;
+        ensure_len(&mut ws.grad_in, n * s[0]);
+        ws.cap = n;
     }
 
-    pub(crate) fn weight<'a>(&self, params: &'a [F], l: usize) -> ArrayView2<'a, F> {
-        let (din, dout) = (self.spec.sizes[l], self.spec.sizes[l + 1]);
-        view2(&params[self.w_off[l]..], din, dout)
-    }
-
-    pub(crate) fn bias<'a>(&self, params: &'a [F], l: usize) -> ArrayView1<'a, F> {
-        let (din, dout) = (self.spec.sizes[l], self.spec.sizes[l + 1]);
-        let b = self.w_off[l] + din * dout;
-        ArrayView1::from(&params[b..b + dout])
-    }
-
-    /// Output of the last forward pass (`batch × out`).
-    pub(crate) fn output(&self) -> ArrayView2<'_, F> {
+    /// Output of the last forward pass in `ws` (`batch × out`).
+    pub(crate) fn output<'w, F: Float>(&self, ws: &'w MlpWorkspace<F>) -> ArrayView2<'w, F> {
         let nl = self.spec.num_layers();
-        view2(&self.acts[nl], self.batch, self.spec.sizes[nl])
+        view2(&ws.acts[nl], ws.batch, self.spec.sizes[nl])
     }
 
-    /// Batched forward pass; caches the activations for [`MlpCore::backward`].
-    pub(crate) fn forward(&mut self, params: &[F], x: ArrayView2<'_, F>) -> ArrayView2<'_, F> {
+    /// Batched forward pass; caches the activations in `ws` for [`MlpLayout::backward`].
+    pub(crate) fn forward<'w, F: Float>(
+        &self,
+        ws: &'w mut MlpWorkspace<F>,
+        params: &[F],
+        x: ArrayView2<'_, F>,
+    ) -> ArrayView2<'w, F> {
         let n = x.nrows();
         let sizes = &self.spec.sizes;
         assert_eq!(
@@ -288,49 +305,59 @@ impl<F: Float> MlpCore<F> {
             params.len() >= self.n_params,
             "Mlp::forward: parameter slice too short"
         );
-        self.reserve(n);
-        self.batch = n;
-        let sizes = &self.spec.sizes;
-        view2_mut(&mut self.acts[0], n, sizes[0]).assign(&x);
+        self.reserve(ws, n);
+        ws.batch = n;
+        view2_mut(&mut ws.acts[0], n, sizes[0]).assign(&x);
         if n > 0 {
             for l in 0..sizes.len() - 1 {
                 let (din, dout) = (sizes[l], sizes[l + 1]);
                 let wo = self.w_off[l];
-                let w = view2(&params[wo..], din, dout);
+                let w = &params[wo..wo + din * dout];
                 let b = &params[wo + din * dout..wo + din * dout + dout];
-                let (lo, hi) = self.acts.split_at_mut(l + 1);
+                let (lo, hi) = ws.acts.split_at_mut(l + 1);
+                let input = &lo[l][..n * din];
                 let out = &mut hi[0][..n * dout];
-                for row in out.chunks_exact_mut(dout) {
-                    row.copy_from_slice(b);
-                }
-                general_mat_mul(
-                    F::ONE,
-                    &view2(&lo[l], n, din),
-                    &w,
-                    F::ONE,
-                    &mut view2_mut(out, n, dout),
-                );
-                let act = if l + 2 == sizes.len() {
-                    self.spec.out_act
+                let act = self.spec.activation(l);
+                if dout <= kernels::NARROW {
+                    let wt = &mut ws.scratch[..din * dout];
+                    kernels::vectorized(|| {
+                        kernels::transpose_into(w, din, dout, wt);
+                        for row in out.chunks_exact_mut(dout) {
+                            row.copy_from_slice(b);
+                        }
+                        kernels::narrow_forward(input, wt, out, n, din, dout);
+                        act.apply(out);
+                    });
                 } else {
-                    self.spec.hidden_act
-                };
-                act.apply(out);
+                    for row in out.chunks_exact_mut(dout) {
+                        row.copy_from_slice(b);
+                    }
+                    general_mat_mul(
+                        F::ONE,
+                        &view2(input, n, din),
+                        &view2(w, din, dout),
+                        F::ONE,
+                        &mut view2_mut(out, n, dout),
+                    );
+                    kernels::vectorized(|| act.apply(out));
+                }
             }
         }
-        self.output()
+        self.output(ws)
     }
 
-    /// Batched backward pass of the last forward: accumulates ∂L/∂θ into `grads` given
-    /// `grad_out` = ∂L/∂y (`batch × out`); with `input_grad` also computes ∂L/∂x, returned.
-    pub(crate) fn backward(
-        &mut self,
+    /// Batched backward pass of the last forward in `ws`: accumulates ∂L/∂θ into `grads`
+    /// given `grad_out` = ∂L/∂y (`batch × out`); with `input_grad` also computes ∂L/∂x,
+    /// returned.
+    pub(crate) fn backward<'w, F: Float>(
+        &self,
+        ws: &'w mut MlpWorkspace<F>,
         params: &[F],
         grads: &mut [F],
         grad_out: ArrayView2<'_, F>,
         input_grad: bool,
-    ) -> Option<ArrayView2<'_, F>> {
-        let n = self.batch;
+    ) -> Option<ArrayView2<'w, F>> {
+        let n = ws.batch;
         let nl = self.spec.num_layers();
         let sizes = &self.spec.sizes;
         assert_eq!(
@@ -343,54 +370,154 @@ impl<F: Float> MlpCore<F> {
             "Mlp::backward: parameter or gradient slice too short"
         );
         if n == 0 {
-            return input_grad.then(|| view2(&self.grad_in, 0, sizes[0]));
+            return input_grad.then(|| view2(&ws.grad_in, 0, sizes[0]));
         }
         let dout = sizes[nl];
-        view2_mut(&mut self.deltas[nl - 1], n, dout).assign(&grad_out);
-        self.spec.out_act.backprop(
-            &self.acts[nl][..n * dout],
-            &mut self.deltas[nl - 1][..n * dout],
-        );
+        view2_mut(&mut ws.deltas[nl - 1], n, dout).assign(&grad_out);
+        let out_act = self.spec.out_act;
+        {
+            let (y, d) = (&ws.acts[nl][..n * dout], &mut ws.deltas[nl - 1][..n * dout]);
+            kernels::vectorized(|| out_act.backprop(y, d));
+        }
         for l in (0..nl).rev() {
             let (din, dout) = (sizes[l], sizes[l + 1]);
             let wo = self.w_off[l];
-            let (dlo, dhi) = self.deltas.split_at_mut(l);
+            let (dlo, dhi) = ws.deltas.split_at_mut(l);
             let dz_buf = &dhi[0][..n * dout];
-            let dz = view2(dz_buf, n, dout);
+            let x = &ws.acts[l][..n * din];
             let (gw, gb) = grads[wo..wo + din * dout + dout].split_at_mut(din * dout);
-            // ∂L/∂W += xᵀ δ
-            general_mat_mul(
-                F::ONE,
-                &view2(&self.acts[l], n, din).t(),
-                &dz,
-                F::ONE,
-                &mut view2_mut(gw, din, dout),
-            );
-            // ∂L/∂b += Σ_rows δ
-            for row in dz_buf.chunks_exact(dout) {
-                for (g, &d) in gb.iter_mut().zip(row) {
-                    *g += d;
+            let w = &params[wo..wo + din * dout];
+            let hidden_act = self.spec.hidden_act;
+            let narrow = dout <= kernels::NARROW;
+            let scratch = &mut ws.scratch;
+            kernels::vectorized(|| {
+                // ∂L/∂b += Σ_rows δ
+                for row in dz_buf.chunks_exact(dout) {
+                    for (g, &d) in gb.iter_mut().zip(row) {
+                        *g += d;
+                    }
                 }
-            }
-            let w = view2(&params[wo..], din, dout);
-            if l > 0 {
-                // ∂L/∂y_{l-1} = δ Wᵀ, then through layer l-1's activation.
-                let prev = &mut dlo[l - 1][..n * din];
-                general_mat_mul(F::ONE, &dz, &w.t(), F::ZERO, &mut view2_mut(prev, n, din));
-                self.spec
-                    .hidden_act
-                    .backprop(&self.acts[l][..n * din], prev);
-            } else if input_grad {
+                if narrow {
+                    // ∂L/∂W += xᵀ δ
+                    kernels::narrow_weight_grad(x, dz_buf, gw, scratch, n, din, dout);
+                }
+            });
+            if !narrow {
                 general_mat_mul(
                     F::ONE,
-                    &dz,
-                    &w.t(),
-                    F::ZERO,
-                    &mut view2_mut(&mut self.grad_in, n, din),
+                    &view2(x, n, din).t(),
+                    &view2(dz_buf, n, dout),
+                    F::ONE,
+                    &mut view2_mut(gw, din, dout),
                 );
             }
+            let target = if l > 0 {
+                Some(&mut dlo[l - 1][..n * din])
+            } else if input_grad {
+                Some(&mut ws.grad_in[..n * din])
+            } else {
+                None
+            };
+            if let Some(prev) = target {
+                // ∂L/∂y_{l-1} = δ Wᵀ, then (hidden layers) through layer l-1's activation.
+                if narrow {
+                    let wt = &mut scratch[..din * dout];
+                    kernels::vectorized(|| {
+                        kernels::transpose_into(w, din, dout, wt);
+                        kernels::narrow_input_grad(dz_buf, wt, prev, n, din, dout);
+                    });
+                } else {
+                    general_mat_mul(
+                        F::ONE,
+                        &view2(dz_buf, n, dout),
+                        &view2(w, din, dout).t(),
+                        F::ZERO,
+                        &mut view2_mut(prev, n, din),
+                    );
+                }
+                if l > 0 {
+                    let y = &ws.acts[l][..n * din];
+                    kernels::vectorized(|| hidden_act.backprop(y, prev));
+                }
+            }
         }
-        input_grad.then(|| view2(&self.grad_in, n, sizes[0]))
+        input_grad.then(|| view2(&ws.grad_in, n, sizes[0]))
+    }
+}
+
+/// A layout with its own workspace: what [`Mlp`] and the policy (whose flat vector also holds
+/// the log-std) wrap.
+#[derive(Clone, Debug)]
+pub(crate) struct MlpCore<F: Float> {
+    pub(crate) layout: MlpLayout,
+    pub(crate) ws: MlpWorkspace<F>,
+}
+
+impl<F: Float> MlpCore<F> {
+    pub(crate) fn new(spec: MlpSpec) -> Result<Self, NetsError> {
+        let layout = MlpLayout::new(spec)?;
+        Ok(Self {
+            ws: layout.workspace(),
+            layout,
+        })
+    }
+
+    #[inline]
+    pub(crate) fn spec(&self) -> &MlpSpec {
+        &self.layout.spec
+    }
+
+    #[inline]
+    pub(crate) fn n_params(&self) -> usize {
+        self.layout.n_params
+    }
+
+    #[inline]
+    pub(crate) fn capacity(&self) -> usize {
+        self.ws.cap
+    }
+
+    #[inline]
+    pub(crate) fn batch(&self) -> usize {
+        self.ws.batch
+    }
+
+    /// Sizes the workspaces for `n` rows (never shrinks).
+    pub(crate) fn reserve(&mut self, n: usize) {
+        self.layout.reserve(&mut self.ws, n);
+    }
+
+    pub(crate) fn weight<'a>(&self, params: &'a [F], l: usize) -> ArrayView2<'a, F> {
+        let (din, dout) = (self.spec().sizes[l], self.spec().sizes[l + 1]);
+        view2(&params[self.layout.w_off[l]..], din, dout)
+    }
+
+    pub(crate) fn bias<'a>(&self, params: &'a [F], l: usize) -> ArrayView1<'a, F> {
+        let (din, dout) = (self.spec().sizes[l], self.spec().sizes[l + 1]);
+        let b = self.layout.w_off[l] + din * dout;
+        ArrayView1::from(&params[b..b + dout])
+    }
+
+    /// Output of the last forward pass (`batch × out`).
+    pub(crate) fn output(&self) -> ArrayView2<'_, F> {
+        self.layout.output(&self.ws)
+    }
+
+    /// Batched forward pass into the own workspace.
+    pub(crate) fn forward(&mut self, params: &[F], x: ArrayView2<'_, F>) -> ArrayView2<'_, F> {
+        self.layout.forward(&mut self.ws, params, x)
+    }
+
+    /// Batched backward pass of the last [`MlpCore::forward`].
+    pub(crate) fn backward(
+        &mut self,
+        params: &[F],
+        grads: &mut [F],
+        grad_out: ArrayView2<'_, F>,
+        input_grad: bool,
+    ) -> Option<ArrayView2<'_, F>> {
+        self.layout
+            .backward(&mut self.ws, params, grads, grad_out, input_grad)
     }
 }
 
@@ -467,7 +594,7 @@ impl<F: Float> Mlp<F> {
         rng: &mut R,
     ) -> Result<Self, NetsError> {
         let mut mlp = Self::zeros(spec)?;
-        init_orthogonal(&mlp.core.spec, &mut mlp.params, hidden_gain, out_gain, rng);
+        init_orthogonal(mlp.core.spec(), &mut mlp.params, hidden_gain, out_gain, rng);
         Ok(mlp)
     }
 
@@ -601,6 +728,46 @@ impl<F: Float> Mlp<F> {
             .backward(&self.params, &mut self.grads, grad_out, false);
     }
 
+    /// A fresh workspace for [`Mlp::forward_with`] / [`Mlp::backward_with`].
+    pub fn workspace(&self) -> MlpWorkspace<F> {
+        self.core.layout.workspace()
+    }
+
+    /// Sizes `ws` for batches of up to `max_batch` rows.
+    pub fn reserve_workspace(&self, ws: &mut MlpWorkspace<F>, max_batch: usize) {
+        self.core.layout.reserve(ws, max_batch);
+    }
+
+    /// [`Mlp::forward`] with the activations cached in `ws` instead of the network's own
+    /// workspace: the parameters are only read, so several workspaces (chunks of a batch) can
+    /// run on different threads at once. Same numbers as [`Mlp::forward`], row for row.
+    ///
+    /// # Panics
+    /// If `x` does not have `in_dim` columns.
+    pub fn forward_with<'w>(
+        &self,
+        ws: &'w mut MlpWorkspace<F>,
+        x: ArrayView2<'_, F>,
+    ) -> ArrayView2<'w, F> {
+        self.core.layout.forward(ws, &self.params, x)
+    }
+
+    /// Backward pass of the last [`Mlp::forward_with`] on `ws`: *adds* ∂L/∂θ to `grads` (a
+    /// buffer of [`Mlp::num_params`] entries, e.g. one per chunk of rows).
+    ///
+    /// # Panics
+    /// If `grad_out` does not have the shape of the last output or `grads` is too short.
+    pub fn backward_with(
+        &self,
+        ws: &mut MlpWorkspace<F>,
+        grads: &mut [F],
+        grad_out: ArrayView2<'_, F>,
+    ) {
+        self.core
+            .layout
+            .backward(ws, &self.params, grads, grad_out, false);
+    }
+
     /// Like [`Mlp::backward`], and also returns ∂L/∂x (`batch × in`, a workspace view).
     ///
     /// # Panics
@@ -677,13 +844,13 @@ mod tests {
         let spec = MlpSpec::new(vec![4, 8, 2], Activation::Tanh, Activation::Identity);
         let mut mlp = Mlp::<f32>::zeros(spec).unwrap();
         mlp.reserve(16);
-        let ptr = mlp.core.acts[1].as_ptr();
+        let ptr = mlp.core.ws.acts[1].as_ptr();
         for n in [16, 3, 0, 9] {
             let x = Array2::<f32>::ones((n, 4));
             mlp.forward(x.view());
             mlp.backward(Array2::<f32>::ones((n, 2)).view());
         }
         assert_eq!(mlp.capacity(), 16);
-        assert_eq!(ptr, mlp.core.acts[1].as_ptr());
+        assert_eq!(ptr, mlp.core.ws.acts[1].as_ptr());
     }
 }

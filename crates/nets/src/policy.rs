@@ -5,7 +5,8 @@ use ndarray::{ArrayView1, ArrayView2, ArrayViewMut1, ArrayViewMut2};
 use rand::RngCore;
 
 use crate::init::standard_normal_pair;
-use crate::mlp::{ensure_len, init_orthogonal, view2, MlpCore};
+use crate::mlp::{ensure_len, init_orthogonal, view2, MlpCore, MlpLayout};
+use crate::MlpWorkspace;
 use crate::{Float, MlpSpec, NetsError, Trainable};
 
 /// ln(2π).
@@ -423,43 +424,18 @@ impl<F: Float> GaussianPolicy<F> {
     fn act_from_noise_in_place(
         &mut self,
         obs: ArrayView2<'_, F>,
-        mut actions: ArrayViewMut2<'_, F>,
-        mut logp: ArrayViewMut1<'_, F>,
+        actions: ArrayViewMut2<'_, F>,
+        logp: ArrayViewMut1<'_, F>,
     ) {
         self.check_obs(&obs, "act");
-        let (n, d) = (obs.nrows(), self.act_dim());
-        assert_eq!(
-            actions.dim(),
-            (n, d),
-            "GaussianPolicy::act: actions must be batch × act_dim"
+        act_rows(
+            &self.core.layout,
+            &self.params,
+            &mut self.core.ws,
+            obs,
+            actions,
+            logp,
         );
-        assert_eq!(
-            logp.len(),
-            n,
-            "GaussianPolicy::act: logp must have batch entries"
-        );
-        let nm = self.core.n_params();
-        let log_std = &self.params[nm..];
-        let half = F::from_f64(0.5);
-        let mut base = F::from_f64(-0.5 * LN_2PI * d as f64);
-        for &s in log_std {
-            base -= s;
-        }
-        let mean = self.core.forward(&self.params[..nm], obs);
-        for ((mut a, m), lp) in actions
-            .rows_mut()
-            .into_iter()
-            .zip(mean.rows())
-            .zip(logp.iter_mut())
-        {
-            let mut acc = base;
-            for j in 0..d {
-                let z = a[j];
-                acc -= half * z * z;
-                a[j] = m[j] + log_std[j].exp() * z;
-            }
-            *lp = acc;
-        }
     }
 
     /// Log-probabilities of `actions` (`batch × act_dim`) under π(· | obs) into `logp`.
@@ -608,75 +584,318 @@ impl<F: Float> GaussianPolicy<F> {
             "ppo_loss_and_grad: adv must have batch entries"
         );
         self.reserve(n);
-        self.update_inv_std();
         let entropy = self.entropy().to_f64();
         let nm = self.core.n_params();
-        let (gm, gls) = self.grads.split_at_mut(nm);
-        for g in gls.iter_mut() {
+        for g in self.grads[nm..].iter_mut() {
             *g -= ent_coef; // ∂(−c·H)/∂log_stdⱼ
         }
-        if n == 0 {
+        let inv_n = F::from_f64(1.0 / n.max(1) as f64);
+        let sums = ppo_rows(
+            &self.core.layout,
+            &self.params,
+            &mut self.core.ws,
+            &mut self.dmean,
+            &mut self.inv_std,
+            &mut self.grads,
+            PpoBatch {
+                obs: obs.view(),
+                actions: actions.view(),
+                old_logp: old_logp.view(),
+                adv: adv.view(),
+            },
+            clip_eps,
+            inv_n,
+        );
+        sums.stats(entropy, ent_coef.to_f64())
+    }
+
+    /// A fresh workspace for [`GaussianPolicy::ppo_loss_and_grad_with`] and
+    /// [`GaussianPolicy::act_with`].
+    pub fn workspace(&self) -> PolicyWorkspace<F> {
+        PolicyWorkspace {
+            mlp: self.core.layout.workspace(),
+            dmean: Vec::new(),
+            inv_std: vec![F::ONE; self.act_dim()],
+        }
+    }
+
+    /// The data term of [`GaussianPolicy::ppo_loss_and_grad`] on a chunk of a minibatch,
+    /// with the workspace `ws` and the gradient buffer `grads` (length
+    /// [`GaussianPolicy::num_params`]) given by the caller: adds the gradient of
+    /// −`inv_n` Σ_chunk min(rᵢAᵢ, clip(rᵢ)Aᵢ) to `grads` and returns the chunk's sums. The
+    /// parameters are only read, so chunks can run on different threads; with `inv_n` = 1/N
+    /// of the whole minibatch, summing the chunks' gradients and [`PpoSums`] (in a fixed order)
+    /// and adding [`GaussianPolicy::add_entropy_grad`] gives the minibatch's loss and gradient.
+    /// Allocates nothing once `ws` has held a chunk this large.
+    ///
+    /// # Panics
+    /// If the shapes do not agree.
+    pub fn ppo_loss_and_grad_with(
+        &self,
+        ws: &mut PolicyWorkspace<F>,
+        grads: &mut [F],
+        batch: PpoBatch<'_, F>,
+        clip_eps: F,
+        inv_n: F,
+    ) -> PpoSums {
+        self.check_obs(&batch.obs, "ppo_loss_and_grad_with");
+        assert_eq!(
+            grads.len(),
+            self.num_params(),
+            "ppo_loss_and_grad_with: gradient buffer has the wrong length"
+        );
+        ppo_rows(
+            &self.core.layout,
+            &self.params,
+            &mut ws.mlp,
+            &mut ws.dmean,
+            &mut ws.inv_std,
+            grads,
+            batch,
+            clip_eps,
+            inv_n,
+        )
+    }
+
+    /// Adds the gradient of −`ent_coef` · H (the entropy bonus) to `grads`.
+    pub fn add_entropy_grad(&self, grads: &mut [F], ent_coef: F) {
+        let nm = self.core.n_params();
+        for g in grads[nm..].iter_mut() {
+            *g -= ent_coef;
+        }
+    }
+
+    /// [`GaussianPolicy::act`] with the caller's workspace (parameters only read, so chunks of
+    /// environments can be served by different threads): `actions` holds the standard-normal
+    /// noise on entry and the actions on return. Row for row the numbers of
+    /// [`GaussianPolicy::act`].
+    ///
+    /// # Panics
+    /// If the shapes do not agree.
+    pub fn act_with(
+        &self,
+        ws: &mut PolicyWorkspace<F>,
+        obs: ArrayView2<'_, F>,
+        actions: ArrayViewMut2<'_, F>,
+        logp: ArrayViewMut1<'_, F>,
+    ) {
+        self.check_obs(&obs, "act_with");
+        act_rows(
+            &self.core.layout,
+            &self.params,
+            &mut ws.mlp,
+            obs,
+            actions,
+            logp,
+        );
+    }
+}
+
+/// The minibatch rows of a PPO loss: observations, actions, their log-probabilities when
+/// collected, advantages.
+#[derive(Clone, Copy, Debug)]
+pub struct PpoBatch<'a, F> {
+    /// `rows × obs_dim`.
+    pub obs: ArrayView2<'a, F>,
+    /// `rows × act_dim`.
+    pub actions: ArrayView2<'a, F>,
+    /// `rows`.
+    pub old_logp: ArrayView1<'a, F>,
+    /// `rows`.
+    pub adv: ArrayView1<'a, F>,
+}
+
+/// Workspace of the policy's passes over a chunk of rows (see
+/// [`GaussianPolicy::ppo_loss_and_grad_with`]).
+#[derive(Clone, Debug, Default)]
+pub struct PolicyWorkspace<F: Float> {
+    mlp: MlpWorkspace<F>,
+    dmean: Vec<F>,
+    inv_std: Vec<F>,
+}
+
+/// Sums over rows of the PPO statistics of [`GaussianPolicy::ppo_loss_and_grad_with`]:
+/// combine chunks with [`PpoSums::add`] (in a fixed order), then [`PpoSums::stats`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PpoSums {
+    /// Rows.
+    pub rows: usize,
+    /// Σ min(rᵢAᵢ, clip(rᵢ)Aᵢ).
+    pub surrogate: f64,
+    /// Σ (rᵢ − 1) − ln rᵢ.
+    pub approx_kl: f64,
+    /// Rows with |rᵢ − 1| > ε.
+    pub clipped: usize,
+    /// Σ rᵢ.
+    pub ratio: f64,
+}
+
+impl PpoSums {
+    /// Adds another chunk's sums.
+    pub fn add(&mut self, o: &PpoSums) {
+        self.rows += o.rows;
+        self.surrogate += o.surrogate;
+        self.approx_kl += o.approx_kl;
+        self.clipped += o.clipped;
+        self.ratio += o.ratio;
+    }
+
+    /// The means of [`PpoStats`] (entropy and its coefficient from the caller; all zero but
+    /// the entropy term for no rows).
+    pub fn stats(&self, entropy: f64, ent_coef: f64) -> PpoStats {
+        if self.rows == 0 {
             return PpoStats {
-                loss: -ent_coef.to_f64() * entropy,
+                loss: -ent_coef * entropy,
                 entropy,
                 ..PpoStats::default()
             };
         }
-        let log_std = &self.params[nm..];
-        let half = F::from_f64(0.5);
-        let mut base = F::from_f64(-0.5 * LN_2PI * d as f64);
-        for &s in log_std {
-            base -= s;
-        }
-        let (lo, hi) = (F::ONE - clip_eps, F::ONE + clip_eps);
-        let inv_n = F::from_f64(1.0 / n as f64);
-        let (mut surr, mut kl, mut clipped, mut ratio_sum) = (0.0f64, 0.0f64, 0usize, 0.0f64);
-        let mean = self.core.forward(&self.params[..nm], obs);
-        let dmean = &mut self.dmean[..n * d];
-        for (i, (a, m)) in actions.rows().into_iter().zip(mean.rows()).enumerate() {
-            let mut lp = base;
-            for j in 0..d {
-                let z = (a[j] - m[j]) * self.inv_std[j];
-                lp -= half * z * z;
-            }
-            let log_ratio = lp - old_logp[i];
-            let r = log_ratio.exp();
-            let a_i = adv[i];
-            let r_clip = r.max(lo).min(hi);
-            let (s1, s2) = (r * a_i, r_clip * a_i);
-            surr += s1.min(s2).to_f64();
-            let lr64 = log_ratio.to_f64();
-            kl += lr64.exp_m1() - lr64;
-            ratio_sum += r.to_f64();
-            if (r - F::ONE).abs() > clip_eps {
-                clipped += 1;
-            }
-            let clipped_active = (a_i > F::ZERO && r > hi) || (a_i < F::ZERO && r < lo);
-            // ∂L/∂ℓᵢ
-            let g = if clipped_active {
-                F::ZERO
-            } else {
-                -(s1 * inv_n)
-            };
-            for j in 0..d {
-                let z = (a[j] - m[j]) * self.inv_std[j];
-                dmean[i * d + j] = g * z * self.inv_std[j];
-                gls[j] += g * (z * z - F::ONE);
-            }
-        }
-        self.core
-            .backward(&self.params[..nm], gm, view2(&self.dmean, n, d), false);
-        let nf = n as f64;
-        let policy_loss = -surr / nf;
+        let nf = self.rows as f64;
+        let policy_loss = -self.surrogate / nf;
         PpoStats {
-            loss: policy_loss - ent_coef.to_f64() * entropy,
+            loss: policy_loss - ent_coef * entropy,
             policy_loss,
             entropy,
-            approx_kl: kl / nf,
-            clip_frac: clipped as f64 / nf,
-            ratio_mean: ratio_sum / nf,
+            approx_kl: self.approx_kl / nf,
+            clip_frac: self.clipped as f64 / nf,
+            ratio_mean: self.ratio / nf,
         }
     }
+}
+
+/// Mean-network forward of `obs` and the actions / log-probs from the noise in `actions`.
+fn act_rows<F: Float>(
+    layout: &MlpLayout,
+    params: &[F],
+    ws: &mut MlpWorkspace<F>,
+    obs: ArrayView2<'_, F>,
+    mut actions: ArrayViewMut2<'_, F>,
+    mut logp: ArrayViewMut1<'_, F>,
+) {
+    let (n, d) = (obs.nrows(), layout.spec().out_dim());
+    assert_eq!(
+        actions.dim(),
+        (n, d),
+        "GaussianPolicy::act: actions must be batch × act_dim"
+    );
+    assert_eq!(
+        logp.len(),
+        n,
+        "GaussianPolicy::act: logp must have batch entries"
+    );
+    let nm = layout.n_params();
+    let log_std = &params[nm..];
+    let half = F::from_f64(0.5);
+    let mut base = F::from_f64(-0.5 * LN_2PI * d as f64);
+    for &s in log_std {
+        base -= s;
+    }
+    let mean = layout.forward(ws, &params[..nm], obs);
+    for ((mut a, m), lp) in actions
+        .rows_mut()
+        .into_iter()
+        .zip(mean.rows())
+        .zip(logp.iter_mut())
+    {
+        let mut acc = base;
+        for j in 0..d {
+            let z = a[j];
+            acc -= half * z * z;
+            a[j] = m[j] + log_std[j].exp() * z;
+        }
+        *lp = acc;
+    }
+}
+
+/// The PPO data term on `batch` (see [`GaussianPolicy::ppo_loss_and_grad_with`]).
+fn ppo_rows<F: Float>(
+    layout: &MlpLayout,
+    params: &[F],
+    ws: &mut MlpWorkspace<F>,
+    dmean: &mut Vec<F>,
+    inv_std: &mut [F],
+    grads: &mut [F],
+    batch: PpoBatch<'_, F>,
+    clip_eps: F,
+    inv_n: F,
+) -> PpoSums {
+    let PpoBatch {
+        obs,
+        actions,
+        old_logp,
+        adv,
+    } = batch;
+    let (n, d) = (obs.nrows(), layout.spec().out_dim());
+    assert_eq!(
+        actions.dim(),
+        (n, d),
+        "ppo_loss_and_grad: actions must be batch × act_dim"
+    );
+    assert_eq!(
+        old_logp.len(),
+        n,
+        "ppo_loss_and_grad: old_logp must have batch entries"
+    );
+    assert_eq!(
+        adv.len(),
+        n,
+        "ppo_loss_and_grad: adv must have batch entries"
+    );
+    if n == 0 {
+        return PpoSums::default();
+    }
+    ensure_len(dmean, n * d);
+    let nm = layout.n_params();
+    let log_std = &params[nm..];
+    for (i, &s) in inv_std.iter_mut().zip(log_std) {
+        *i = (-s).exp();
+    }
+    let (gm, gls) = grads.split_at_mut(nm);
+    let half = F::from_f64(0.5);
+    let mut base = F::from_f64(-0.5 * LN_2PI * d as f64);
+    for &s in log_std {
+        base -= s;
+    }
+    let (lo, hi) = (F::ONE - clip_eps, F::ONE + clip_eps);
+    let mut sums = PpoSums {
+        rows: n,
+        ..PpoSums::default()
+    };
+    let mean = layout.forward(ws, &params[..nm], obs);
+    let dm = &mut dmean[..n * d];
+    for (i, (a, m)) in actions.rows().into_iter().zip(mean.rows()).enumerate() {
+        let mut lp = base;
+        for j in 0..d {
+            let z = (a[j] - m[j]) * inv_std[j];
+            lp -= half * z * z;
+        }
+        let log_ratio = lp - old_logp[i];
+        let r = log_ratio.exp();
+        let a_i = adv[i];
+        let r_clip = r.max(lo).min(hi);
+        let (s1, s2) = (r * a_i, r_clip * a_i);
+        sums.surrogate += s1.min(s2).to_f64();
+        let lr64 = log_ratio.to_f64();
+        sums.approx_kl += lr64.exp_m1() - lr64;
+        sums.ratio += r.to_f64();
+        if (r - F::ONE).abs() > clip_eps {
+            sums.clipped += 1;
+        }
+        let clipped_active = (a_i > F::ZERO && r > hi) || (a_i < F::ZERO && r < lo);
+        // ∂L/∂ℓᵢ
+        let g = if clipped_active {
+            F::ZERO
+        } else {
+            -(s1 * inv_n)
+        };
+        for j in 0..d {
+            let z = (a[j] - m[j]) * inv_std[j];
+            dm[i * d + j] = g * z * inv_std[j];
+            gls[j] += g * (z * z - F::ONE);
+        }
+    }
+    layout.backward(ws, &params[..nm], gm, view2(dmean, n, d), false);
+    sums
 }
 
 impl<F: Float> Trainable<F> for GaussianPolicy<F> {

@@ -5,7 +5,7 @@ use rand::RngCore;
 
 use crate::mlp::{ensure_len, view2};
 use crate::policy::{HIDDEN_GAIN, VALUE_HEAD_GAIN};
-use crate::{Activation, Float, Mlp, MlpSpec, NetsError, Trainable};
+use crate::{Activation, Float, Mlp, MlpSpec, MlpWorkspace, NetsError, Trainable};
 
 /// A state-value network V(x): an [`Mlp`] with one output (identity head), used for both the
 /// reward critic and the cost critic.
@@ -171,6 +171,94 @@ impl<F: Float> ValueNet<F> {
         self.mlp.backward(view2(&self.dv, n, 1));
         sse / n as f64
     }
+}
+
+impl<F: Float> ValueNet<F> {
+    /// A fresh workspace for [`ValueNet::value_loss_and_grad_with`] and
+    /// [`ValueNet::predict_with`].
+    pub fn workspace(&self) -> ValueWorkspace<F> {
+        ValueWorkspace {
+            mlp: self.mlp.workspace(),
+            dv: Vec::new(),
+        }
+    }
+
+    /// [`ValueNet::predict_into`] with the caller's workspace (parameters only read, so
+    /// chunks of a batch can run on different threads); row for row the same numbers.
+    ///
+    /// # Panics
+    /// If the shapes do not agree.
+    pub fn predict_with(
+        &self,
+        ws: &mut ValueWorkspace<F>,
+        obs: ArrayView2<'_, F>,
+        mut out: ArrayViewMut1<'_, F>,
+    ) {
+        assert_eq!(
+            out.len(),
+            obs.nrows(),
+            "ValueNet::predict_with: out must have batch entries"
+        );
+        out.assign(
+            &self
+                .mlp
+                .forward_with(&mut ws.mlp, obs)
+                .index_axis(Axis(1), 0),
+        );
+    }
+
+    /// [`ValueNet::value_loss_and_grad`] on a chunk of a minibatch of `n_total` rows, with the
+    /// caller's workspace and gradient buffer (length [`ValueNet::num_params`]): adds the
+    /// gradient of `coef` · Σ_chunk (V(xᵢ) − targetᵢ)² / `n_total` to `grads` and returns the
+    /// chunk's sum of squared errors (in `f64`). Summing the chunks' gradients in a fixed
+    /// order gives the minibatch gradient.
+    ///
+    /// # Panics
+    /// If the shapes do not agree or `grads` has the wrong length.
+    pub fn value_loss_and_grad_with(
+        &self,
+        ws: &mut ValueWorkspace<F>,
+        grads: &mut [F],
+        obs: ArrayView2<'_, F>,
+        targets: ArrayView1<'_, F>,
+        coef: F,
+        n_total: usize,
+    ) -> f64 {
+        let n = obs.nrows();
+        assert_eq!(
+            targets.len(),
+            n,
+            "ValueNet::value_loss_and_grad_with: targets must have batch entries"
+        );
+        assert_eq!(
+            grads.len(),
+            self.num_params(),
+            "ValueNet::value_loss_and_grad_with: gradient buffer has the wrong length"
+        );
+        if n == 0 {
+            return 0.0;
+        }
+        ensure_len(&mut ws.dv, n);
+        let scale = F::from_f64(2.0 / n_total.max(1) as f64) * coef;
+        let mut sse = 0.0f64;
+        let v = self.mlp.forward_with(&mut ws.mlp, obs);
+        for ((dv, &vi), &t) in ws.dv[..n].iter_mut().zip(v.iter()).zip(targets.iter()) {
+            let e = vi - t;
+            sse += e.to_f64() * e.to_f64();
+            *dv = scale * e;
+        }
+        self.mlp
+            .backward_with(&mut ws.mlp, grads, view2(&ws.dv, n, 1));
+        sse
+    }
+}
+
+/// Workspace of a critic's passes over a chunk of rows (see
+/// [`ValueNet::value_loss_and_grad_with`]).
+#[derive(Clone, Debug, Default)]
+pub struct ValueWorkspace<F: Float> {
+    mlp: MlpWorkspace<F>,
+    dv: Vec<F>,
 }
 
 impl<F: Float> Trainable<F> for ValueNet<F> {

@@ -938,3 +938,115 @@ fn inference_workspace_is_reused() {
     let a = t.policy.mean_action(strided).to_owned();
     assert_eq!(a, t.policy.mean_action(contiguous.view()).to_owned());
 }
+
+/// The chunked (data-parallel) forms give the whole-minibatch loss and gradient up to the
+/// reassociation of the row sums: the only difference is the order in which rows are added.
+#[test]
+fn chunked_losses_match_the_whole_minibatch() {
+    let mut r = rng(31);
+    let spec = MlpSpec::new(vec![30, 64, 64, 4], Activation::Tanh, Activation::Identity);
+    let mut p = GaussianPolicy::<f32>::with_gains(spec, -0.3, 1.4, 1.0, &mut r).unwrap();
+    let n = 70;
+    let obs = randn(&mut r, (n, 30), 1.0).mapv(|v| v as f32);
+    let mut act = Array2::zeros((n, 4));
+    let mut lp = Array1::zeros(n);
+    p.act_rng(obs.view(), &mut r, act.view_mut(), lp.view_mut());
+    let old = lp.mapv(|l| l + 0.05);
+    let adv = randn1(&mut r, n, 1.0).mapv(|v| v as f32);
+    let (clip, ent) = (0.2f32, 0.01f32);
+    p.zero_grad();
+    let whole = p.ppo_loss_and_grad(obs.view(), act.view(), old.view(), adv.view(), clip, ent);
+    let want = p.grads().to_vec();
+    let mut sums = PpoSums::default();
+    let mut total = vec![0.0f32; p.num_params()];
+    let mut ws = p.workspace();
+    for rows in parallel::chunk_ranges(n, 32) {
+        let mut g = vec![0.0f32; p.num_params()];
+        let batch = PpoBatch {
+            obs: obs.slice_axis(Axis(0), Slice::from(rows.clone())),
+            actions: act.slice_axis(Axis(0), Slice::from(rows.clone())),
+            old_logp: old.slice_axis(Axis(0), Slice::from(rows.clone())),
+            adv: adv.slice_axis(Axis(0), Slice::from(rows)),
+        };
+        sums.add(&p.ppo_loss_and_grad_with(&mut ws, &mut g, batch, clip, 1.0 / n as f32));
+        parallel::add_assign(&mut total, &g);
+    }
+    p.add_entropy_grad(&mut total, ent);
+    let stats = sums.stats(f64::from(p.entropy()), f64::from(ent));
+    assert_eq!(sums.rows, n);
+    for (a, b) in [
+        (stats.loss, whole.loss),
+        (stats.approx_kl, whole.approx_kl),
+        (stats.clip_frac, whole.clip_frac),
+        (stats.ratio_mean, whole.ratio_mean),
+    ] {
+        assert!((a - b).abs() < 1e-9, "{stats:?} vs {whole:?}");
+    }
+    let scale = want.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+    assert!(scale > 1e-3);
+    for (i, (a, b)) in total.iter().zip(&want).enumerate() {
+        assert!((a - b).abs() <= 2e-6 * scale, "gradient {i}: {a} vs {b}");
+    }
+
+    let mut v = ValueNet::<f32>::new(30, &[64, 64], Activation::Tanh, &mut r).unwrap();
+    let targets = randn1(&mut r, n, 2.0).mapv(|v| v as f32);
+    v.zero_grad();
+    let mse = v.value_loss_and_grad(obs.view(), targets.view(), 0.5);
+    let want = v.grads().to_vec();
+    let mut total = vec![0.0f32; v.num_params()];
+    let mut sse = 0.0;
+    let mut ws = v.workspace();
+    for rows in parallel::chunk_ranges(n, 32) {
+        let mut g = vec![0.0f32; v.num_params()];
+        sse += v.value_loss_and_grad_with(
+            &mut ws,
+            &mut g,
+            obs.slice_axis(Axis(0), Slice::from(rows.clone())),
+            targets.slice_axis(Axis(0), Slice::from(rows)),
+            0.5,
+            n,
+        );
+        parallel::add_assign(&mut total, &g);
+    }
+    assert!((sse / n as f64 - mse).abs() < 1e-9 * mse.max(1.0));
+    let scale = want.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+    for (i, (a, b)) in total.iter().zip(&want).enumerate() {
+        assert!(
+            (a - b).abs() <= 2e-6 * scale,
+            "critic gradient {i}: {a} vs {b}"
+        );
+    }
+}
+
+/// Inference is row-independent to the bit: actions and values of a chunk of rows are those
+/// of the same rows in a larger batch (what sharding the rollout over environments relies on).
+#[test]
+fn inference_of_a_chunk_is_bit_identical_to_the_whole_batch() {
+    let mut r = rng(32);
+    let spec = MlpSpec::new(vec![30, 64, 64, 4], Activation::Tanh, Activation::Identity);
+    let mut p = GaussianPolicy::<f32>::with_gains(spec, -0.3, 1.4, 1.0, &mut r).unwrap();
+    let mut v = ValueNet::<f32>::new(30, &[64, 64], Activation::Tanh, &mut r).unwrap();
+    let n = 16;
+    let obs = randn(&mut r, (n, 30), 1.0).mapv(|v| v as f32);
+    let noise = randn(&mut r, (n, 4), 1.0).mapv(|v| v as f32);
+    let (mut act, mut lp) = (Array2::zeros((n, 4)), Array1::zeros(n));
+    p.act(obs.view(), noise.view(), act.view_mut(), lp.view_mut());
+    let values = v.forward(obs.view()).to_owned();
+    let (mut pws, mut vws) = (p.workspace(), v.workspace());
+    for rows in parallel::chunk_ranges(n, 5) {
+        let sl = || Slice::from(rows.clone());
+        let mut a = noise.slice_axis(Axis(0), sl()).to_owned();
+        let mut l = Array1::zeros(rows.len());
+        p.act_with(
+            &mut pws,
+            obs.slice_axis(Axis(0), sl()),
+            a.view_mut(),
+            l.view_mut(),
+        );
+        assert_eq!(a, act.slice_axis(Axis(0), sl()));
+        assert_eq!(l, lp.slice_axis(Axis(0), sl()));
+        let mut out = Array1::zeros(rows.len());
+        v.predict_with(&mut vws, obs.slice_axis(Axis(0), sl()), out.view_mut());
+        assert_eq!(out, values.slice_axis(Axis(0), sl()));
+    }
+}
