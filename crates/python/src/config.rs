@@ -1,0 +1,172 @@
+//! Task settings from Python keyword arguments: the keys of the TOML `[env]` section, merged
+//! over the defaults, deserialised by the env crate's serde structs and checked by its
+//! `validate()`, so a Python user and a TOML file get the same keys and the same errors.
+//!
+//! The merge works on `toml::Value`s (not JSON) because the defaults hold infinities
+//! (`termination.max_goal_distance`), which TOML can represent and JSON cannot.
+
+use cppo_env::EnvConfig;
+use toml::Value;
+
+/// One override: the key path below `env` (e.g. `["reward", "crash_penalty"]`) and its value.
+pub type Override = (Vec<String>, Value);
+
+/// The default task as a TOML table.
+pub fn default_table() -> toml::Table {
+    match Value::try_from(EnvConfig::default()) {
+        Ok(Value::Table(t)) => t,
+        // The default configuration always serialises to a table (a test checks it).
+        other => unreachable!("EnvConfig::default() serialised to {other:?}"),
+    }
+}
+
+fn key_name(path: &[String]) -> String {
+    format!("env.{}", path.join("."))
+}
+
+/// Sets `path` to `value` in `table` (whose own path below `env` is `at`); a table value
+/// merges key by key into a table, anything else replaces. Unknown keys are errors that name
+/// the full key and list the known ones.
+fn merge(
+    table: &mut toml::Table,
+    at: &[String],
+    path: &[String],
+    value: Value,
+) -> Result<(), String> {
+    let Some((head, rest)) = path.split_first() else {
+        return Err(format!("{}: empty key", key_name(at)));
+    };
+    let here: Vec<String> = at.iter().chain([head]).cloned().collect();
+    let Some(slot) = table.get_mut(head) else {
+        let known: Vec<&str> = table.keys().map(String::as_str).collect();
+        return Err(format!(
+            "{}: unknown key, expected one of {}",
+            key_name(&here),
+            known.join(", ")
+        ));
+    };
+    match (slot, value) {
+        (Value::Table(inner), value) if !rest.is_empty() => merge(inner, &here, rest, value),
+        (_, _) if !rest.is_empty() => Err(format!(
+            "{}: {} is not a table",
+            key_name(&[here.clone(), rest.to_vec()].concat()),
+            key_name(&here)
+        )),
+        (Value::Table(inner), Value::Table(new)) => {
+            for (k, v) in new {
+                merge(inner, &here, &[k], v)?;
+            }
+            Ok(())
+        }
+        (slot, value) => {
+            *slot = value;
+            Ok(())
+        }
+    }
+}
+
+fn deserialize(table: toml::Table) -> Result<EnvConfig, String> {
+    Value::Table(table)
+        .try_into::<EnvConfig>()
+        .map_err(|e| e.to_string().trim().to_string())
+}
+
+/// The task with `overrides` applied over the defaults, checked like a `[env]` section.
+/// Errors name the key (`env.reward.crash_penalty: …`).
+pub fn env_config(overrides: &[Override]) -> Result<EnvConfig, String> {
+    let mut table = default_table();
+    for (path, value) in overrides {
+        merge(&mut table, &[], path, value.clone())?;
+    }
+    let cfg = match deserialize(table) {
+        Ok(cfg) => cfg,
+        Err(all) => {
+            // Find the override that breaks deserialisation on its own, to name its key.
+            for (path, value) in overrides {
+                let mut one = default_table();
+                merge(&mut one, &[], path, value.clone())?;
+                if let Err(e) = deserialize(one) {
+                    return Err(format!("{}: {e}", key_name(path)));
+                }
+            }
+            return Err(format!("env: {all}"));
+        }
+    };
+    cfg.validate().map_err(|e| e.to_string())?;
+    Ok(cfg)
+}
+
+/// The task as TOML text (what checkpoints store as `[env]`).
+pub fn to_toml(cfg: &EnvConfig) -> String {
+    // Serialising a valid configuration cannot fail (a test round-trips every scenario).
+    toml::to_string(cfg).unwrap_or_default()
+}
+
+/// The task back from [`to_toml`] text.
+pub fn from_toml(text: &str) -> Result<EnvConfig, String> {
+    let cfg: EnvConfig = toml::from_str(text).map_err(|e| format!("env: {e}"))?;
+    cfg.validate().map_err(|e| e.to_string())?;
+    Ok(cfg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cppo_env::Scenario;
+
+    fn ov(path: &str, v: Value) -> Override {
+        (path.split('.').map(String::from).collect(), v)
+    }
+
+    #[test]
+    fn defaults_and_overrides() {
+        assert_eq!(env_config(&[]).unwrap(), EnvConfig::default());
+        let cfg = env_config(&[
+            ov("scenario", Value::String("random".into())),
+            ov("reward.crash_penalty", Value::Float(3.5)),
+            // An integer where a float is expected is accepted, as in a TOML file.
+            ov("action_scale", Value::Integer(1)),
+        ])
+        .unwrap();
+        assert_eq!(cfg.scenario, Scenario::Random);
+        assert_eq!(cfg.reward.crash_penalty, 3.5);
+        assert_eq!(
+            cfg.reward.w_exp, 1.0,
+            "other reward keys keep their defaults"
+        );
+        assert_eq!(cfg.action_scale, 1.0);
+        let mut table = toml::Table::new();
+        table.insert("goal_bonus".into(), Value::Float(2.0));
+        let cfg = env_config(&[ov("reward", Value::Table(table))]).unwrap();
+        assert_eq!((cfg.reward.goal_bonus, cfg.reward.w_dist), (2.0, 0.1));
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let e = env_config(&[ov("reward.crash_penalti", Value::Float(1.0))]).unwrap_err();
+        assert!(
+            e.starts_with("env.reward.crash_penalti: unknown key"),
+            "{e}"
+        );
+        assert!(e.contains("crash_penalty"), "lists the known keys: {e}");
+        let e = env_config(&[ov("bogus", Value::Integer(1))]).unwrap_err();
+        assert!(e.starts_with("env.bogus: unknown key"), "{e}");
+        let e = env_config(&[ov("pyb_hz", Value::Integer(-5))]).unwrap_err();
+        assert!(e.starts_with("env.pyb_hz: "), "{e}");
+        let e = env_config(&[ov("scenario", Value::String("maze".into()))]).unwrap_err();
+        assert!(e.starts_with("env.scenario: ") && e.contains("maze"), "{e}");
+        // Range errors come from EnvConfig::validate, as for a TOML file.
+        let e = env_config(&[ov("action_scale", Value::Float(2.0))]).unwrap_err();
+        assert!(e.starts_with("env.action_scale: 2 is out of range"), "{e}");
+        let e = env_config(&[ov("reward.w_exp.x", Value::Float(2.0))]).unwrap_err();
+        assert!(e.contains("env.reward.w_exp is not a table"), "{e}");
+    }
+
+    #[test]
+    fn toml_round_trip() {
+        for s in ["report", "crossing", "random", "custom"] {
+            let cfg = env_config(&[ov("scenario", Value::String(s.into()))]).unwrap();
+            assert_eq!(from_toml(&to_toml(&cfg)).unwrap(), cfg);
+        }
+    }
+}
