@@ -1,21 +1,19 @@
 //! `cppo compare`: variants × seeds in parallel, deterministic evaluation of every final
-//! checkpoint, curves, the report's Table 2 with intervals, and plots.
+//! checkpoint, curves, the report's Table 2 with intervals, and plots. The runs themselves are
+//! planned, executed and read back by [`crate::sweep`]; this module resolves compare files and
+//! writes the report.
 
-use crate::experiment::{ensure_dir, load_experiment, parse_override, write_atomic, Override};
+use crate::experiment::{load_experiment, parse_override, write_atomic, Override};
 use crate::plots::{panel_svg, Panel, Series};
 use crate::stats::{
     iqm_ci, markdown_table, mean, mean_ci, relative_change, summary_csv, wilson_estimate,
     BootstrapConfig, Estimate, SummaryRow,
 };
-use crate::train::{run_training, RunOptions, CHECKPOINT_FILE};
+use crate::sweep;
 use anyhow::{anyhow, bail, Context, Result};
-use cppo_algo::{evaluate, EpisodeResult, EpochMetrics, ExperimentConfig, LoadedPolicy, Trainer};
-use cppo_nets::ModelFile;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use rayon::prelude::*;
+use cppo_algo::{EpisodeResult, EpochMetrics, ExperimentConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 /// One variant: a name and overrides of the base experiment.
@@ -96,7 +94,7 @@ pub struct PlannedRun {
 }
 
 /// Reads a compare file and resolves every run (all validated before anything runs).
-pub fn plan(path: &Path, out: &Path) -> Result<(CompareSpec, Vec<PlannedRun>)> {
+pub fn resolve_runs(path: &Path, out: &Path) -> Result<(CompareSpec, Vec<PlannedRun>)> {
     let (spec, _) = crate::experiment::read_toml::<CompareSpec>(path)?;
     let origin = path.display().to_string();
     if spec.variants.is_empty() {
@@ -257,39 +255,6 @@ fn summarise_run(r: &RunResult, last: usize) -> RunEval {
     }
 }
 
-/// Runs and evaluates one planned run.
-fn execute(run: &PlannedRun, spec: &CompareSpec, bar: &ProgressBar) -> Result<RunResult> {
-    let trainer = Trainer::new(run.cfg.clone())
-        .with_context(|| format!("{} seed {}", run.variant, run.seed))?;
-    let curve = run_training(
-        trainer,
-        Vec::new(),
-        &RunOptions {
-            out: run.dir.clone(),
-            progress: false,
-            print_summary: false,
-            stop: None,
-            shared_bar: Some(bar.clone()),
-        },
-    )
-    .with_context(|| format!("{} seed {}", run.variant, run.seed))?;
-    let ckpt = run.dir.join(CHECKPOINT_FILE);
-    let model = ModelFile::load(&ckpt)?;
-    let mut policy = LoadedPolicy::from_model(&model, run.cfg.algo.norm_obs)?;
-    let eval = evaluate(
-        &mut policy,
-        &run.cfg.env,
-        spec.eval_episodes,
-        spec.eval_seed,
-        false,
-    )?;
-    Ok(RunResult {
-        run: run.clone(),
-        curve,
-        eval,
-    })
-}
-
 /// Options of `cppo compare`.
 #[derive(Debug, Clone)]
 pub struct CompareRequest {
@@ -303,39 +268,33 @@ pub struct CompareRequest {
     pub quiet: bool,
 }
 
-/// `cppo compare`.
+/// `cppo compare`: `cppo sweep` plan + run + collect on the local cores. The output folder is
+/// a sweep folder: a rerun skips the runs that are finished and resumes interrupted ones.
 pub fn compare(req: &CompareRequest) -> Result<()> {
-    let (spec, runs) = plan(&req.config, &req.out)?;
-    ensure_dir(&req.out)?;
-    let jobs = if req.jobs == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        req.jobs
-    };
-    let total_epochs: u64 = runs.iter().map(|r| r.cfg.train.epochs as u64).sum();
-    let bar = if !req.quiet && std::io::stderr().is_terminal() {
-        let b = ProgressBar::with_draw_target(Some(total_epochs), ProgressDrawTarget::stderr());
-        b.set_style(
-            ProgressStyle::with_template("{bar:30} {pos}/{len} epochs ({elapsed}) {msg}")
-                .expect("static template"),
-        );
-        b.set_message(format!("{} runs on {jobs} threads", runs.len()));
-        b
-    } else {
-        ProgressBar::hidden()
-    };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .build()
-        .context("starting the worker threads")?;
+    let plan = sweep::make_plan(&req.config, &req.out)?;
+    plan.write()?;
+    let indices: Vec<usize> = (0..plan.runs.len()).collect();
+    let jobs = sweep::resolve_jobs(req.jobs, indices.len());
+    let bar = sweep::epoch_bar(&plan, &indices, req.quiet, jobs);
     let started = std::time::Instant::now();
-    // Each run is single-threaded and independent: results do not depend on `jobs`.
-    let results: Vec<Result<RunResult>> =
-        pool.install(|| runs.par_iter().map(|r| execute(r, &spec, &bar)).collect());
+    let outcomes = sweep::run_many(&plan, &indices, jobs, &bar)?;
     bar.finish_and_clear();
-    let results: Vec<RunResult> = results.into_iter().collect::<Result<_>>()?;
+    let failed = outcomes.iter().filter(|o| o.is_err()).count();
+    if let Some(Err(first)) = outcomes.into_iter().find(|o| o.is_err()) {
+        if failed == 1 {
+            return Err(first);
+        }
+        return Err(first.context(format!(
+            "{failed} runs failed; this is the first (each failed run's folder holds {})",
+            sweep::FAILED_FILE
+        )));
+    }
     let wall = started.elapsed().as_secs_f64();
-    write_report(&spec, &results, &req.out, wall, jobs)?;
+    sweep::collect(
+        &plan,
+        false,
+        &format!("Wall time {wall:.1} s on {jobs} threads."),
+    )?;
     print!("{}", std::fs::read_to_string(req.out.join("summary.md"))?);
     Ok(())
 }
@@ -349,8 +308,7 @@ pub fn write_report(
     spec: &CompareSpec,
     results: &[RunResult],
     out: &Path,
-    wall_s: f64,
-    jobs: usize,
+    run_note: &str,
 ) -> Result<()> {
     // Long-format curves.
     let mut w = csv::Writer::from_writer(Vec::new());
@@ -481,8 +439,7 @@ pub fn write_report(
         "Scenario `{}`, {} env steps per run, horizon {} steps ({} s), cost limit {} per episode \
          ({:.4} per step). Deterministic evaluation: {} episodes per run on held-out episode seeds \
          (eval seed {}). Intervals: IQM over seeds with a stratified-bootstrap 95 % interval; \
-         rates pooled over episodes (or seeds) with Wilson 95 % intervals. Wall time {:.1} s on {} \
-         threads.\n\n",
+         rates pooled over episodes (or seeds) with Wilson 95 % intervals. {}\n\n",
         first.env.scenario.name(),
         results[0].curve.last().map_or(0, |m| m.env_steps),
         horizon,
@@ -491,8 +448,7 @@ pub fn write_report(
         limit_ep / horizon as f64,
         spec.eval_episodes,
         spec.eval_seed,
-        wall_s,
-        jobs
+        run_note
     ));
     md.push_str("## Evaluation of the final checkpoints\n\n");
     md.push_str(&markdown_table(&rows));

@@ -47,7 +47,7 @@ const SCENARIOS: [Scenario; 4] = [
 ];
 
 /// Every crash cause, so that `crash_causes` always has the same keys.
-const CRASH_KINDS: [CrashKind; 5] = [
+pub(crate) const CRASH_KINDS: [CrashKind; 5] = [
     CrashKind::Floor,
     CrashKind::Obstacle,
     CrashKind::Tilt,

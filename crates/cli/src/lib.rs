@@ -9,4 +9,5 @@ pub mod export;
 pub mod plots;
 pub mod simulate;
 pub mod stats;
+pub mod sweep;
 pub mod train;

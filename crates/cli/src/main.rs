@@ -1,4 +1,4 @@
-//! The `cppo` command: simulate, train, compare, eval, config, export.
+//! The `cppo` command: simulate, train, compare, sweep, eval, config, export.
 
 use clap::{Parser, Subcommand};
 use cppo_cli::experiment::parse_override;
@@ -22,6 +22,9 @@ enum Command {
     Train(TrainArgs),
     /// Run variants × seeds in parallel, evaluate, and write tables and plots.
     Compare(CompareArgs),
+    /// A compare as a sweep: plan runs, run them by index or shard on any machine (Slurm,
+    /// GNU parallel), collect the report.
+    Sweep(cppo_cli::sweep::SweepArgs),
     /// Evaluate a checkpoint on held-out episodes.
     Eval(cppo_cli::eval_cmd::EvalArgs),
     /// Print the default experiment, every key documented.
@@ -102,6 +105,7 @@ fn run() -> anyhow::Result<()> {
                 quiet: a.quiet,
             })
         }
+        Command::Sweep(args) => cppo_cli::sweep::run(&args),
         Command::Eval(args) => cppo_cli::eval_cmd::run(&args),
         Command::Config(args) => cppo_cli::config_cmd::run(&args),
         Command::Export(args) => cppo_cli::export::run(&args),

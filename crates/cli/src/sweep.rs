@@ -1,0 +1,1128 @@
+//! `cppo sweep`: a compare split into a plan, runs that any machine can execute by index, and a
+//! collect step that writes compare's report. `cppo compare` is plan + run + collect on the
+//! local cores, so both give the same bytes.
+//!
+//! A sweep folder holds [`PLAN_FILE`] (every run: variant, seed, resolved experiment and a
+//! content-addressed run id) and one folder per run, `runs/<variant>/seed<k>`, in which a run
+//! writes and nothing else does:
+//!
+//! - [`RUN_FILE`] (`run.json`): the run id, written first. A folder whose id differs from the
+//!   plan's holds another configuration's run: it is cleared and run again, never reused.
+//! - `config.toml`, `curve.csv`, `checkpoint.json`, `summary.json`, as `cppo train` writes them.
+//! - [`EPISODES_FILE`] (`episodes.csv`): the deterministic evaluation, written last; with the
+//!   matching id it marks the run as finished, so a rerun skips it.
+//! - [`FAILED_FILE`] (`failed.txt`): the error of a run that failed; the next `sweep run`
+//!   retries it.
+//!
+//! An interrupted run (killed shard, time limit) resumes from its last checkpoint; training is
+//! deterministic, so the resumed run gives the same bytes as an uninterrupted one. Every file
+//! is written to a temporary name and renamed, so shards on machines sharing a file system
+//! never see each other's half-written files.
+
+use crate::compare::{resolve_runs, write_report, CompareSpec, PlannedRun, RunResult};
+use crate::eval_cmd::CRASH_KINDS;
+use crate::experiment::{ensure_dir, one_line, write_atomic};
+use crate::train::{
+    read_curve, run_training, RunOptions, CHECKPOINT_FILE, CONFIG_FILE, CURVE_FILE, SUMMARY_FILE,
+};
+use anyhow::{anyhow, bail, Context, Result};
+use cppo_algo::{evaluate, EpisodeResult, EpochMetrics, ExperimentConfig, LoadedPolicy, Trainer};
+use cppo_nets::ModelFile;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+/// The plan file in a sweep folder.
+pub const PLAN_FILE: &str = "plan.json";
+/// The identity file in a run folder.
+pub const RUN_FILE: &str = "run.json";
+/// The evaluation episodes of a finished run.
+pub const EPISODES_FILE: &str = "episodes.csv";
+/// The error of a failed run.
+pub const FAILED_FILE: &str = "failed.txt";
+/// Version of the plan format.
+pub const PLAN_FORMAT: u32 = 1;
+
+/// `plan.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepPlan {
+    /// Format version ([`PLAN_FORMAT`]).
+    pub format: u32,
+    /// The compare file the plan was made from, as given.
+    pub compare_file: String,
+    /// The compare file's settings (seeds, evaluation, variants).
+    pub spec: CompareSpec,
+    /// Every run, in compare's order (variants in file order, then seeds).
+    pub runs: Vec<PlanEntry>,
+}
+
+/// One run of a plan.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanEntry {
+    /// Position in the plan: the `--index` (a Slurm array task id) that runs it.
+    pub index: usize,
+    /// Content address: hash of the resolved experiment and the evaluation settings.
+    pub run_id: String,
+    /// Variant.
+    pub variant: String,
+    /// Seed.
+    pub seed: u64,
+    /// Run folder, relative to the sweep folder.
+    pub dir: String,
+    /// Environment steps it trains.
+    pub env_steps: u64,
+    /// The resolved experiment, as the run's `config.toml` holds it.
+    pub config: String,
+}
+
+/// The run id: the first 16 hex digits of SHA-256 over the resolved experiment (which holds
+/// the seed) and the evaluation settings, so a changed setting never reuses an old run.
+pub fn run_id(config_toml: &str, eval_episodes: usize, eval_seed: u64) -> String {
+    let mut h = Sha256::new();
+    h.update(b"cppo sweep run v1\n");
+    h.update(config_toml.as_bytes());
+    h.update(
+        format!("\n# evaluation\nepisodes = {eval_episodes}\nseed = {eval_seed}\n").as_bytes(),
+    );
+    h.finalize()[..8]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+fn run_dir_name(variant: &str, seed: u64) -> String {
+    format!("runs/{variant}/seed{seed}")
+}
+
+/// A plan read back and checked, with each run's experiment parsed.
+#[derive(Debug, Clone)]
+pub struct LoadedPlan {
+    /// The sweep folder.
+    pub dir: PathBuf,
+    /// The plan.
+    pub plan: SweepPlan,
+    /// The runs, resolved (folders inside `dir`).
+    pub runs: Vec<PlannedRun>,
+}
+
+/// Resolves a compare file into a plan whose run folders lie in `dir` (nothing is written).
+pub fn make_plan(compare_file: &Path, dir: &Path) -> Result<LoadedPlan> {
+    let (spec, runs) = resolve_runs(compare_file, dir)?;
+    let mut entries = Vec::with_capacity(runs.len());
+    for (index, r) in runs.iter().enumerate() {
+        let config = toml::to_string(&r.cfg).context("serialising a resolved experiment")?;
+        entries.push(PlanEntry {
+            index,
+            run_id: run_id(&config, spec.eval_episodes, spec.eval_seed),
+            variant: r.variant.clone(),
+            seed: r.seed,
+            dir: run_dir_name(&r.variant, r.seed),
+            env_steps: env_steps(&r.cfg),
+            config,
+        });
+    }
+    Ok(LoadedPlan {
+        dir: dir.to_path_buf(),
+        plan: SweepPlan {
+            format: PLAN_FORMAT,
+            compare_file: compare_file.display().to_string(),
+            spec,
+            runs: entries,
+        },
+        runs,
+    })
+}
+
+fn env_steps(cfg: &ExperimentConfig) -> u64 {
+    cfg.train.epochs as u64 * cfg.train.steps_per_epoch as u64
+}
+
+impl LoadedPlan {
+    /// Writes `plan.json` into the sweep folder.
+    pub fn write(&self) -> Result<()> {
+        ensure_dir(&self.dir)?;
+        let mut text = serde_json::to_string_pretty(&self.plan)?;
+        text.push('\n');
+        write_atomic(&self.dir.join(PLAN_FILE), text.as_bytes())
+    }
+
+    /// Reads and checks `DIR/plan.json`: every run id must match its experiment.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let path = dir.join(PLAN_FILE);
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "cannot read {} (make it with `cppo sweep plan COMPARE_FILE --out {}`)",
+                path.display(),
+                dir.display()
+            )
+        })?;
+        let origin = path.display().to_string();
+        let plan: SweepPlan = serde_json::from_str(&text).map_err(|e| anyhow!("{origin}: {e}"))?;
+        if plan.format != PLAN_FORMAT {
+            bail!(
+                "{origin}: format {} is not {PLAN_FORMAT}, the one this cppo reads; plan again",
+                plan.format
+            );
+        }
+        if plan.runs.is_empty() {
+            bail!("{origin}: the plan has no runs");
+        }
+        let mut runs = Vec::with_capacity(plan.runs.len());
+        for (i, e) in plan.runs.iter().enumerate() {
+            let what = format!("{origin}: run {i} ({} seed {})", e.variant, e.seed);
+            if e.index != i {
+                bail!("{what}: index is {}, expected {i}", e.index);
+            }
+            if !plan.spec.variants.iter().any(|v| v.name == e.variant) {
+                bail!("{what}: variant {:?} is not in the plan's spec", e.variant);
+            }
+            if e.dir != run_dir_name(&e.variant, e.seed) {
+                bail!(
+                    "{what}: dir {:?} is not {:?}",
+                    e.dir,
+                    run_dir_name(&e.variant, e.seed)
+                );
+            }
+            let id = run_id(&e.config, plan.spec.eval_episodes, plan.spec.eval_seed);
+            if id != e.run_id {
+                bail!(
+                    "{what}: run id {} does not match its config and evaluation settings ({id}); \
+                     the plan was edited: plan again",
+                    e.run_id
+                );
+            }
+            let cfg: ExperimentConfig = toml::from_str(&e.config)
+                .map_err(|err| anyhow!("{what}: config: {}", one_line(&err, &e.config)))?;
+            cfg.validate()
+                .map_err(|err| anyhow!("{what}: invalid setting: {err}"))?;
+            if toml::to_string(&cfg)? != e.config {
+                bail!(
+                    "{what}: this cppo reads the config differently from the one that wrote \
+                     the plan (a setting was added or renamed); plan again"
+                );
+            }
+            if cfg.seed != e.seed {
+                bail!("{what}: the config's seed is {}", cfg.seed);
+            }
+            runs.push(PlannedRun {
+                variant: e.variant.clone(),
+                seed: e.seed,
+                cfg,
+                dir: dir.join(&e.dir),
+            });
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            plan,
+            runs,
+        })
+    }
+
+    /// Total environment steps.
+    pub fn total_env_steps(&self) -> u64 {
+        self.plan.runs.iter().map(|e| e.env_steps).sum()
+    }
+}
+
+/// `run.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RunIdentity {
+    run_id: String,
+    variant: String,
+    seed: u64,
+}
+
+/// Where a run stands, read from its folder.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunState {
+    /// No folder, or an empty one.
+    NotStarted,
+    /// Started, no checkpoint yet.
+    Started,
+    /// Interrupted: a checkpoint after `epochs_done` epochs (of the curve).
+    Interrupted {
+        /// Epochs in the curve.
+        epochs_done: usize,
+    },
+    /// Trained and evaluated.
+    Finished,
+    /// Failed with this error.
+    Failed(String),
+    /// The folder holds another configuration's run (its id, or why it is not a sweep run).
+    Stale(String),
+}
+
+/// Reads the state of a run's folder.
+pub fn run_state(entry: &PlanEntry, folder: &Path) -> RunState {
+    let id_path = folder.join(RUN_FILE);
+    let identity = match std::fs::read_to_string(&id_path) {
+        Ok(text) => match serde_json::from_str::<RunIdentity>(&text) {
+            Ok(id) => id,
+            Err(_) => return RunState::Stale(format!("a damaged {RUN_FILE}")),
+        },
+        Err(_) => {
+            let any = [CHECKPOINT_FILE, CURVE_FILE, SUMMARY_FILE, EPISODES_FILE]
+                .iter()
+                .any(|f| folder.join(f).exists());
+            return if any {
+                RunState::Stale(format!("a run without {RUN_FILE}"))
+            } else {
+                RunState::NotStarted
+            };
+        }
+    };
+    if identity.run_id != entry.run_id {
+        return RunState::Stale(format!("run {}", identity.run_id));
+    }
+    if let Ok(msg) = std::fs::read_to_string(folder.join(FAILED_FILE)) {
+        return RunState::Failed(msg.lines().skip(1).collect::<Vec<_>>().join(" "));
+    }
+    if folder.join(EPISODES_FILE).is_file() && folder.join(SUMMARY_FILE).is_file() {
+        return RunState::Finished;
+    }
+    if folder.join(CHECKPOINT_FILE).is_file() {
+        let epochs_done = std::fs::read_to_string(folder.join(CURVE_FILE))
+            .map_or(0, |t| t.lines().count().saturating_sub(1));
+        return RunState::Interrupted { epochs_done };
+    }
+    RunState::Started
+}
+
+/// Files a run writes; removed before a stale folder is reused.
+const RUN_FILES: [&str; 7] = [
+    EPISODES_FILE,
+    FAILED_FILE,
+    SUMMARY_FILE,
+    CHECKPOINT_FILE,
+    CURVE_FILE,
+    CONFIG_FILE,
+    RUN_FILE,
+];
+
+fn clear_run_files(folder: &Path) -> Result<()> {
+    for f in RUN_FILES {
+        let p = folder.join(f);
+        match std::fs::remove_file(&p) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e).with_context(|| format!("cannot remove {}", p.display())),
+        }
+    }
+    Ok(())
+}
+
+/// One evaluated episode as `episodes.csv` stores it (the flown path is not kept).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct EpisodeRow {
+    episode_seed: u64,
+    ep_return: f64,
+    ep_cost: f64,
+    ep_len: u32,
+    goal: bool,
+    /// Crash cause name, empty for none.
+    crash: String,
+    min_clearance: f64,
+}
+
+fn episodes_csv(eval: &[EpisodeResult]) -> Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for e in eval {
+        w.serialize(EpisodeRow {
+            episode_seed: e.episode_seed,
+            ep_return: e.ep_return,
+            ep_cost: e.ep_cost,
+            ep_len: e.ep_len,
+            goal: e.goal,
+            crash: e.crash.map_or(String::new(), |c| c.name().to_string()),
+            min_clearance: e.min_clearance,
+        })?;
+    }
+    w.into_inner().map_err(|e| anyhow!("{e}"))
+}
+
+fn read_episodes(path: &Path) -> Result<Vec<EpisodeResult>> {
+    let mut r =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, row) in r.deserialize::<EpisodeRow>().enumerate() {
+        let row = row.with_context(|| format!("{}: row {}", path.display(), i + 2))?;
+        let crash = if row.crash.is_empty() {
+            None
+        } else {
+            Some(
+                CRASH_KINDS
+                    .iter()
+                    .copied()
+                    .find(|k| k.name() == row.crash)
+                    .ok_or_else(|| {
+                        anyhow!(
+                            "{}: row {}: unknown crash cause {:?}",
+                            path.display(),
+                            i + 2,
+                            row.crash
+                        )
+                    })?,
+            )
+        };
+        out.push(EpisodeResult {
+            episode_seed: row.episode_seed,
+            ep_return: row.ep_return,
+            ep_cost: row.ep_cost,
+            ep_len: row.ep_len,
+            goal: row.goal,
+            crash,
+            min_clearance: row.min_clearance,
+            path: Vec::new(),
+        });
+    }
+    Ok(out)
+}
+
+/// What [`execute`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Already finished: skipped.
+    Skipped,
+    /// Trained (from the start or from its checkpoint) and evaluated.
+    Ran,
+}
+
+/// A trainer that continues the run in `folder` from its checkpoint, if it holds a usable
+/// one of this very experiment.
+fn resume_point(folder: &Path, cfg: &ExperimentConfig) -> Option<(Trainer, Vec<EpochMetrics>)> {
+    let model = ModelFile::load(folder.join(CHECKPOINT_FILE)).ok()?;
+    let (_, stored) = Trainer::read_state(&model).ok()?;
+    if &stored != cfg {
+        return None;
+    }
+    let trainer = Trainer::from_checkpoint(&model, cfg.clone()).ok()?;
+    let mut rows = read_curve(&folder.join(CURVE_FILE)).ok()?;
+    // The curve is written every epoch, the checkpoint every few: drop the epochs after it.
+    rows.retain(|r| r.epoch <= trainer.epoch());
+    (rows.len() == trainer.epoch()).then_some((trainer, rows))
+}
+
+/// Runs one run of a plan into its folder: skips it when finished, resumes it when
+/// interrupted, starts it over when its folder holds another configuration's run. A failure
+/// is recorded in the folder's `failed.txt` and returned.
+pub fn execute(plan: &LoadedPlan, index: usize, bar: &ProgressBar) -> Result<Outcome> {
+    let entry = &plan.plan.runs[index];
+    let run = &plan.runs[index];
+    let folder = &run.dir;
+    let what = format!("{} seed {}", run.variant, run.seed);
+    let state = run_state(entry, folder);
+    if state == RunState::Finished {
+        bar.inc(run.cfg.train.epochs as u64);
+        return Ok(Outcome::Skipped);
+    }
+    let result = (|| -> Result<()> {
+        match &state {
+            RunState::Stale(held) => {
+                eprintln!(
+                    "{}: holds {held}, not run {} of the plan: starting it over",
+                    folder.display(),
+                    entry.run_id
+                );
+                clear_run_files(folder)?;
+            }
+            RunState::Failed(_) => {
+                std::fs::remove_file(folder.join(FAILED_FILE)).with_context(|| {
+                    format!("cannot remove {}", folder.join(FAILED_FILE).display())
+                })?;
+            }
+            _ => {}
+        }
+        ensure_dir(folder)?;
+        let identity = RunIdentity {
+            run_id: entry.run_id.clone(),
+            variant: entry.variant.clone(),
+            seed: entry.seed,
+        };
+        let id_path = folder.join(RUN_FILE);
+        if !id_path.is_file() {
+            write_atomic(
+                &id_path,
+                serde_json::to_string_pretty(&identity)?.as_bytes(),
+            )?;
+        }
+        let (trainer, rows) = match resume_point(folder, &run.cfg) {
+            Some((t, rows)) => {
+                bar.inc(t.epoch() as u64);
+                (t, rows)
+            }
+            None => (Trainer::new(run.cfg.clone())?, Vec::new()),
+        };
+        run_training(
+            trainer,
+            rows,
+            &RunOptions {
+                out: folder.clone(),
+                progress: false,
+                print_summary: false,
+                stop: None,
+                shared_bar: Some(bar.clone()),
+            },
+        )?;
+        let model = ModelFile::load(folder.join(CHECKPOINT_FILE))?;
+        let mut policy = LoadedPolicy::from_model(&model, run.cfg.algo.norm_obs)?;
+        let spec = &plan.plan.spec;
+        let eval = evaluate(
+            &mut policy,
+            &run.cfg.env,
+            spec.eval_episodes,
+            spec.eval_seed,
+            false,
+        )?;
+        write_atomic(&folder.join(EPISODES_FILE), &episodes_csv(&eval)?)
+    })();
+    match result {
+        Ok(()) => Ok(Outcome::Ran),
+        Err(e) => {
+            let e = e.context(what);
+            // Best effort: the error is returned whether or not the record can be written.
+            if folder.is_dir() {
+                let _ = write_atomic(
+                    &folder.join(FAILED_FILE),
+                    format!("{}\n{e:#}\n", entry.run_id).as_bytes(),
+                );
+            }
+            Err(e)
+        }
+    }
+}
+
+/// Runs the given runs of a plan on `jobs` threads (each run is single-threaded and
+/// independent, so results do not depend on `jobs`). Returns the outcome of each, in order.
+pub fn run_many(
+    plan: &LoadedPlan,
+    indices: &[usize],
+    jobs: usize,
+    bar: &ProgressBar,
+) -> Result<Vec<Result<Outcome>>> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs.max(1))
+        .build()
+        .context("starting the worker threads")?;
+    Ok(pool.install(|| indices.par_iter().map(|&i| execute(plan, i, bar)).collect()))
+}
+
+/// Threads for `--jobs N` (0 = one per core), never more than the runs.
+pub fn resolve_jobs(jobs: usize, runs: usize) -> usize {
+    let n = if jobs == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        jobs
+    };
+    n.min(runs.max(1))
+}
+
+/// A progress bar over the epochs of these runs (hidden unless stderr is a terminal).
+pub fn epoch_bar(plan: &LoadedPlan, indices: &[usize], quiet: bool, jobs: usize) -> ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let total: u64 = indices
+        .iter()
+        .map(|&i| plan.runs[i].cfg.train.epochs as u64)
+        .sum();
+    let b = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+    b.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} epochs ({elapsed}) {msg}")
+            .expect("static template"),
+    );
+    b.set_message(format!("{} runs on {jobs} threads", indices.len()));
+    b
+}
+
+/// Reads the finished runs of a plan; returns them with the list of runs that are not
+/// finished, as `(entry, state)`.
+#[allow(clippy::type_complexity)]
+pub fn read_results(plan: &LoadedPlan) -> Result<(Vec<RunResult>, Vec<(&PlanEntry, RunState)>)> {
+    let mut results = Vec::new();
+    let mut missing = Vec::new();
+    for (entry, run) in plan.plan.runs.iter().zip(&plan.runs) {
+        match run_state(entry, &run.dir) {
+            RunState::Finished => {
+                let curve = read_curve(&run.dir.join(CURVE_FILE))?;
+                if curve.len() != run.cfg.train.epochs {
+                    bail!(
+                        "{}: holds {} epochs, the plan {}",
+                        run.dir.join(CURVE_FILE).display(),
+                        curve.len(),
+                        run.cfg.train.epochs
+                    );
+                }
+                let eval = read_episodes(&run.dir.join(EPISODES_FILE))?;
+                if eval.len() != plan.plan.spec.eval_episodes {
+                    bail!(
+                        "{}: holds {} episodes, the plan {}",
+                        run.dir.join(EPISODES_FILE).display(),
+                        eval.len(),
+                        plan.plan.spec.eval_episodes
+                    );
+                }
+                results.push(RunResult {
+                    run: run.clone(),
+                    curve,
+                    eval,
+                });
+            }
+            other => missing.push((entry, other)),
+        }
+    }
+    Ok((results, missing))
+}
+
+fn describe(state: &RunState, epochs: usize) -> String {
+    match state {
+        RunState::NotStarted => "not started".into(),
+        RunState::Started => "started, no checkpoint yet".into(),
+        RunState::Interrupted { epochs_done } => {
+            format!(
+                "interrupted after epoch {epochs_done} of {epochs} (resumes from its checkpoint)"
+            )
+        }
+        RunState::Finished => "finished".into(),
+        RunState::Failed(msg) => format!("failed: {msg}"),
+        RunState::Stale(held) => format!("holds {held} of another configuration"),
+    }
+}
+
+/// Writes compare's report (`curves.csv`, `evals.csv`, `summary.csv`, `summary.md`, plots)
+/// from the finished runs of a plan. With runs missing it lists them on stderr and fails,
+/// unless `partial`, which reports the finished runs (variants without any are left out).
+pub fn collect(plan: &LoadedPlan, partial: bool, run_note: &str) -> Result<()> {
+    let (results, missing) = read_results(plan)?;
+    if !missing.is_empty() {
+        eprintln!(
+            "{} of {} runs are not finished:",
+            missing.len(),
+            plan.plan.runs.len()
+        );
+        for (e, state) in &missing {
+            let epochs = plan.runs[e.index].cfg.train.epochs;
+            eprintln!(
+                "  index {:>4}  {}  run {}: {}",
+                e.index,
+                e.dir,
+                e.run_id,
+                describe(state, epochs)
+            );
+        }
+        let indices: Vec<String> = missing.iter().map(|(e, _)| e.index.to_string()).collect();
+        eprintln!(
+            "run them with `cppo sweep run {} --index I`, or resubmit the Slurm array with \
+             `--array={}`",
+            plan.dir.display(),
+            indices.join(",")
+        );
+        if !partial {
+            bail!(
+                "{}: {} of {} runs are missing or failed (listed above); pass --partial to \
+                 report the finished ones",
+                plan.dir.display(),
+                missing.len(),
+                plan.plan.runs.len()
+            );
+        }
+        if results.is_empty() {
+            bail!("{}: no run is finished", plan.dir.display());
+        }
+    }
+    let mut spec = plan.plan.spec.clone();
+    spec.variants
+        .retain(|v| results.iter().any(|r| r.run.variant == v.name));
+    if spec
+        .baseline
+        .as_ref()
+        .is_some_and(|b| !spec.variants.iter().any(|v| &v.name == b))
+    {
+        spec.baseline = None;
+    }
+    write_report(&spec, &results, &plan.dir, run_note)
+}
+
+/// Options of `cppo sweep plan`.
+#[derive(clap::Args, Debug)]
+pub struct PlanArgs {
+    /// Compare file (TOML): a base experiment, variants, seeds.
+    #[arg(value_name = "COMPARE_FILE")]
+    pub config: PathBuf,
+    /// Sweep folder (default: `sweeps/<file stem>`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Env steps per second of one run on one core, for the estimate (default: measured by
+    /// training one epoch of each variant).
+    #[arg(long, value_name = "STEPS_PER_S")]
+    pub throughput: Option<f64>,
+}
+
+/// Options of `cppo sweep run`.
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    /// Sweep folder (holding plan.json).
+    #[arg(value_name = "DIR")]
+    pub dir: PathBuf,
+    /// Run only the run with this index (a Slurm array task id).
+    #[arg(
+        long,
+        value_name = "I",
+        conflicts_with = "shard",
+        required_unless_present = "shard"
+    )]
+    pub index: Option<usize>,
+    /// Run every N-th run starting at i (runs i, i+N, i+2N, …).
+    #[arg(long, value_name = "i/N")]
+    pub shard: Option<String>,
+    /// Runs in parallel within the shard (default: 0 = one per core).
+    #[arg(long, default_value_t = 0)]
+    pub jobs: usize,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Options of `cppo sweep collect`.
+#[derive(clap::Args, Debug)]
+pub struct CollectArgs {
+    /// Sweep folder.
+    #[arg(value_name = "DIR")]
+    pub dir: PathBuf,
+    /// Report the finished runs even if some are missing or failed (still listed).
+    #[arg(long)]
+    pub partial: bool,
+}
+
+/// Options of `cppo sweep emit slurm`.
+#[derive(clap::Args, Debug)]
+pub struct SlurmArgs {
+    /// Sweep folder (on a file system every node sees).
+    #[arg(value_name = "DIR")]
+    pub dir: PathBuf,
+    /// Time limit of each array task, Slurm syntax (e.g. 02:00:00; default: the cluster's).
+    #[arg(long)]
+    pub time: Option<String>,
+    /// CPUs per array task (default: 1; a run is single-threaded).
+    #[arg(long, default_value_t = 1)]
+    pub cpus_per_task: usize,
+    /// Partition (default: the cluster's).
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Memory per task, Slurm syntax (e.g. 2G; default: the cluster's).
+    #[arg(long)]
+    pub mem: Option<String>,
+    /// At most this many array tasks at once (`--array=0-N%K`; default: no limit).
+    #[arg(long, value_name = "K")]
+    pub max_parallel: Option<usize>,
+    /// The cppo binary the nodes run (default: this one).
+    #[arg(long, value_name = "PATH")]
+    pub cppo: Option<PathBuf>,
+}
+
+/// Options of `cppo sweep emit parallel`.
+#[derive(clap::Args, Debug)]
+pub struct ParallelArgs {
+    /// Sweep folder (on a file system every host sees).
+    #[arg(value_name = "DIR")]
+    pub dir: PathBuf,
+    /// ssh hosts, comma-separated (GNU parallel's --sshlogin; `:` is this machine).
+    #[arg(long, default_value = ":")]
+    pub hosts: String,
+    /// Runs at once per host (default: 0 = one per core of the host).
+    #[arg(long, default_value_t = 0)]
+    pub jobs_per_host: usize,
+    /// The cppo binary the hosts run (default: this one).
+    #[arg(long, value_name = "PATH")]
+    pub cppo: Option<PathBuf>,
+}
+
+/// Targets of `cppo sweep emit`.
+#[derive(clap::Subcommand, Debug)]
+pub enum EmitTarget {
+    /// An sbatch job array (one task per run) and a collect job that waits for it.
+    Slurm(SlurmArgs),
+    /// A GNU parallel command line that runs the sweep over ssh hosts, then collects.
+    Parallel(ParallelArgs),
+}
+
+/// Subcommands of `cppo sweep`.
+#[derive(clap::Subcommand, Debug)]
+pub enum SweepCommand {
+    /// Resolve a compare file into DIR/plan.json: every run with its content-addressed id.
+    Plan(PlanArgs),
+    /// Run runs of a plan (finished ones are skipped, interrupted ones resume).
+    Run(RunArgs),
+    /// Write compare's tables and plots from the finished runs; list missing ones.
+    Collect(CollectArgs),
+    /// Print or write scripts that run the sweep on a cluster.
+    Emit {
+        /// Where to run.
+        #[command(subcommand)]
+        target: EmitTarget,
+    },
+}
+
+/// Arguments of `cppo sweep`.
+#[derive(clap::Args, Debug)]
+pub struct SweepArgs {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: SweepCommand,
+}
+
+/// `cppo sweep`.
+pub fn run(args: &SweepArgs) -> Result<()> {
+    match &args.command {
+        SweepCommand::Plan(a) => plan_cmd(a),
+        SweepCommand::Run(a) => run_cmd(a),
+        SweepCommand::Collect(a) => {
+            let plan = LoadedPlan::load(&a.dir)?;
+            collect(
+                &plan,
+                a.partial,
+                "Collected from the run folders by `cppo sweep collect`.",
+            )?;
+            println!(
+                "wrote the report of {} into {}",
+                plan.plan.compare_file,
+                a.dir.display()
+            );
+            Ok(())
+        }
+        SweepCommand::Emit { target } => match target {
+            EmitTarget::Slurm(a) => emit_slurm(a),
+            EmitTarget::Parallel(a) => emit_parallel(a),
+        },
+    }
+}
+
+fn plan_cmd(a: &PlanArgs) -> Result<()> {
+    let out = a.out.clone().unwrap_or_else(|| {
+        let stem = a
+            .config
+            .file_stem()
+            .map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
+        PathBuf::from("sweeps").join(stem)
+    });
+    if let Some(t) = a.throughput {
+        if !(t.is_finite() && t > 0.0) {
+            bail!("--throughput {t}: expected a positive number of env steps per second");
+        }
+    }
+    let plan = make_plan(&a.config, &out)?;
+    // Measure before writing anything: a run that cannot start fails the plan.
+    let rates = match a.throughput {
+        Some(t) => vec![t; plan.plan.spec.variants.len()],
+        None => measure_throughput(&plan)?,
+    };
+    plan.write()?;
+    let core_s: f64 = plan
+        .plan
+        .runs
+        .iter()
+        .map(|e| {
+            let v = plan
+                .plan
+                .spec
+                .variants
+                .iter()
+                .position(|v| v.name == e.variant)
+                .expect("planned variant");
+            e.env_steps as f64 / rates[v]
+        })
+        .sum();
+    let slowest = rates.iter().copied().fold(f64::INFINITY, f64::min);
+    println!(
+        "{} runs ({} variants × {} seeds), {} env steps in total; at {} ({} env steps/s per \
+         core, slowest variant) about {:.3} core-hours of training ({:.0} core-seconds); wrote {}",
+        plan.plan.runs.len(),
+        plan.plan.spec.variants.len(),
+        plan.plan.spec.seeds.len(),
+        plan.total_env_steps(),
+        if a.throughput.is_some() {
+            "the given throughput"
+        } else {
+            "the measured throughput"
+        },
+        slowest.round(),
+        core_s / 3600.0,
+        core_s,
+        out.join(PLAN_FILE).display()
+    );
+    Ok(())
+}
+
+/// Env steps per second of each variant: one epoch of its first run, on one thread.
+fn measure_throughput(plan: &LoadedPlan) -> Result<Vec<f64>> {
+    let mut rates = Vec::new();
+    for v in &plan.plan.spec.variants {
+        let run = plan
+            .runs
+            .iter()
+            .find(|r| r.variant == v.name)
+            .expect("every variant has runs");
+        let mut trainer = Trainer::new(run.cfg.clone())
+            .with_context(|| format!("{} seed {}", run.variant, run.seed))?;
+        let t = std::time::Instant::now();
+        trainer
+            .run_epoch()
+            .with_context(|| format!("measuring {} seed {}", run.variant, run.seed))?;
+        let s = t.elapsed().as_secs_f64().max(1e-9);
+        rates.push(run.cfg.train.steps_per_epoch as f64 / s);
+    }
+    Ok(rates)
+}
+
+/// Parses `i/N`.
+fn parse_shard(s: &str) -> Result<(usize, usize)> {
+    let bad = || anyhow!("--shard {s:?}: expected i/N with 0 <= i < N, e.g. 0/4");
+    let (i, n) = s.split_once('/').ok_or_else(bad)?;
+    let i: usize = i.trim().parse().map_err(|_| bad())?;
+    let n: usize = n.trim().parse().map_err(|_| bad())?;
+    if n == 0 || i >= n {
+        return Err(bad());
+    }
+    Ok((i, n))
+}
+
+fn run_cmd(a: &RunArgs) -> Result<()> {
+    let plan = LoadedPlan::load(&a.dir)?;
+    let n = plan.runs.len();
+    let indices: Vec<usize> = match (a.index, &a.shard) {
+        (Some(i), _) => {
+            if i >= n {
+                bail!("--index {i}: the plan has {n} runs (0 to {})", n - 1);
+            }
+            vec![i]
+        }
+        (None, Some(s)) => {
+            let (i, k) = parse_shard(s)?;
+            (i..n).step_by(k).collect()
+        }
+        (None, None) => bail!("sweep run needs --index I or --shard i/N"),
+    };
+    let jobs = resolve_jobs(a.jobs, indices.len());
+    let bar = epoch_bar(&plan, &indices, a.quiet, jobs);
+    let outcomes = run_many(&plan, &indices, jobs, &bar)?;
+    bar.finish_and_clear();
+    let mut failed = Vec::new();
+    for (&i, o) in indices.iter().zip(&outcomes) {
+        let e = &plan.plan.runs[i];
+        match o {
+            Ok(Outcome::Skipped) => println!("run {i} ({}): finished before, skipped", e.dir),
+            Ok(Outcome::Ran) => println!("run {i} ({}): done", e.dir),
+            Err(err) => {
+                eprintln!("run {i} ({}): failed: {err:#}", e.dir);
+                failed.push(i);
+            }
+        }
+    }
+    if !failed.is_empty() {
+        bail!(
+            "{} of {} runs failed (their folders hold {FAILED_FILE}); rerun to retry them",
+            failed.len(),
+            indices.len()
+        );
+    }
+    Ok(())
+}
+
+/// A path for a generated script: absolute, and free of characters the script could not
+/// carry (Slurm's `#SBATCH` lines cannot quote, `%` is its file-name pattern character).
+fn script_path(p: &Path, what: &str) -> Result<String> {
+    let abs = std::path::absolute(p)
+        .with_context(|| format!("{what} {}: cannot make it absolute", p.display()))?;
+    let s = abs
+        .to_str()
+        .ok_or_else(|| anyhow!("{what} {}: not UTF-8", abs.display()))?
+        .to_string();
+    if let Some(c) = s
+        .chars()
+        .find(|c| c.is_whitespace() || c.is_control() || "%'\"\\$`".contains(*c))
+    {
+        bail!(
+            "{what} {s:?}: holds {c:?}, which the emitted scripts cannot carry; use a path \
+             without spaces, quotes, '%', '$' or '\\'"
+        );
+    }
+    Ok(s)
+}
+
+fn cppo_binary(given: &Option<PathBuf>) -> Result<String> {
+    match given {
+        Some(p) => script_path(p, "--cppo"),
+        None => {
+            let exe = std::env::current_exe().context("cannot find the cppo binary's path")?;
+            script_path(&exe, "the cppo binary")
+        }
+    }
+}
+
+fn check_slurm_value(flag: &str, v: &str) -> Result<()> {
+    if v.is_empty()
+        || !v
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_:.,+".contains(c))
+    {
+        bail!("{flag} {v:?}: expected a Slurm value (letters, digits, '-', '_', ':', '.', ',')");
+    }
+    Ok(())
+}
+
+/// The three files of `emit slurm`: the array script, the collect script, the submit script.
+pub struct SlurmScripts {
+    /// `array.sbatch`.
+    pub array: String,
+    /// `collect.sbatch`.
+    pub collect: String,
+    /// `submit.sh`.
+    pub submit: String,
+}
+
+/// Builds the Slurm scripts for a sweep folder.
+pub fn slurm_scripts(plan: &LoadedPlan, a: &SlurmArgs) -> Result<SlurmScripts> {
+    let dir = script_path(&plan.dir, "the sweep folder")?;
+    let cppo = cppo_binary(&a.cppo)?;
+    if a.cpus_per_task == 0 {
+        bail!("--cpus-per-task 0: expected at least 1");
+    }
+    let n = plan.runs.len();
+    let mut array_spec = format!("0-{}", n - 1);
+    if let Some(k) = a.max_parallel {
+        if k == 0 {
+            bail!("--max-parallel 0: expected at least 1");
+        }
+        array_spec.push_str(&format!("%{k}"));
+    }
+    let mut common = format!("#SBATCH --cpus-per-task={}\n", a.cpus_per_task);
+    if let Some(t) = &a.time {
+        check_slurm_value("--time", t)?;
+        common.push_str(&format!("#SBATCH --time={t}\n"));
+    }
+    if let Some(p) = &a.partition {
+        check_slurm_value("--partition", p)?;
+        common.push_str(&format!("#SBATCH --partition={p}\n"));
+    }
+    if let Some(m) = &a.mem {
+        check_slurm_value("--mem", m)?;
+        common.push_str(&format!("#SBATCH --mem={m}\n"));
+    }
+    let name = plan
+        .dir
+        .file_name()
+        .map_or("sweep".into(), |s| s.to_string_lossy().into_owned())
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect::<String>();
+    let array = format!(
+        "#!/bin/bash\n\
+         # {n} runs of {dir}/plan.json, one per array task (written by `cppo sweep emit slurm`).\n\
+         # A finished run is skipped and an interrupted one resumes, so resubmitting is safe:\n\
+         # sbatch --array=1,3 {dir}/slurm/array.sbatch reruns runs 1 and 3 only.\n\
+         #SBATCH --job-name=cppo-{name}\n\
+         #SBATCH --array={array_spec}\n\
+         {common}\
+         #SBATCH --output={dir}/slurm/logs/run-%a.out\n\
+         set -euo pipefail\n\
+         exec {cppo} sweep run {dir} --index \"$SLURM_ARRAY_TASK_ID\" --jobs 1 --quiet\n"
+    );
+    let collect = format!(
+        "#!/bin/bash\n\
+         # Collects {dir} once the array has ended (written by `cppo sweep emit slurm`);\n\
+         # fails, naming them, if runs are missing.\n\
+         #SBATCH --job-name=cppo-{name}-collect\n\
+         #SBATCH --cpus-per-task=1\n\
+         {time}{partition}\
+         #SBATCH --output={dir}/slurm/logs/collect.out\n\
+         set -euo pipefail\n\
+         exec {cppo} sweep collect {dir}\n",
+        time = a
+            .time
+            .as_ref()
+            .map_or(String::new(), |t| format!("#SBATCH --time={t}\n")),
+        partition = a
+            .partition
+            .as_ref()
+            .map_or(String::new(), |p| format!("#SBATCH --partition={p}\n")),
+    );
+    let submit = format!(
+        "#!/usr/bin/env bash\n\
+         # Submits the array, then the collect job to run after every task has ended (afterany:\n\
+         # collect itself reports missing runs). Extra arguments go to the array's sbatch.\n\
+         set -euo pipefail\n\
+         array=$(sbatch --parsable \"$@\" {dir}/slurm/array.sbatch)\n\
+         array=${{array%%;*}}\n\
+         collect=$(sbatch --parsable --dependency=afterany:\"$array\" {dir}/slurm/collect.sbatch)\n\
+         collect=${{collect%%;*}}\n\
+         echo \"array job $array ({n} tasks), collect job $collect\"\n"
+    );
+    Ok(SlurmScripts {
+        array,
+        collect,
+        submit,
+    })
+}
+
+fn emit_slurm(a: &SlurmArgs) -> Result<()> {
+    let plan = LoadedPlan::load(&a.dir)?;
+    let scripts = slurm_scripts(&plan, a)?;
+    let slurm = plan.dir.join("slurm");
+    ensure_dir(&slurm.join("logs"))?;
+    write_atomic(&slurm.join("array.sbatch"), scripts.array.as_bytes())?;
+    write_atomic(&slurm.join("collect.sbatch"), scripts.collect.as_bytes())?;
+    write_atomic(&slurm.join("submit.sh"), scripts.submit.as_bytes())?;
+    println!(
+        "wrote {0}/array.sbatch ({1} tasks), {0}/collect.sbatch and {0}/submit.sh; submit with:\n\
+         bash {0}/submit.sh",
+        script_path(&slurm, "the sweep folder")?,
+        plan.runs.len()
+    );
+    Ok(())
+}
+
+/// The GNU parallel command line for a sweep folder.
+pub fn parallel_line(plan: &LoadedPlan, a: &ParallelArgs) -> Result<String> {
+    let dir = script_path(&plan.dir, "the sweep folder")?;
+    let cppo = cppo_binary(&a.cppo)?;
+    if a.hosts.is_empty()
+        || !a
+            .hosts
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_.,:@/".contains(c))
+    {
+        bail!(
+            "--hosts {:?}: expected comma-separated ssh hosts (user@host, or ':' for this machine)",
+            a.hosts
+        );
+    }
+    let jobs = if a.jobs_per_host == 0 {
+        "100%".to_string()
+    } else {
+        a.jobs_per_host.to_string()
+    };
+    Ok(format!(
+        "parallel --jobs {jobs} --sshlogin {hosts} --joblog {dir}/parallel.joblog --resume-failed \
+         {cppo} sweep run {dir} --index {{}} --jobs 1 --quiet ::: $(seq 0 {last}) \
+         && {cppo} sweep collect {dir}",
+        hosts = a.hosts,
+        last = plan.runs.len() - 1
+    ))
+}
+
+fn emit_parallel(a: &ParallelArgs) -> Result<()> {
+    let plan = LoadedPlan::load(&a.dir)?;
+    println!("{}", parallel_line(&plan, a)?);
+    Ok(())
+}
