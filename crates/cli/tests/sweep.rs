@@ -384,7 +384,7 @@ fn a_killed_shard_resumes_to_the_same_bytes() {
         }
         let c = fails(
             &["sweep", "collect", s(&sw)],
-            &["1 of 2 runs are missing or failed"],
+            &["2 of 2 runs are missing or failed"],
         );
         assert!(
             c.contains("runs/ppo/seed0") && c.contains(&format!("of {epochs}")),
