@@ -260,6 +260,14 @@ pub enum RunState {
 
 /// Reads the state of a run's folder.
 pub fn run_state(entry: &PlanEntry, folder: &Path) -> RunState {
+    // A failure record names its run on its first line: it holds even when the failure came
+    // before `run.json` was written (clearing a stale folder, say).
+    if let Ok(msg) = std::fs::read_to_string(folder.join(FAILED_FILE)) {
+        let mut lines = msg.lines();
+        if lines.next() == Some(entry.run_id.as_str()) {
+            return RunState::Failed(lines.collect::<Vec<_>>().join(" "));
+        }
+    }
     let id_path = folder.join(RUN_FILE);
     let identity = match std::fs::read_to_string(&id_path) {
         Ok(text) => match serde_json::from_str::<RunIdentity>(&text) {
@@ -280,8 +288,8 @@ pub fn run_state(entry: &PlanEntry, folder: &Path) -> RunState {
     if identity.run_id != entry.run_id {
         return RunState::Stale(format!("run {}", identity.run_id));
     }
-    if let Ok(msg) = std::fs::read_to_string(folder.join(FAILED_FILE)) {
-        return RunState::Failed(msg.lines().skip(1).collect::<Vec<_>>().join(" "));
+    if folder.join(FAILED_FILE).exists() {
+        return RunState::Stale(format!("a {FAILED_FILE} of another run"));
     }
     if folder.join(EPISODES_FILE).is_file() && folder.join(SUMMARY_FILE).is_file() {
         return RunState::Finished;
@@ -292,6 +300,13 @@ pub fn run_state(entry: &PlanEntry, folder: &Path) -> RunState {
         return RunState::Interrupted { epochs_done };
     }
     RunState::Started
+}
+
+fn holds_identity(folder: &Path, run_id: &str) -> bool {
+    std::fs::read_to_string(folder.join(RUN_FILE))
+        .ok()
+        .and_then(|t| serde_json::from_str::<RunIdentity>(&t).ok())
+        .is_some_and(|id| id.run_id == run_id)
 }
 
 /// Files a run writes; removed before a stale folder is reused.
@@ -435,6 +450,9 @@ pub fn execute(plan: &LoadedPlan, index: usize, bar: &ProgressBar) -> Result<Out
                 std::fs::remove_file(folder.join(FAILED_FILE)).with_context(|| {
                     format!("cannot remove {}", folder.join(FAILED_FILE).display())
                 })?;
+                if !holds_identity(folder, &entry.run_id) {
+                    clear_run_files(folder)?;
+                }
             }
             _ => {}
         }
@@ -444,10 +462,9 @@ pub fn execute(plan: &LoadedPlan, index: usize, bar: &ProgressBar) -> Result<Out
             variant: entry.variant.clone(),
             seed: entry.seed,
         };
-        let id_path = folder.join(RUN_FILE);
-        if !id_path.is_file() {
+        if !holds_identity(folder, &entry.run_id) {
             write_atomic(
-                &id_path,
+                &folder.join(RUN_FILE),
                 serde_json::to_string_pretty(&identity)?.as_bytes(),
             )?;
         }
@@ -840,7 +857,7 @@ fn plan_cmd(a: &PlanArgs) -> Result<()> {
     let slowest = rates.iter().copied().fold(f64::INFINITY, f64::min);
     println!(
         "{} runs ({} variants × {} seeds), {} env steps in total; at {} ({} env steps/s per \
-         core, slowest variant) about {:.3} core-hours of training ({:.0} core-seconds); wrote {}",
+         core, slowest variant) about {:.3} core-hours of training ({:.1} core-seconds); wrote {}",
         plan.plan.runs.len(),
         plan.plan.spec.variants.len(),
         plan.plan.spec.seeds.len(),
