@@ -739,6 +739,7 @@ impl Trainer {
         let extra = serde_json::json!({ "trainer": state });
         Ok(
             ModelFile::new(&self.policy, &self.norm, self.obs_layout.clone())?
+                .with_normalize_obs(self.cfg.algo.norm_obs)
                 .with_value(&self.vf_r)?
                 .with_cost_value(&self.vf_c)?
                 .with_extra(extra),

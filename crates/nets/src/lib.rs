@@ -94,6 +94,9 @@
 //!     "mean": [...], "var": [...],                   // obs_dim each; var is the population variance
 //!     "count": 40960.0001, "clip": 5.0, "epsilon": 1e-8
 //!   },
+//!   "normalize_obs": true,                           // false: the networks take raw x and
+//!                                                    // "normalizer" is unused (absent in
+//!                                                    // older files: see extra.trainer.config)
 //!   "policy": {
 //!     "mean_net": {
 //!       "sizes": [30, 64, 64, 4],                    // input, hidden..., output widths
@@ -117,7 +120,7 @@
 //! order),
 //!
 //! ```text
-//! x_n = clip((x − mean) / sqrt(var + epsilon), −clip, clip)     (epsilon = 1e-8)
+//! x_n = clip((x − mean) / sqrt(var + epsilon), −clip, clip)     (x_n = x if normalize_obs is false)
 //! h_0 = x_n
 //! h_l = act_l(h_{l−1} · W_l + b_l)      l = 1..L, act_l = hidden_activation for l < L,
 //!                                       output_activation for l = L
@@ -142,8 +145,10 @@
 //!     return x
 //!
 //! def policy(obs):                      # obs: (batch, obs_dim) or (obs_dim,)
-//!     x = (obs - np.array(nz["mean"])) / np.sqrt(np.array(nz["var"]) + nz["epsilon"])
-//!     x = np.clip(x, -nz["clip"], nz["clip"])
+//!     x = obs
+//!     if m.get("normalize_obs", True):
+//!         x = (x - np.array(nz["mean"])) / np.sqrt(np.array(nz["var"]) + nz["epsilon"])
+//!         x = np.clip(x, -nz["clip"], nz["clip"])
 //!     return mlp(m["policy"]["mean_net"], x)
 //! ```
 //!

@@ -58,6 +58,12 @@ pub struct ModelFile {
     pub obs_layout: Vec<String>,
     /// Observation normaliser statistics.
     pub normalizer: NormalizerRecord,
+    /// Whether observations go through `normalizer` before the networks (the run's
+    /// `algo.norm_obs`); when false the networks take raw observations and `normalizer` is
+    /// unused. `None` only in files written before this field existed (their trainer state,
+    /// `extra.trainer.config.algo.norm_obs`, says).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normalize_obs: Option<bool>,
     /// The policy.
     pub policy: PolicyRecord,
     /// Reward critic, if saved.
@@ -220,8 +226,9 @@ impl PolicyRecord {
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 impl ModelFile {
-    /// Model file holding `policy`, `normalizer` and `obs_layout` (one name per observation
-    /// entry), no critics, `extra = null`. Fails if the widths disagree or a number is not
+    /// Model file holding `policy`, `normalizer` (applied: `normalize_obs = true`, see
+    /// [`ModelFile::with_normalize_obs`]) and `obs_layout` (one name per observation entry), no
+    /// critics, `extra = null`. Fails if the widths disagree or a number is not
     /// finite.
     pub fn new<F: Float>(
         policy: &GaussianPolicy<F>,
@@ -232,6 +239,7 @@ impl ModelFile {
             format_version: FORMAT_VERSION,
             obs_layout,
             normalizer: normalizer.record(),
+            normalize_obs: Some(true),
             policy: PolicyRecord::from_policy(policy),
             value: None,
             cost_value: None,
@@ -253,6 +261,12 @@ impl ModelFile {
         self.cost_value = Some(MlpRecord::from_mlp(value.mlp()));
         self.validate()?;
         Ok(self)
+    }
+
+    /// Records whether observations are normalised (see [`ModelFile::normalize_obs`]).
+    pub fn with_normalize_obs(mut self, normalize: bool) -> Self {
+        self.normalize_obs = Some(normalize);
+        self
     }
 
     /// Sets the free-form trainer state.
