@@ -371,7 +371,9 @@ pub enum EnvConfigError {
 /// Most obstacles in a layout (the observation and the world have fixed room for them).
 pub const MAX_OBSTACLES: usize = 6;
 
-fn check(
+/// `Ok` if `ok` holds and `value` is not NaN, else the range error naming `key` (relative to
+/// `env`), the value and what was expected.
+pub(crate) fn check(
     key: &'static str,
     value: f64,
     ok: bool,

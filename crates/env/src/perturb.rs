@@ -15,7 +15,7 @@
 //! stay those of the nominal Crazyflie 2.x, as on a real drone whose firmware assumes the
 //! nominal mass.
 
-use crate::config::EnvConfigError;
+use crate::config::{check, EnvConfigError};
 use crate::vec_env::RngState;
 use cppo_dynamics::{DroneParams, DroneState, MotorParams, World};
 use rand::{Rng, SeedableRng};
@@ -246,23 +246,6 @@ pub struct PerturbConfig {
     pub obs_noise: ObsNoiseConfig,
 }
 
-fn range(
-    key: &'static str,
-    value: f64,
-    ok: bool,
-    expected: &'static str,
-) -> Result<(), EnvConfigError> {
-    if ok && !value.is_nan() {
-        Ok(())
-    } else {
-        Err(EnvConfigError::Range {
-            key,
-            value,
-            expected,
-        })
-    }
-}
-
 impl PerturbConfig {
     /// True when every effect is off (the default): nothing is drawn or stored.
     pub fn is_off(&self) -> bool {
@@ -277,19 +260,19 @@ impl PerturbConfig {
     pub fn validate(&self) -> Result<(), EnvConfigError> {
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
         let m = &self.motor;
-        range(
+        check(
             "perturb.motor.tau",
             m.tau,
             nonneg(m.tau) && m.tau <= 10.0,
             "a time constant in [0, 10] s",
         )?;
-        range(
+        check(
             "perturb.motor.rate_limit",
             m.rate_limit,
             nonneg(m.rate_limit),
             "a finite number >= 0 RPM/s (0 = no limit)",
         )?;
-        range(
+        check(
             "perturb.action_delay",
             f64::from(self.action_delay),
             self.action_delay <= 100,
@@ -314,13 +297,13 @@ impl PerturbConfig {
             ("perturb.airframe.arm_scale", "perturb.airframe.arm_spread"),
         ];
         for ((ks, kw), (_, _, s, w)) in keys.into_iter().zip(a.pairs()) {
-            range(
+            check(
                 ks,
                 s,
                 s.is_finite() && s > 0.0 && s <= 10.0,
                 "a factor in (0, 10]",
             )?;
-            range(
+            check(
                 kw,
                 w,
                 nonneg(w) && w < limit,
@@ -328,37 +311,37 @@ impl PerturbConfig {
             )?;
         }
         let w = &self.wind;
-        range(
+        check(
             "perturb.wind.speed",
             w.speed,
             nonneg(w.speed),
             "a finite speed >= 0 m/s",
         )?;
-        range(
+        check(
             "perturb.wind.speed_spread",
             w.speed_spread,
             nonneg(w.speed_spread) && w.speed_spread <= w.speed,
             "a finite number >= 0 and <= perturb.wind.speed",
         )?;
-        range(
+        check(
             "perturb.wind.gust_sigma",
             w.gust_sigma,
             nonneg(w.gust_sigma),
             "a finite σ >= 0 m/s",
         )?;
-        range(
+        check(
             "perturb.wind.gust_tau",
             w.gust_tau,
             w.gust_tau.is_finite() && w.gust_tau > 0.0,
             "a finite time > 0 s",
         )?;
-        range(
+        check(
             "perturb.wind.coeff_xy",
             w.coeff_xy,
             nonneg(w.coeff_xy),
             "a finite number >= 0 N s/m",
         )?;
-        range(
+        check(
             "perturb.wind.coeff_z",
             w.coeff_z,
             nonneg(w.coeff_z),
@@ -375,7 +358,7 @@ impl PerturbConfig {
             ("perturb.obs_noise.bias_vel", o.bias_vel),
             ("perturb.obs_noise.bias_rate", o.bias_rate),
         ] {
-            range(key, v, nonneg(v), "a finite σ >= 0")?;
+            check(key, v, nonneg(v), "a finite σ >= 0")?;
         }
         Ok(())
     }
