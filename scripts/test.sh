@@ -6,3 +6,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo test --workspace --locked
 scripts/test-c.sh
+scripts/test-python.sh

@@ -48,6 +48,15 @@ class Policy:
             raise ValueError(f"{self.path}: a bare model file stores no task; use cppo.make")
         return CppoEnv.from_config_toml(self.env_toml, **kwargs)
 
+    def make_vec(self, num_envs: int, **kwargs):
+        """``num_envs`` copies of the environment the policy was trained on
+        (``cppo.CppoVectorEnv``; keyword arguments as for ``cppo.make_vec``)."""
+        from .vector import CppoVectorEnv
+
+        cfg = self.make_env().config
+        cfg.update(kwargs)
+        return CppoVectorEnv(num_envs, **cfg)
+
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32)
         if x.ndim == 1:

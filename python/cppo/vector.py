@@ -70,7 +70,8 @@ class CppoVectorEnv(VectorEnv):
         return _core.NavCore.from_toml(self._core.config_toml()).config()
 
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+        # Gymnasium seeds the vector env's own np_random from an int seed only.
+        super().reset(seed=int(seed) if isinstance(seed, (int, np.integer)) else None)
         n = self.num_envs
         if seed is None:
             if self._seeded:

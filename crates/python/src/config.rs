@@ -65,10 +65,17 @@ fn merge(
     }
 }
 
+/// Deserialises the merged table; an error names the key (toml reports the path of the
+/// value that failed, e.g. ``in `cost.kind` ``).
 fn deserialize(table: toml::Table) -> Result<EnvConfig, String> {
-    Value::Table(table)
-        .try_into::<EnvConfig>()
-        .map_err(|e| e.to_string().trim().to_string())
+    Value::Table(table).try_into::<EnvConfig>().map_err(|e| {
+        let text = e.to_string();
+        let text = text.trim();
+        match text.rsplit_once("\nin `") {
+            Some((msg, path)) => format!("env.{}: {}", path.trim_end_matches('`'), msg.trim()),
+            None => format!("env: {text}"),
+        }
+    })
 }
 
 /// The task with `overrides` applied over the defaults, checked like a `[env]` section.
@@ -78,20 +85,7 @@ pub fn env_config(overrides: &[Override]) -> Result<EnvConfig, String> {
     for (path, value) in overrides {
         merge(&mut table, &[], path, value.clone())?;
     }
-    let cfg = match deserialize(table) {
-        Ok(cfg) => cfg,
-        Err(all) => {
-            // Find the override that breaks deserialisation on its own, to name its key.
-            for (path, value) in overrides {
-                let mut one = default_table();
-                merge(&mut one, &[], path, value.clone())?;
-                if let Err(e) = deserialize(one) {
-                    return Err(format!("{}: {e}", key_name(path)));
-                }
-            }
-            return Err(format!("env: {all}"));
-        }
-    };
+    let cfg = deserialize(table)?;
     cfg.validate().map_err(|e| e.to_string())?;
     Ok(cfg)
 }
@@ -155,6 +149,13 @@ mod tests {
         assert!(e.starts_with("env.pyb_hz: "), "{e}");
         let e = env_config(&[ov("scenario", Value::String("maze".into()))]).unwrap_err();
         assert!(e.starts_with("env.scenario: ") && e.contains("maze"), "{e}");
+        let mut cost = toml::Table::new();
+        cost.insert("kind".into(), Value::String("huge".into()));
+        let e = env_config(&[ov("cost", Value::Table(cost))]).unwrap_err();
+        assert!(
+            e.starts_with("env.cost.kind: unknown variant `huge`"),
+            "{e}"
+        );
         // Range errors come from EnvConfig::validate, as for a TOML file.
         let e = env_config(&[ov("action_scale", Value::Float(2.0))]).unwrap_err();
         assert!(e.starts_with("env.action_scale: 2 is out of range"), "{e}");

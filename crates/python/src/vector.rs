@@ -265,9 +265,10 @@ impl VecCore {
                     actions.shape()
                 )));
             }
+            // as_slice() also accepts Fortran order: copy element-wise unless C-contiguous.
             match actions.as_slice() {
-                Ok(s) => self.actions.copy_from_slice(s),
-                Err(_) => {
+                Ok(s) if actions.is_c_contiguous() => self.actions.copy_from_slice(s),
+                _ => {
                     for (dst, src) in self.actions.iter_mut().zip(actions.as_array().iter()) {
                         *dst = *src;
                     }
@@ -326,10 +327,7 @@ impl VecCore {
     ) -> PyResult<()> {
         guard(|| {
             let n = self.envs.len();
-            let block = actions
-                .as_slice()
-                .map_err(|e| value_error(e.to_string()))?
-                .to_vec();
+            let block: Vec<f32> = actions.as_array().iter().copied().collect();
             if block.is_empty() || block.len() % (n * ACT_DIM) != 0 {
                 return Err(value_error("actions must hold whole batches of N × 4"));
             }
