@@ -5,7 +5,7 @@
 # Usage: scripts/test-python.sh [pytest args...]   (venv: target/python-venv, or $CPPO_VENV)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-venv="${CPPO_VENV:-target/python-venv}"
+venv="$(realpath -m "${CPPO_VENV:-target/python-venv}")"
 py="${PYTHON:-python3}"
 if ! command -v "$py" >/dev/null || ! "$py" -c 'import sys; assert sys.version_info >= (3, 9)'; then
     echo "test-python: installing python3 (need >= 3.9)" >&2

@@ -20,6 +20,8 @@ def test_gymnasium_env_checker_passes(scenario):
     with warnings.catch_warnings():
         # Positions and velocities are unbounded: Box bounds of ±inf are the true ones.
         warnings.filterwarnings("ignore", message=".*infinity.*")
+        # cppo.make has no registry spec; the gym.make call below checks the render modes.
+        warnings.filterwarnings("ignore", message=".*alternative render modes.*")
         check_env(cppo.make(scenario), skip_render_check=False)
         check_env(gym.make(cppo.SCENARIOS[scenario]).unwrapped)
 
