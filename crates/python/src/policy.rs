@@ -31,8 +31,8 @@ fn load_error(e: NetsError) -> PyErr {
 
 #[pymethods]
 impl Policy {
-    /// Loads a checkpoint of `cppo train` (or a bare model file: then observations are
-    /// normalised, as training does by default, and no task is known).
+    /// Loads a checkpoint of `cppo train` (or a bare model file: then its `normalize_obs`
+    /// decides, normalising if absent, and no task is known).
     #[staticmethod]
     fn load(path: std::path::PathBuf) -> PyResult<Self> {
         guard(|| {
@@ -41,7 +41,10 @@ impl Policy {
             // and the task the policy was trained on.
             let (norm_obs, env_toml) = match Trainer::read_state(&model) {
                 Ok((_, cfg)) => (cfg.algo.norm_obs, Some(to_toml(&cfg.env))),
-                Err(_) if model.extra.get("trainer").is_none() => (true, None),
+                // A bare model file says itself whether to normalise (older ones: yes).
+                Err(_) if model.extra.get("trainer").is_none() => {
+                    (model.normalize_obs.unwrap_or(true), None)
+                }
                 Err(e) => return Err(value_error(format!("{}: {e}", path.display()))),
             };
             let loaded = LoadedPolicy::from_model(&model, norm_obs)
