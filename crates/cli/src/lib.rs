@@ -7,6 +7,7 @@ pub mod eval_cmd;
 pub mod experiment;
 pub mod export;
 pub mod plots;
+pub mod robustness;
 pub mod simulate;
 pub mod stats;
 pub mod sweep;

@@ -29,6 +29,8 @@ enum Command {
     Eval(cppo_cli::eval_cmd::EvalArgs),
     /// Print the default experiment, every key documented.
     Config(cppo_cli::config_cmd::ConfigArgs),
+    /// Evaluate checkpoints over perturbation sweeps (robustness.csv, robustness.svg).
+    Robustness(cppo_cli::robustness::RobustnessArgs),
     /// Export a trained policy: C99 for microcontrollers, ONNX, or JSON for numpy.
     Export(cppo_cli::export::ExportArgs),
 }
@@ -108,6 +110,7 @@ fn run() -> anyhow::Result<()> {
         Command::Sweep(args) => cppo_cli::sweep::run(&args),
         Command::Eval(args) => cppo_cli::eval_cmd::run(&args),
         Command::Config(args) => cppo_cli::config_cmd::run(&args),
+        Command::Robustness(args) => cppo_cli::robustness::run(&args),
         Command::Export(args) => cppo_cli::export::run(&args),
     }
 }

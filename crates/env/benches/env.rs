@@ -82,7 +82,8 @@ fn perturbed() -> EnvConfig {
     p.obs_noise.pos = 0.01;
     p.obs_noise.rpy = 0.01;
     p.obs_noise.vel = 0.03;
-    p.obs_noise.rate = 0.05;
+    p.obs_noise.rate = 0.02;
+    p.obs_noise.bias_pos = 0.01;
     cfg
 }
 
