@@ -51,5 +51,16 @@ run_compare report-as-it-was configs/compare-report.toml
   echo "$(free -g | awk '/Mem:/ {print $2}') GiB RAM; $(rustc --version)"
 } > "$out/machine.txt"
 
+# --- Robustness (issue 14): nominal vs robust flagship over the default stress set. -----------
+# Its own step and folder (results/robustness/); `ONLY=robustness` reruns just this.
+if [[ -z "${ONLY:-}" || " $ONLY " == *" robustness "* ]]; then
+  if [[ ${#quick[@]} -gt 0 ]]; then
+    SEEDS="0 1" ROBUST_SEEDS="5 6" EPISODES=20 BIN="$bin" scripts/robustness.sh "$out/robustness"
+  else
+    BIN="$bin" scripts/robustness.sh "$out/robustness"
+  fi
+fi
+# ---------------------------------------------------------------------------------------------
+
 scripts/results-readme.sh "$out"
 echo "done: see $out/README.md"

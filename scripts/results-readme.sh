@@ -36,4 +36,9 @@ section() { # name title command
   section report-as-it-was "The report's experiment as it was (5 seeds)" "cppo compare --config configs/compare-report.toml"
   section random "Random layouts (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random.toml"
   section ablations "Ablations on crossing (3 seeds)" "cppo compare --config configs/compare-ablations.toml"
+  # Robustness (issue 14): written by scripts/robustness.sh.
+  if [[ -f "$out/robustness/README.md" ]]; then
+    sed -e 's#](nominal/#](robustness/nominal/#; s#](robust/#](robustness/robust/#' "$out/robustness/README.md"
+    echo
+  fi
 } > "$out/README.md"

@@ -4,31 +4,68 @@
 # observation noise) on 5 seeds each, then sweeps both over the default stress set on
 # `crossing` (`cppo robustness --stress`, 100 held-out episodes per point and seed, eval seed
 # 1000000). Writes results/robustness/{runs,nominal,robust}/ and {nominal,robust}.md.
-# Usage: scripts/robustness.sh [OUT]   (env: BIN, SEEDS="0 1 2 3 4", EPISODES=100, JOBS=2)
+# The robust flagship reports seeds 5-9: seeds 0-4 of a first version (±5 % authority, 150
+# epochs) were looked at to choose its settings, so they are not reported.
+# Usage: scripts/robustness.sh [OUT]
+#   (env: BIN, SEEDS="0 1 2 3 4" (nominal), ROBUST_SEEDS="5 6 7 8 9", EPISODES=100, JOBS=2)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${BIN:-target/release/cppo}
 out=${1:-results/robustness}
 seeds=${SEEDS:-0 1 2 3 4}
+robust_seeds=${ROBUST_SEEDS:-5 6 7 8 9}
 episodes=${EPISODES:-100}
 jobs=${JOBS:-2}
 [[ -x "$bin" ]] || cargo build --release --locked
 mkdir -p "$out/runs"
 start=$SECONDS
 # Each run is single-threaded; $jobs of them side by side (results do not depend on it).
-for name in nominal robust; do
-  cfg=configs/cppo.toml
-  [[ $name == robust ]] && cfg=configs/cppo-robust.toml
-  for s in $seeds; do echo "$name $cfg $s"; done
-done | xargs -P "$jobs" -L 1 bash -c \
+{
+  for s in $seeds; do echo "nominal configs/cppo.toml $s"; done
+  for s in $robust_seeds; do echo "robust configs/cppo-robust.toml $s"; done
+} | xargs -P "$jobs" -L 1 bash -c \
   '"$0" train --config "$2" --seed "$3" --out "'"$out"'/runs/$1/seed$3" --quiet > "'"$out"'/runs/$1-seed$3.stdout"' "$bin"
 echo "training: $((SECONDS - start)) s"
 for name in nominal robust; do
   ckpts=()
-  for s in $seeds; do ckpts+=(--checkpoint "$out/runs/$name/seed$s/checkpoint.json"); done
+  list=$seeds
+  [[ $name == robust ]] && list=$robust_seeds
+  for s in $list; do ckpts+=(--checkpoint "$out/runs/$name/seed$s/checkpoint.json"); done
   t=$SECONDS
   "$bin" robustness "${ckpts[@]}" --stress --episodes "$episodes" --jobs "$jobs" \
     --out "$out/$name" --quiet > "$out/$name.md"
   echo "robustness $name: $((SECONDS - t)) s"
 done
-echo "done: $out/{nominal,robust}.md, $out/*/robustness.{csv,svg}"
+echo "robustness total: $((SECONDS - start)) s" > "$out/timings.txt"
+
+# Side by side: the pooled rows of both tables (5 seeds × 100 episodes per point).
+{
+  echo "## Robustness: nominal vs robust flagship on crossing (issue 14)"
+  echo
+  echo "Command: \`scripts/robustness.sh\` ($((SECONDS - start)) s on this machine). Nominal:"
+  echo "\`configs/cppo.toml\`, seeds $seeds. Robust: \`configs/cppo-robust.toml\` (every"
+  echo "\`[env.perturb]\` effect on in training, ±15 % RPM authority, 300 epochs), seeds $robust_seeds."
+  echo "Each point changes one effect of the nominal simulator (\`cppo robustness --stress\`: the"
+  echo "checkpoint's own perturbations are switched off first); $episodes held-out episodes per seed"
+  echo "and point (eval seed 1000000), deterministic actions. Rates pooled over the seeds' episodes"
+  echo "with Wilson 95 % intervals, mean episode cost with a bootstrap interval (limit 5). \"ok\" counts"
+  echo "the seeds with goal rate ≥ 95 %, mean cost ≤ the limit and crash rate ≤ 1 % at that point."
+  echo "\`wind\` = v is a mean wind of v m/s (random heading) with gusts σ = v/4; \`obs_noise\` = k is"
+  echo "k × the realistic σ (1 cm, 0.01 rad, 3 cm/s, 0.02 rad/s)."
+  echo
+  echo "| point | nominal goal | nominal ep cost | nominal crash | nominal ok | robust goal | robust ep cost | robust crash | robust ok |"
+  echo "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+  paste -d'|' <(tail -n +3 "$out/nominal.md") <(tail -n +3 "$out/robust.md") |
+    awk -F'|' '{printf "|%s|%s|%s|%s|%s|%s|%s|%s|%s|\n", $2, $3, $4, $6, $7, $11, $12, $14, $15}'
+  echo
+  echo "Nominal flagship (each metric against the perturbation; dashed: nominal point, red: cost limit):"
+  echo
+  echo "![nominal](nominal/robustness.svg)"
+  echo
+  echo "Robust flagship:"
+  echo
+  echo "![robust](robust/robustness.svg)"
+  echo
+  echo "Per-seed rows: \`nominal/robustness.csv\`, \`robust/robustness.csv\`."
+} > "$out/README.md"
+echo "done: $out/README.md"

@@ -173,7 +173,9 @@ pub fn parse_sweep(s: &str) -> Result<Sweep> {
             if n == 1 {
                 lo
             } else {
-                lo + (hi - lo) * i as f64 / (n - 1) as f64
+                // Rounded to 12 decimals: 0.03, not 0.030000000000000006.
+                let v = lo + (hi - lo) * i as f64 / (n - 1) as f64;
+                (v * 1e12).round() / 1e12
             }
         })
         .collect();
