@@ -7,10 +7,11 @@ use crate::hyperparams::{
 };
 use crate::lagrange::Multiplier;
 use crate::metrics::EpochMetrics;
+use crate::parallel::{Minibatch, Train, Workers};
 use cppo_env::{obs_layout, stream_rng, RngState, VecEnv, VecEnvSnapshot};
 use cppo_nets::{
-    linear_decay, Activation, Adam, AdamState, GaussianPolicy, MlpSpec, ModelFile, RunningMeanStd,
-    ValueNet,
+    fill_standard_normal, linear_decay, Activation, Adam, AdamState, GaussianPolicy, MlpSpec,
+    ModelFile, RunningMeanStd, ValueNet,
 };
 use ndarray::{Array1, Array2, ArrayView2, Axis, Slice};
 use rand::Rng;
@@ -169,6 +170,7 @@ pub struct Trainer {
     wall_s: f64,
     buf: Buffers,
     obs_layout: Vec<String>,
+    workers: Workers,
 }
 
 fn hidden_act(a: Act) -> Activation {
@@ -186,7 +188,12 @@ impl Trainer {
     /// A fresh run of a validated experiment.
     pub fn new(cfg: ExperimentConfig) -> Result<Self, TrainError> {
         cfg.validate()?;
-        let config_toml = toml::to_string(&cfg).map_err(|e| TrainError::Config(e.to_string()))?;
+        // The stored experiment leaves out the thread count: it changes no number, and a
+        // checkpoint must not depend on it.
+        let mut stored = cfg.clone();
+        stored.train.threads = 0;
+        let config_toml =
+            toml::to_string(&stored).map_err(|e| TrainError::Config(e.to_string()))?;
         let t = &cfg.train;
         let a = &cfg.algo;
         let venv = VecEnv::new(&cfg.env, t.num_envs, cfg.seed)?;
@@ -205,7 +212,14 @@ impl Trainer {
         let vc_opt = Adam::new(vf_c.num_params(), a.vf_lr, a.adam_eps);
         let norm = RunningMeanStd::new(d).with_clip(a.obs_clip);
         let multiplier = Multiplier::try_new(a.lagrange.clone())?;
+        let threads = match t.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        };
+        let workers = Workers::new(threads, &policy, &vf_r, &vf_c, a.minibatch_size, t.num_envs)
+            .map_err(TrainError::Config)?;
         let mut tr = Self {
+            workers,
             obs_layout: obs_layout(&cfg.env),
             buf: Buffers::new(t.steps_per_epoch, t.num_envs, d, act_dim, a.minibatch_size),
             config_toml,
@@ -249,6 +263,26 @@ impl Trainer {
     /// The experiment.
     pub fn config(&self) -> &ExperimentConfig {
         &self.cfg
+    }
+
+    /// Threads the run uses (`train.threads`, 0 resolved to the number of cores).
+    pub fn threads(&self) -> usize {
+        self.workers.threads()
+    }
+
+    /// Runs the following epochs on `threads` threads (at least 1) instead of
+    /// `train.threads`, e.g. a share of the cores when runs go side by side. Changes no number.
+    pub fn set_threads(&mut self, threads: usize) -> Result<(), TrainError> {
+        self.workers = Workers::new(
+            threads.max(1),
+            &self.policy,
+            &self.vf_r,
+            &self.vf_c,
+            self.cfg.algo.minibatch_size,
+            self.cfg.train.num_envs,
+        )
+        .map_err(TrainError::Config)?;
+        Ok(())
     }
 
     /// Epochs completed.
@@ -403,20 +437,22 @@ impl Trainer {
             b.obs
                 .slice_axis_mut(Axis(0), Slice::from(lo..hi))
                 .assign(&b.step_obs);
-            self.policy.act_rng(
-                b.step_obs.view(),
+            // Action noise drawn on this thread in row order (what `act_rng` draws), then
+            // the networks evaluated in shards of environments.
+            fill_standard_normal(
                 &mut self.rng_action,
+                &mut b.act.as_slice_mut().expect("contiguous")[lo * act_dim..hi * act_dim],
+            );
+            self.workers.infer(
+                &self.policy,
+                &self.vf_r,
+                &self.vf_c,
+                b.step_obs.view(),
                 b.act.slice_axis_mut(Axis(0), Slice::from(lo..hi)),
                 b.logp.slice_axis_mut(Axis(0), Slice::from(lo..hi)),
+                &mut b.v_r[lo..hi],
+                &mut b.v_c[lo..hi],
             );
-            let vr = self.vf_r.forward(b.step_obs.view());
-            for (k, v) in vr.iter().enumerate() {
-                b.v_r[lo + k] = *v;
-            }
-            let vc = self.vf_c.forward(b.step_obs.view());
-            for (k, v) in vc.iter().enumerate() {
-                b.v_c[lo + k] = *v;
-            }
             let acts = &b.act.as_slice().expect("contiguous")[lo * act_dim..hi * act_dim];
             self.venv.step(acts);
             b.rew[lo..hi].copy_from_slice(self.venv.rewards());
@@ -593,19 +629,30 @@ impl Trainer {
                     b.mb_ret_r[r] = b.ret_r_full[idx];
                     b.mb_ret_c[r] = b.ret_c_full[idx];
                 }
-                let obs = rows(&b.mb_obs, 0, m);
-                if !policy_stopped {
-                    self.policy.zero_grad();
-                    let s = self.policy.ppo_loss_and_grad(
-                        obs,
-                        rows(&b.mb_act, 0, m),
-                        b.mb_logp.slice_axis(Axis(0), Slice::from(0..m)),
-                        b.mb_adv.slice_axis(Axis(0), Slice::from(0..m)),
-                        clip,
-                        ent,
-                    );
-                    let norm = self.pi_opt.step_model_clipped(&mut self.policy, max_norm);
-                    st.note_grad_norm(norm, "the policy gradient norm");
+                let mbv = Minibatch {
+                    obs: rows(&b.mb_obs, 0, m),
+                    act: rows(&b.mb_act, 0, m),
+                    logp: b.mb_logp.slice_axis(Axis(0), Slice::from(0..m)),
+                    adv: b.mb_adv.slice_axis(Axis(0), Slice::from(0..m)),
+                    ret_r: b.mb_ret_r.slice_axis(Axis(0), Slice::from(0..m)),
+                    ret_c: b.mb_ret_c.slice_axis(Axis(0), Slice::from(0..m)),
+                };
+                let train = Train {
+                    policy: !policy_stopped,
+                    reward: critics_in_loop,
+                    cost: critics_in_loop && train_cost,
+                };
+                let losses = self.workers.minibatch(
+                    &mut self.policy,
+                    &mut self.vf_r,
+                    &mut self.vf_c,
+                    mbv,
+                    train,
+                    clip,
+                    ent,
+                );
+                if let Some(s) = losses.ppo {
+                    self.pi_opt.step_model_clipped(&mut self.policy, max_norm);
                     st.iters += 1;
                     st.kl += s.approx_kl;
                     st.clip_frac += s.clip_frac;
@@ -621,27 +668,15 @@ impl Trainer {
                         policy_stopped = true;
                     }
                 }
-                if critics_in_loop {
-                    self.vf_r.zero_grad();
-                    st.value_loss_r += self.vf_r.value_loss_and_grad(
-                        obs,
-                        b.mb_ret_r.slice_axis(Axis(0), Slice::from(0..m)),
-                        1.0,
-                    );
-                    let norm = self.vr_opt.step_model_clipped(&mut self.vf_r, max_norm);
-                    st.note_grad_norm(norm, "the reward-critic gradient norm");
+                if let Some(l) = losses.mse_r {
+                    st.value_loss_r += l;
+                    self.vr_opt.step_model_clipped(&mut self.vf_r, max_norm);
                     vr_n += 1;
-                    if train_cost {
-                        self.vf_c.zero_grad();
-                        st.value_loss_c += self.vf_c.value_loss_and_grad(
-                            obs,
-                            b.mb_ret_c.slice_axis(Axis(0), Slice::from(0..m)),
-                            1.0,
-                        );
-                        let norm = self.vc_opt.step_model_clipped(&mut self.vf_c, max_norm);
-                        st.note_grad_norm(norm, "the cost-critic gradient norm");
-                        vc_n += 1;
-                    }
+                }
+                if let Some(l) = losses.mse_c {
+                    st.value_loss_c += l;
+                    self.vc_opt.step_model_clipped(&mut self.vf_c, max_norm);
+                    vc_n += 1;
                 }
                 if policy_stopped && !(critics_in_loop && a.critic_ignores_kl_stop) {
                     break 'epochs;
@@ -779,6 +814,7 @@ impl Trainer {
         same.train.epochs = cfg.train.epochs;
         same.train.checkpoint_every = cfg.train.checkpoint_every;
         same.train.wall_clock = cfg.train.wall_clock;
+        same.train.threads = cfg.train.threads;
         if same != cfg {
             return Err(TrainError::Checkpoint(
                 "the experiment differs from the one stored in the checkpoint (only train.epochs, \

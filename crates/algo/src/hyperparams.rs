@@ -94,6 +94,13 @@ pub struct TrainConfig {
     /// Record the wall clock in the curve (`wall_s`, `steps_per_s`); false writes zeros so
     /// that two runs are byte-identical (default: true).
     pub wall_clock: bool,
+    /// Threads of this run: the rollout's network evaluations are sharded over the
+    /// environments and each minibatch's gradient is computed in fixed chunks of rows in
+    /// parallel; 0 = one per core. Never changes a number (the chunks and their summation
+    /// order do not depend on it), so it is not part of the experiment stored in checkpoints
+    /// and may change on resume (default: 0; `cppo compare` gives each of its parallel runs
+    /// cores / runs, at least 1).
+    pub threads: usize,
 }
 
 impl Default for TrainConfig {
@@ -105,6 +112,7 @@ impl Default for TrainConfig {
             reset_each_epoch: false,
             checkpoint_every: 10,
             wall_clock: true,
+            threads: 0,
         }
     }
 }
@@ -298,6 +306,12 @@ impl ExperimentConfig {
             t.num_envs,
             t.num_envs >= 1 && t.num_envs <= 4096,
             "an integer in 1..=4096",
+        )?;
+        range(
+            "train.threads",
+            t.threads,
+            t.threads <= 1024,
+            "an integer in 0..=1024 (0 = one per core)",
         )?;
         range(
             "train.steps_per_epoch",

@@ -30,6 +30,7 @@ pub mod gae;
 pub mod hyperparams;
 pub mod lagrange;
 pub mod metrics;
+pub mod parallel;
 
 pub use algorithm::{Trainer, TrainerState};
 pub use errors::TrainError;

@@ -602,6 +602,44 @@ mod trainer {
         assert!(ja != jc, "different seeds, same checkpoint");
     }
 
+    /// `train.threads` changes no bit: curves and checkpoints of 1, 2 and 3 threads are
+    /// identical (16 environments = two rollout shards; minibatches of 80 rows = chunks of
+    /// 32, 32 and 16, and a last, shorter minibatch), and a run may resume on another count.
+    #[test]
+    fn thread_count_changes_no_bit() {
+        let cfg = |threads: usize, epochs: usize| {
+            let mut c = tiny(6);
+            c.train.num_envs = 16;
+            c.train.steps_per_epoch = 512;
+            c.train.epochs = epochs;
+            c.algo.minibatch_size = 80;
+            c.algo.update_epochs = 2;
+            c.train.threads = threads;
+            c
+        };
+        let (one, rows_one) = train(cfg(1, 3));
+        let json_one = one.to_model_file().unwrap().to_json().unwrap();
+        for threads in [2, 3] {
+            let (t, rows) = train(cfg(threads, 3));
+            assert_eq!(t.threads(), threads);
+            assert_eq!(rows, rows_one, "{threads} threads: different curve");
+            assert!(
+                t.to_model_file().unwrap().to_json().unwrap() == json_one,
+                "{threads} threads: different checkpoint"
+            );
+        }
+        let (half, mut rows) = train(cfg(2, 2));
+        let json = half.to_model_file().unwrap().to_json().unwrap();
+        let model =
+            cppo_nets::ModelFile::from_json_bytes(json.as_bytes(), "ckpt.json".as_ref()).unwrap();
+        let mut resumed = Trainer::from_checkpoint(&model, cfg(1, 3)).unwrap();
+        while !resumed.done() {
+            rows.push(resumed.run_epoch().unwrap());
+        }
+        assert_eq!(rows, rows_one);
+        assert!(resumed.to_model_file().unwrap().to_json().unwrap() == json_one);
+    }
+
     #[test]
     fn resume_continues_exactly() {
         let (full, rows_full) = train(tiny(5));

@@ -52,6 +52,10 @@ struct TrainArgs {
     /// Continue from a checkpoint (its folder's curve.csv is extended).
     #[arg(long, value_name = "CHECKPOINT")]
     resume: Option<PathBuf>,
+    /// Threads of the run (overrides `train.threads`; default: one per core). Changes no
+    /// number of the results.
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -78,11 +82,14 @@ fn run() -> anyhow::Result<()> {
     match cli.command {
         Command::Simulate(args) => cppo_cli::simulate::run(&args),
         Command::Train(a) => {
-            let overrides = a
+            let mut overrides = a
                 .set
                 .iter()
                 .map(|s| parse_override(s))
                 .collect::<anyhow::Result<Vec<_>>>()?;
+            if let Some(t) = a.threads {
+                overrides.push(parse_override(&format!("train.threads={t}"))?);
+            }
             train(&TrainRequest {
                 config: a.config,
                 seed: a.seed,

@@ -426,7 +426,13 @@ fn resume_point(folder: &Path, cfg: &ExperimentConfig) -> Option<(Trainer, Vec<E
 /// Runs one run of a plan into its folder: skips it when finished, resumes it when
 /// interrupted, starts it over when its folder holds another configuration's run. A failure
 /// is recorded in the folder's `failed.txt` and returned.
-pub fn execute(plan: &LoadedPlan, index: usize, bar: &ProgressBar) -> Result<Outcome> {
+/// `threads` is the run's thread count unless its experiment sets `train.threads`.
+pub fn execute(
+    plan: &LoadedPlan,
+    index: usize,
+    threads: usize,
+    bar: &ProgressBar,
+) -> Result<Outcome> {
     let entry = &plan.plan.runs[index];
     let run = &plan.runs[index];
     let folder = &run.dir;
@@ -468,13 +474,16 @@ pub fn execute(plan: &LoadedPlan, index: usize, bar: &ProgressBar) -> Result<Out
                 serde_json::to_string_pretty(&identity)?.as_bytes(),
             )?;
         }
-        let (trainer, rows) = match resume_point(folder, &run.cfg) {
+        let (mut trainer, rows) = match resume_point(folder, &run.cfg) {
             Some((t, rows)) => {
                 bar.inc(t.epoch() as u64);
                 (t, rows)
             }
             None => (Trainer::new(run.cfg.clone())?, Vec::new()),
         };
+        if run.cfg.train.threads == 0 {
+            trainer.set_threads(threads)?;
+        }
         run_training(
             trainer,
             rows,
@@ -514,8 +523,10 @@ pub fn execute(plan: &LoadedPlan, index: usize, bar: &ProgressBar) -> Result<Out
     }
 }
 
-/// Runs the given runs of a plan on `jobs` threads (each run is single-threaded and
-/// independent, so results do not depend on `jobs`). Returns the outcome of each, in order.
+/// Runs the given runs of a plan, `jobs` at a time (runs are independent and thread counts
+/// change no number, so results do not depend on `jobs`). A run whose experiment leaves
+/// `train.threads` at 0 gets cores / `jobs` threads (at least 1), so that fewer runs than
+/// cores still use every core. Returns the outcome of each, in order.
 pub fn run_many(
     plan: &LoadedPlan,
     indices: &[usize],
@@ -526,7 +537,14 @@ pub fn run_many(
         .num_threads(jobs.max(1))
         .build()
         .context("starting the worker threads")?;
-    Ok(pool.install(|| indices.par_iter().map(|&i| execute(plan, i, bar)).collect()))
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = (cores / jobs.max(1)).max(1);
+    Ok(pool.install(|| {
+        indices
+            .par_iter()
+            .map(|&i| execute(plan, i, threads, bar))
+            .collect()
+    }))
 }
 
 /// Threads for `--jobs N` (0 = one per core), never more than the runs.
