@@ -5,7 +5,7 @@ Usage: check_export.py DIR [--tol-action T] [--tol-rpm T]
 
 DIR holds what `cppo export --format onnx,json --test-vectors N --out DIR` wrote:
 cppo_policy.onnx (run by onnxruntime), cppo_policy.json (run by the numpy-only snippet of the
-README) and test_vectors.csv (observations from rollouts with the Rust policy's mean actions and
+README's "Export and deployment" section, taken from README.md itself) and test_vectors.csv (observations from rollouts with the Rust policy's mean actions and
 RPMs). Prints one line per runtime with the maximum errors:
 
   action_max_abs = max |y - y_rust| over all action entries (actions live in about [-1, 1]),
@@ -16,7 +16,7 @@ and exits 1 if action_max_abs > --tol-action or rpm_max_rel > --tol-rpm.
 """
 import argparse
 import csv
-import json
+import os
 import sys
 
 import numpy as np
@@ -32,27 +32,16 @@ def load_vectors(path):
     return obs, body[:, a0:a0 + 4], body[:, r0:r0 + 4]
 
 
-# The numpy-only evaluation of the JSON model file (the README's snippet).
-def json_policy(path):
-    m = json.load(open(path))
-    nz = m["normalizer"]
-    act = {"tanh": np.tanh, "relu": lambda z: np.maximum(z, 0.0), "identity": lambda z: z}
-    ex = m["extra"]["export"]
-
-    def mlp(net, x):
-        n = len(net["layers"])
-        for l, layer in enumerate(net["layers"]):
-            x = x @ np.array(layer["weight"]) + np.array(layer["bias"])
-            x = act[net["hidden_activation"] if l < n - 1 else net["output_activation"]](x)
-        return x
-
-    def policy(obs):
-        x = (obs - np.array(nz["mean"])) / np.sqrt(np.array(nz["var"]) + nz["epsilon"])
-        x = np.clip(x, -nz["clip"], nz["clip"])
-        a = mlp(m["policy"]["mean_net"], x)
-        return a, ex["rpm_offset"] + ex["rpm_gain"] * np.clip(a, -1.0, 1.0)
-
-    return policy
+def readme_snippet_policy(model_path):
+    """The README's numpy-only snippet, executed as written (only the file name replaced)."""
+    readme = open(os.path.join(os.path.dirname(__file__), "..", "README.md")).read()
+    section = readme[readme.index("## Export and deployment"):]
+    start = section.index("```python\n") + len("```python\n")
+    code = section[start:section.index("```", start)]
+    assert '"export/cppo_policy.json"' in code, "the README snippet no longer reads export/cppo_policy.json"
+    scope = {}
+    exec(code.replace('"export/cppo_policy.json"', repr(model_path)), scope)
+    return scope["policy"]
 
 
 def errors(a, rpm, a_ref, rpm_ref):
@@ -80,8 +69,8 @@ def main():
     a, rpm = sess.run(names, {"obs": obs})
     results[f"onnxruntime {ort.__version__}"] = errors(a, rpm, a_ref, rpm_ref)
 
-    a, rpm = json_policy(f"{args.dir}/cppo_policy.json")(obs.astype(np.float64))
-    results[f"numpy {np.__version__} (JSON, float64)"] = errors(a, rpm, a_ref, rpm_ref)
+    a, rpm = readme_snippet_policy(f"{args.dir}/cppo_policy.json")(obs.astype(np.float64))
+    results[f"numpy {np.__version__} (JSON, README snippet, float64)"] = errors(a, rpm, a_ref, rpm_ref)
 
     ok = True
     for name, (e_abs, e_rel, e_rpm) in results.items():
