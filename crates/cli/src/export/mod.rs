@@ -26,7 +26,9 @@
 //!
 //! The observations of the test vectors (and the few embedded in the C file) come from
 //! deterministic mean-action episodes of the checkpoint's own task, episode seeds drawn
-//! from stream [`STREAM_EXPORT_EPISODES`] of `--seed`, every [`SAMPLE_EVERY`]-th step.
+//! from stream [`STREAM_EXPORT_EPISODES`] of `--seed`, every [`SAMPLE_EVERY`]-th step, run
+//! without the task's `[env.perturb]` perturbations (so each observation is exactly the
+//! recorded drone state's).
 
 pub mod c;
 pub mod layout;
@@ -380,7 +382,13 @@ impl Rollouts {
 pub fn collect_rollouts(m: &ExportModel, n: usize, seed: u64) -> Result<Rollouts> {
     let mut loaded = LoadedPolicy::from_model(&m.model, m.cfg.algo.norm_obs)
         .map_err(|e| anyhow!("{}: {e}", m.checkpoint))?;
-    let mut env = NavEnv::new(&m.cfg.env).map_err(|e| anyhow!("{}: {e}", m.checkpoint))?;
+    // Without `[env.perturb]` (nominal airframe, no lag, no noise): the recorded drone state is
+    // then exactly what produced each observation, which the flight adapter's test relies on.
+    let env_cfg = cppo_env::EnvConfig {
+        perturb: cppo_env::PerturbConfig::default(),
+        ..m.cfg.env.clone()
+    };
+    let mut env = NavEnv::new(&env_cfg).map_err(|e| anyhow!("{}: {e}", m.checkpoint))?;
     let d = env.obs_dim();
     let mut seeds = stream_rng(seed, STREAM_EXPORT_EPISODES);
     let mut raw = vec![0.0f32; d];
