@@ -30,6 +30,8 @@ command -v cc >/dev/null || apt_install gcc libc6-dev
 if ! command -v arm-none-eabi-gcc >/dev/null || [ ! -d /usr/lib/arm-none-eabi/newlib ]; then
     apt_install gcc-arm-none-eabi libnewlib-arm-none-eabi
 fi
+command -v python3 >/dev/null || apt_install python3 python3-venv
+python3 -c "import ensurepip" 2>/dev/null || apt_install python3-venv
 PY="$W/venv/bin/python"
 if ! "$PY" -c "import onnxruntime, numpy" 2>/dev/null; then
     rm -rf "$W/venv"

@@ -127,7 +127,8 @@ void controllerOutOfTree(control_t *control, const setpoint_t *setpoint,
     mode_log = (uint8_t)mode;
 
     if (mode == CPPO_WARMUP || mode == CPPO_FLYING) {
-        /* Rotor order 0..3 = M1..M4 (gym-pybullet-drones' CF2X mixer follows the firmware's). */
+        /* Rotors 0..3 -> M1..M4, as gym-pybullet-drones' DSLPIDControl mixer has it: unverified
+         * on hardware, check with the propellers off. */
         for (j = 0; j < CPPO_ACT_DIM; ++j) {
             uint16_t cmd = mode == CPPO_WARMUP ? (uint16_t)CPPO_WARMUP_PWM : pwm[j];
             motorsSetRatio((uint32_t)j, cmd);

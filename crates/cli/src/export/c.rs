@@ -87,7 +87,9 @@ fn header(m: &ExportModel) -> String {
  * reproduced within CPPO_SELF_TEST_TOLERANCE; k > 0 means vector k failed.
  * Call the policy at CPPO_CTRL_HZ (the rate it was trained at) and hold the RPMs in between.
  *
- * Rotor order (0..3) is gym-pybullet-drones' CF2X order, which is the Crazyflie's M1..M4.
+ * Rotors 0..3 are the simulator's (gym-pybullet-drones' CF2X propellers 0..3, whose
+ * DSLPIDControl mixer follows the Crazyflie firmware's M1..M4): check the order on the
+ * airframe with the propellers off before flying.
  *
  * Observation layout (index: name -- quantity [unit, frame]):
 "#,
