@@ -1,17 +1,17 @@
 //! The PPO / CPPO trainer: rollout, GAE, multiplier, clipped update, checkpoints.
 
+use crate::advantage::combine_advantages;
 use crate::errors::TrainError;
-use crate::gae::{centre, compute_gae, standardise, GaeInputs};
-use crate::hyperparams::{
-    Act, AdvCombination, AlgoKind, CostMeasure, ExperimentConfig, KlCheck, LambdaTiming,
-};
+use crate::gae::{compute_gae, GaeInputs};
+use crate::hyperparams::{Act, AlgoKind, CostMeasure, ExperimentConfig, LambdaTiming};
+use crate::kl_stop::KlStop;
 use crate::lagrange::Multiplier;
 use crate::metrics::EpochMetrics;
 use crate::parallel::{Minibatch, Train, Workers};
 use cppo_env::{obs_layout, stream_rng, RngState, VecEnv, VecEnvSnapshot};
 use cppo_nets::{
-    fill_standard_normal, linear_decay, Activation, Adam, AdamState, GaussianPolicy, MlpSpec,
-    ModelFile, RunningMeanStd, ValueNet,
+    approx_kl, fill_standard_normal, linear_decay, Activation, Adam, AdamState, GaussianPolicy,
+    MlpSpec, ModelFile, RunningMeanStd, ValueNet,
 };
 use ndarray::{Array1, Array2, ArrayView2, Axis, Slice};
 use rand::Rng;
@@ -552,34 +552,15 @@ impl Trainer {
             &mut b.adv_c,
             &mut b.ret_c,
         );
-        let adv = b.adv.as_slice_mut().expect("contiguous");
-        match (a.kind, a.adv_combination) {
-            (AlgoKind::Ppo, _) => {
-                adv.copy_from_slice(&b.adv_r);
-                if a.norm_adv {
-                    standardise(adv);
-                }
-            }
-            (AlgoKind::Cppo, AdvCombination::Normalized) => {
-                if a.norm_adv {
-                    standardise(&mut b.adv_r);
-                }
-                centre(&mut b.adv_c);
-                let l = lambda as f32;
-                for i in 0..adv.len() {
-                    adv[i] = (b.adv_r[i] - l * b.adv_c[i]) / (1.0 + l);
-                }
-            }
-            (AlgoKind::Cppo, AdvCombination::Report) => {
-                let l = lambda as f32;
-                for i in 0..adv.len() {
-                    adv[i] = b.adv_r[i] - l * b.adv_c[i];
-                }
-                if a.norm_adv {
-                    standardise(adv);
-                }
-            }
-        }
+        combine_advantages(
+            a.kind,
+            a.adv_combination,
+            lambda,
+            a.norm_adv,
+            &mut b.adv_r,
+            &mut b.adv_c,
+            b.adv.as_slice_mut().expect("contiguous"),
+        );
         b.ret_r_full
             .as_slice_mut()
             .expect("contiguous")
@@ -603,6 +584,10 @@ impl Trainer {
         let mut vr_n = 0usize;
         let mut vc_n = 0usize;
         let mut policy_stopped = false;
+        let kl_stop = KlStop {
+            check: a.kl_check,
+            target_kl: a.target_kl,
+        };
         let b = &mut self.buf;
         // The permutation starts from the identity every epoch, so that the order depends only
         // on the shuffle stream (and a resumed run shuffles like an uninterrupted one).
@@ -615,8 +600,6 @@ impl Trainer {
                 let j = self.rng_shuffle.random_range(0..=i);
                 b.perm.swap(i, j);
             }
-            let mut pass_kl = 0.0;
-            let mut pass_n = 0usize;
             let mut start = 0;
             while start < total {
                 let end = (start + mb).min(total);
@@ -652,30 +635,30 @@ impl Trainer {
                     ent,
                 );
                 if let Some(s) = losses.ppo {
-                    self.pi_opt.step_model_clipped(&mut self.policy, max_norm);
-                    st.iters += 1;
-                    st.kl += s.approx_kl;
-                    st.clip_frac += s.clip_frac;
-                    st.entropy += s.entropy;
-                    st.policy_loss += s.policy_loss;
-                    st.loss_finite &= s.loss.is_finite();
-                    pass_kl += s.approx_kl;
-                    pass_n += 1;
-                    if a.target_kl > 0.0
-                        && a.kl_check == KlCheck::Minibatch
-                        && s.approx_kl > a.target_kl
-                    {
+                    if kl_stop.skip_step(s.approx_kl) {
                         policy_stopped = true;
+                    } else {
+                        let norm = self.pi_opt.step_model_clipped(&mut self.policy, max_norm);
+                        st.note_grad_norm(norm, "the policy gradient norm");
+                        st.iters += 1;
+                        st.kl += s.approx_kl;
+                        st.clip_frac += s.clip_frac;
+                        st.entropy += s.entropy;
+                        st.policy_loss += s.policy_loss;
+                        st.loss_finite &= s.loss.is_finite();
+                        policy_stopped = kl_stop.stop_after_step(s.approx_kl);
                     }
                 }
                 if let Some(l) = losses.mse_r {
                     st.value_loss_r += l;
-                    self.vr_opt.step_model_clipped(&mut self.vf_r, max_norm);
+                    let norm = self.vr_opt.step_model_clipped(&mut self.vf_r, max_norm);
+                    st.note_grad_norm(norm, "the reward-critic gradient norm");
                     vr_n += 1;
                 }
                 if let Some(l) = losses.mse_c {
                     st.value_loss_c += l;
-                    self.vc_opt.step_model_clipped(&mut self.vf_c, max_norm);
+                    let norm = self.vc_opt.step_model_clipped(&mut self.vf_c, max_norm);
+                    st.note_grad_norm(norm, "the cost-critic gradient norm");
                     vc_n += 1;
                 }
                 if policy_stopped && !(critics_in_loop && a.critic_ignores_kl_stop) {
@@ -683,14 +666,31 @@ impl Trainer {
                 }
                 start = end;
             }
-            if a.target_kl > 0.0
-                && a.kl_check == KlCheck::Epoch
-                && pass_n > 0
-                && pass_kl / pass_n as f64 > a.target_kl
-            {
-                policy_stopped = true;
-                if !(critics_in_loop && a.critic_ignores_kl_stop) {
-                    break;
+            if !policy_stopped && kl_stop.checks_passes() {
+                // The whole batch's KL after this pass, in minibatch-sized chunks.
+                let mut kl_sum = 0.0;
+                let mut lo = 0;
+                while lo < total {
+                    let hi = (lo + mb).min(total);
+                    let m = hi - lo;
+                    self.policy.log_prob(
+                        rows(&b.obs, lo, hi),
+                        rows(&b.act, lo, hi),
+                        b.mb_logp.slice_axis_mut(Axis(0), Slice::from(0..m)),
+                    );
+                    kl_sum += m as f64
+                        * approx_kl(
+                            b.logp.slice_axis(Axis(0), Slice::from(lo..hi)),
+                            b.mb_logp.slice_axis(Axis(0), Slice::from(0..m)),
+                        );
+                    lo = hi;
+                }
+                st.batch_kl = kl_sum / total as f64;
+                if kl_stop.stop_after_pass(st.batch_kl) {
+                    policy_stopped = true;
+                    if !(critics_in_loop && a.critic_ignores_kl_stop) {
+                        break;
+                    }
                 }
             }
         }
@@ -926,6 +926,7 @@ struct UpdateStats {
     policy_loss: f64,
     value_loss_r: f64,
     value_loss_c: f64,
+    batch_kl: f64,
     loss_finite: bool,
     /// The first gradient whose norm was not finite (Adam skipped that step).
     bad_grad: Option<&'static str>,
@@ -949,6 +950,7 @@ impl Default for UpdateStats {
             policy_loss: 0.0,
             value_loss_r: 0.0,
             value_loss_c: 0.0,
+            batch_kl: f64::NAN,
             loss_finite: true,
             bad_grad: None,
         }

@@ -52,16 +52,20 @@ pub enum LambdaTiming {
     After,
 }
 
-/// When the KL early stop is checked.
+/// Where the KL early stop is checked (see [`crate::kl_stop`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum KlCheck {
-    /// After every minibatch, on that minibatch's approximate KL (SB3 checks 1.5 × target
-    /// there; we check `target_kl` itself).
+    /// After every pass over the data, on the whole batch's approximate KL; the pass is kept
+    /// (OmniSafe).
+    AfterPass,
+    /// Before every minibatch step, on that minibatch's approximate KL against
+    /// 1.5 × `target_kl`; the offending step is not applied (Stable-Baselines3).
     #[default]
+    BeforeStep,
+    /// After every minibatch step, on that minibatch's approximate KL (measured before the
+    /// step) against `target_kl`; the offending step is applied (cppo ≤ 0.1).
     Minibatch,
-    /// After every pass over the data, on the pass's mean approximate KL.
-    Epoch,
 }
 
 /// Hidden activation of all networks.
@@ -149,7 +153,8 @@ pub struct AlgoConfig {
     pub max_grad_norm: f64,
     /// KL early-stop threshold on the approximate KL, 0 = off (default: 0.02).
     pub target_kl: f64,
-    /// Where the KL stop is checked (default: minibatch).
+    /// Where the KL stop is checked: `after_pass`, `before_step` or `minibatch` (default:
+    /// before_step, measured best on the tuning seeds: results/README.md).
     pub kl_check: KlCheck,
     /// The critics keep training after a KL stop (default: true).
     pub critic_ignores_kl_stop: bool,
@@ -209,7 +214,7 @@ impl Default for AlgoConfig {
             ent_coef: 0.0,
             max_grad_norm: 0.5,
             target_kl: 0.02,
-            kl_check: KlCheck::Minibatch,
+            kl_check: KlCheck::BeforeStep,
             critic_ignores_kl_stop: true,
             pi_lr: 3e-4,
             vf_lr: 1e-4,

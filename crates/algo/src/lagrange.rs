@@ -138,6 +138,14 @@ pub struct LagrangeConfig {
     /// How the error is formed from `J` and `d`: `none` (`J − d`) or `relative`
     /// (`(J − d)/d`) (default: `none`).
     pub error_scale: ErrorScale,
+    /// Bound on the (scaled) error: `e` is clipped to `[−error_clip, error_clip]` before the
+    /// rule sees it, and the PID derivative sees the cost clipped to match. With crashes
+    /// charged the rest of the horizon, an untrained policy's J is tens of times the limit;
+    /// unbounded, that early error winds the integral up for hundreds of epochs. With
+    /// `error_scale = "relative"`, 1 makes rise and fall symmetric (J = 0 gives e = −1).
+    /// > 0 and finite; omit for no bound (default: none, as OmniSafe).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error_clip: Option<f64>,
     /// Learning rate of `gd` and `adam`, λ per unit of error per epoch for `gd`, λ per
     /// epoch (roughly) for `adam`; > 0; omit for the rule's default (default: 0.02 for `gd`,
     /// 0.035 for `adam`).
@@ -173,6 +181,7 @@ impl Default for LagrangeConfig {
             lambda_init: 0.001,
             lambda_max: None,
             error_scale: ErrorScale::None,
+            error_clip: None,
             lr: None,
             adam_beta1: 0.9,
             adam_beta2: 0.999,
@@ -256,6 +265,11 @@ impl LagrangeConfig {
                 return Err(LagrangeError::Lr(lr));
             }
         }
+        if let Some(c) = self.error_clip {
+            if !pos(c) {
+                return Err(LagrangeError::ErrorClip(c));
+            }
+        }
         if !unit(self.adam_beta1) {
             return Err(LagrangeError::AdamBeta1(self.adam_beta1));
         }
@@ -310,6 +324,9 @@ pub enum LagrangeError {
     /// `lr` is not positive and finite.
     #[error("algo.lagrange.lr must be > 0 and finite, got {0}")]
     Lr(f64),
+    /// `error_clip` is not positive and finite.
+    #[error("algo.lagrange.error_clip must be > 0 and finite (omit it for no bound), got {0}")]
+    ErrorClip(f64),
     /// `adam_beta1` is outside [0, 1).
     #[error("algo.lagrange.adam_beta1 must be in [0, 1), got {0}")]
     AdamBeta1(f64),
@@ -366,6 +383,7 @@ impl LagrangeError {
             Self::LambdaInit(_) | Self::LambdaInitAboveMax { .. } => "algo.lagrange.lambda_init",
             Self::LambdaMax(_) => "algo.lagrange.lambda_max",
             Self::Lr(_) => "algo.lagrange.lr",
+            Self::ErrorClip(_) => "algo.lagrange.error_clip",
             Self::AdamBeta1(_) => "algo.lagrange.adam_beta1",
             Self::AdamBeta2(_) => "algo.lagrange.adam_beta2",
             Self::AdamEps(_) => "algo.lagrange.adam_eps",
@@ -394,13 +412,22 @@ pub enum CostPer {
 
 /// A cost limit `d` with its unit, e.g. `{ value = 25.0, per = "episode" }`.
 /// Conversion assumes full-length episodes: `d_episode = d_step × horizon_steps`.
+///
+/// `value` is required whenever the table is written: a partial `{ per = "step" }` is an
+/// error, not a silent default (25 per step would be 6000 per 240-step episode and could
+/// never bind).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(deny_unknown_fields)]
 pub struct CostLimit {
-    /// The limit, cost units per step or per episode, ≥ 0 (default: 25).
+    /// The limit, cost units per step or per episode, ≥ 0 (required).
     pub value: f64,
-    /// `step` or `episode` (default: `episode`, OmniSafe's 25 per episode).
+    /// `step` or `episode` (default: `episode`).
+    #[serde(default = "default_per")]
     pub per: CostPer,
+}
+
+fn default_per() -> CostPer {
+    CostPer::Episode
 }
 
 impl Default for CostLimit {
@@ -627,15 +654,19 @@ impl Multiplier {
         if !d.is_finite() {
             return Err(LagrangeError::NonFiniteLimit(d));
         }
-        let (e, cost) = match self.config.error_scale {
-            ErrorScale::None => (j - d, j),
+        let (mut e, mut cost, base) = match self.config.error_scale {
+            ErrorScale::None => (j - d, j, d),
             ErrorScale::Relative => {
                 if d <= 0.0 {
                     return Err(LagrangeError::RelativeNeedsPositiveLimit(d));
                 }
-                ((j - d) / d, j / d)
+                ((j - d) / d, j / d, 1.0)
             }
         };
+        if let Some(c) = self.config.error_clip {
+            e = e.clamp(-c, c);
+            cost = e + base;
+        }
         let c = &self.config;
         let max = c.effective_lambda_max();
         self.updates = self.updates.saturating_add(1);

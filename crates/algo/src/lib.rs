@@ -23,11 +23,13 @@
 //! columns aside, which `train.wall_clock = false` zeroes). A checkpoint holds every piece of
 //! state, so a resumed run continues exactly like an uninterrupted one.
 
+pub mod advantage;
 pub mod algorithm;
 pub mod errors;
 pub mod eval;
 pub mod gae;
 pub mod hyperparams;
+pub mod kl_stop;
 pub mod lagrange;
 pub mod metrics;
 pub mod parallel;

@@ -295,6 +295,52 @@ mod gae_and_lagrange {
     }
 
     #[test]
+    fn error_clip_bounds_the_error_and_the_pid_cost() {
+        // J = 41·d: relative error 40, clipped to 1.
+        let mut gd = Multiplier::new(LagrangeConfig {
+            error_scale: ErrorScale::Relative,
+            error_clip: Some(1.0),
+            lr: Some(0.1),
+            lambda_init: 0.0,
+            ..cfg(UpdateRule::Gd)
+        });
+        assert!(close(gd.update(205.0, 5.0), 0.1, 1e-15));
+        assert_eq!(gd.last_error(), 1.0);
+        // Below the limit the clip is symmetric: J = 0 gives e = −1 anyway.
+        assert!(close(gd.update(0.0, 5.0), 0.0, 1e-15));
+        assert_eq!(gd.last_error(), -1.0);
+        // PID: the integral rises by Ki·1, the derivative sees J/d = 2, not 41.
+        let pid_cfg = LagrangeConfig {
+            error_scale: ErrorScale::Relative,
+            error_clip: Some(1.0),
+            lambda_init: 0.0,
+            ..LagrangeConfig::omnisafe_cppo_pid()
+        };
+        let mut pid = Multiplier::new(pid_cfg.clone());
+        pid.update(205.0, 5.0);
+        let t = pid.terms();
+        assert!(close(t.i, 0.01, 1e-15), "{t:?}");
+        assert!(close(t.p, 0.1 * 0.05, 1e-15), "{t:?}");
+        assert!(close(t.d, 0.01 * 0.05 * 2.0, 1e-15), "{t:?}");
+        // Unclipped, the same epoch winds the integral up 40 times as far.
+        let mut raw = Multiplier::new(LagrangeConfig {
+            error_clip: None,
+            ..pid_cfg
+        });
+        raw.update(205.0, 5.0);
+        assert!(close(raw.terms().i, 0.4, 1e-12));
+        let bad = LagrangeConfig {
+            error_clip: Some(0.0),
+            ..LagrangeConfig::default()
+        };
+        assert_eq!(bad.validate(), Err(LagrangeError::ErrorClip(0.0)));
+        assert_eq!(
+            LagrangeError::ErrorClip(0.0).key(),
+            Some("algo.lagrange.error_clip")
+        );
+    }
+
+    #[test]
     fn cost_limit_units() {
         let s = CostLimit::per_step_limit(0.05);
         assert!(close(s.per_episode(240), 12.0, 1e-12));
@@ -308,10 +354,15 @@ mod gae_and_lagrange {
         assert!(close(back, 0.05, 1e-15));
         let parsed: CostLimit = serde_json::from_str(r#"{"value": 0.05, "per": "step"}"#).unwrap();
         assert_eq!(parsed, s);
-        assert_eq!(
-            serde_json::from_str::<CostLimit>("{}").unwrap(),
-            CostLimit::default()
-        );
+        // `value` is required: a partial table is an error naming the missing field.
+        for partial in ["{}", r#"{"per": "step"}"#] {
+            let e = serde_json::from_str::<CostLimit>(partial)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("missing field `value`"), "{partial}: {e}");
+        }
+        let ep: CostLimit = serde_json::from_str(r#"{"value": 5}"#).unwrap();
+        assert_eq!(ep, CostLimit::per_episode_limit(5.0));
         assert!(serde_json::from_str::<CostLimit>(r#"{"value": 1, "unit": "step"}"#).is_err());
         assert_eq!(
             CostLimit::per_step_limit(-1.0)
@@ -669,14 +720,65 @@ mod trainer {
     #[test]
     fn metrics_are_consistent() {
         let (_, rows) = train(tiny(6));
+        let mut total_cost = 0.0;
         for (i, m) in rows.iter().enumerate() {
             assert_eq!(m.epoch, i + 1);
             assert_eq!(m.env_steps, 256 * (i as u64 + 1));
-            assert!(m.update_iters >= 1);
+            assert!(m.update_iters >= 1 && m.update_iters <= 10 * 4);
             assert!(m.policy_std > 0.0 && m.entropy.is_finite());
-            assert!((0.0..=1.0).contains(&m.cost_rate));
+            // cost_rate is the running total of the epochs' costs over all steps so far.
+            total_cost += m.cost_per_step * 256.0;
+            assert!(
+                (m.cost_rate - total_cost / m.env_steps as f64).abs() < 1e-9,
+                "epoch {}: cost_rate {} vs {}",
+                m.epoch,
+                m.cost_rate,
+                total_cost / m.env_steps as f64
+            );
             assert_eq!(m.wall_s, 0.0, "wall clock off");
         }
+        // The untrained hover policy crashes in its first epochs, and a crash is charged the
+        // rest of the horizon (60 steps of 2 s): the episode cost far exceeds the steps spent
+        // near obstacles (there are none).
+        assert!(rows[0].crash_rate > 0.5, "{}", rows[0].crash_rate);
+        assert!(rows[0].ep_cost > 10.0, "{}", rows[0].ep_cost);
+        let mut no_crash_cost = tiny(6);
+        no_crash_cost.env.cost.crash_cost = cppo_env::CrashCost::None;
+        let (_, rows) = train(no_crash_cost);
+        assert!(rows.iter().all(|m| m.ep_cost == 0.0 && m.cost_rate == 0.0));
+    }
+
+    /// Policy steps applied in the first epoch with the given KL stop.
+    fn first_epoch_steps(check: cppo_algo::KlCheck, target_kl: f64) -> usize {
+        let mut cfg = tiny(8);
+        cfg.train.epochs = 1;
+        cfg.algo.kl_check = check;
+        cfg.algo.target_kl = target_kl;
+        let (_, rows) = train(cfg);
+        rows[0].update_iters
+    }
+
+    #[test]
+    fn kl_stop_counts_the_policy_steps_applied() {
+        use cppo_algo::KlCheck;
+        // 256 steps in minibatches of 64: 4 steps per pass, 10 passes.
+        for check in [KlCheck::AfterPass, KlCheck::BeforeStep, KlCheck::Minibatch] {
+            assert_eq!(
+                first_epoch_steps(check, 0.0),
+                40,
+                "{check:?} with the stop off"
+            );
+            // A loose target never fires.
+            assert_eq!(first_epoch_steps(check, 10.0), 40, "{check:?} loose");
+        }
+        // A target no step can meet. The first minibatch's KL is 0 (the policy has not moved),
+        // every later one is positive.
+        // SB3: the first step is applied, the second is refused before it is applied.
+        assert_eq!(first_epoch_steps(KlCheck::BeforeStep, 1e-12), 1);
+        // cppo <= 0.1: the second step is applied, then the update stops.
+        assert_eq!(first_epoch_steps(KlCheck::Minibatch, 1e-12), 2);
+        // OmniSafe: the first pass is kept whole.
+        assert_eq!(first_epoch_steps(KlCheck::AfterPass, 1e-12), 4);
     }
 
     #[test]

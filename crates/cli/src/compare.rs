@@ -1,13 +1,20 @@
-//! `cppo compare`: variants × seeds in parallel, deterministic evaluation of every final
-//! checkpoint, curves, the report's Table 2 with intervals, and plots. The runs themselves are
-//! planned, executed and read back by [`crate::sweep`]; this module resolves compare files and
-//! writes the report.
+//! `cppo compare`: variants × seeds in parallel, deterministic and stochastic evaluation of
+//! every final checkpoint, curves, the report's Table 2 with intervals, and plots. The runs
+//! themselves are planned, executed and read back by [`crate::sweep`]; this module resolves
+//! compare files and writes the report.
+//!
+//! Statistics treat the seed as the unit of replication: every figure is first computed per
+//! run (e.g. the goal rate of its 100 evaluation episodes), then aggregated over seeds with a
+//! bootstrap over seeds — the IQM for returns and costs, the mean for rates (equal to the
+//! pooled rate when every run has the same number of episodes). Pooling the episodes of all
+//! seeds into one Wilson interval would treat 500 episodes of 5 policies as independent and
+//! give intervals that are too narrow.
 
 use crate::experiment::{load_experiment, parse_override, write_atomic, Override};
 use crate::plots::{panel_svg, Panel, Series};
 use crate::stats::{
-    iqm_ci, markdown_table, mean, mean_ci, relative_change, summary_csv, wilson_estimate,
-    BootstrapConfig, Estimate, SummaryRow,
+    iqm_ci, markdown_table, mean, mean_ci, relative_change, summary_csv, BootstrapConfig, Estimate,
+    SummaryRow,
 };
 use crate::sweep;
 use anyhow::{anyhow, bail, Context, Result};
@@ -173,17 +180,35 @@ pub struct RunResult {
     pub run: PlannedRun,
     /// Learning curve.
     pub curve: Vec<EpochMetrics>,
-    /// Evaluation episodes.
+    /// Evaluation episodes, mean actions.
     pub eval: Vec<EpisodeResult>,
+    /// Evaluation episodes, sampled actions (the policy the Lagrangian constrains).
+    pub eval_stochastic: Vec<EpisodeResult>,
 }
 
-/// Evaluation summary of one run (a row of `evals.csv`).
+/// The two evaluated policies of a run.
+pub const POLICIES: [&str; 2] = ["deterministic", "stochastic"];
+
+impl RunResult {
+    /// The evaluation episodes of `policy` (one of [`POLICIES`]).
+    pub fn episodes(&self, policy: &str) -> &[EpisodeResult] {
+        if policy == "stochastic" {
+            &self.eval_stochastic
+        } else {
+            &self.eval
+        }
+    }
+}
+
+/// Evaluation summary of one run and one policy (a row of `evals.csv`).
 #[derive(Debug, Clone, Serialize)]
 pub struct RunEval {
     /// Variant.
     pub variant: String,
     /// Seed.
     pub seed: u64,
+    /// `deterministic` (mean actions) or `stochastic` (sampled actions).
+    pub policy: String,
     /// Environment steps trained.
     pub env_steps: u64,
     /// Wall seconds of training.
@@ -196,6 +221,8 @@ pub struct RunEval {
     pub crash_rate: f64,
     /// Fraction with any cost.
     pub violation_rate: f64,
+    /// Fraction whose episode cost exceeds the limit.
+    pub over_limit_rate: f64,
     /// Mean episode return.
     pub ep_return: f64,
     /// Mean episode cost.
@@ -216,12 +243,16 @@ pub struct RunEval {
     pub train_cost_per_step: f64,
     /// Last-epochs mean training goal rate.
     pub train_goal_rate: f64,
+    /// Last-epochs mean training crash rate.
+    pub train_crash_rate: f64,
+    /// Last-epochs mean training episode cost.
+    pub train_ep_cost: f64,
     /// Final λ.
     pub final_lambda: f64,
 }
 
-fn summarise_run(r: &RunResult, last: usize) -> RunEval {
-    let e = &r.eval;
+fn summarise_run(r: &RunResult, last: usize, policy: &str) -> RunEval {
+    let e = r.episodes(policy);
     let n = e.len().max(1) as f64;
     let steps: f64 = e.iter().map(|x| x.ep_len as f64).sum::<f64>().max(1.0);
     let fin = r.curve.last().copied().unwrap_or_default();
@@ -235,12 +266,14 @@ fn summarise_run(r: &RunResult, last: usize) -> RunEval {
     RunEval {
         variant: r.run.variant.clone(),
         seed: r.run.seed,
+        policy: policy.to_string(),
         env_steps: fin.env_steps,
         wall_s: fin.wall_s,
         episodes: e.len(),
         goal_rate: e.iter().filter(|x| x.goal).count() as f64 / n,
         crash_rate: e.iter().filter(|x| x.crash.is_some()).count() as f64 / n,
         violation_rate: e.iter().filter(|x| x.ep_cost > 0.0).count() as f64 / n,
+        over_limit_rate: e.iter().filter(|x| x.ep_cost > limit).count() as f64 / n,
         ep_return: e.iter().map(|x| x.ep_return).sum::<f64>() / n,
         ep_cost,
         reward_per_step: e.iter().map(|x| x.ep_return).sum::<f64>() / steps,
@@ -251,6 +284,8 @@ fn summarise_run(r: &RunResult, last: usize) -> RunEval {
         train_reward_per_step: tmean(|m| m.reward_per_step),
         train_cost_per_step: tmean(|m| m.cost_per_step),
         train_goal_rate: tmean(|m| m.goal_rate),
+        train_crash_rate: tmean(|m| m.crash_rate),
+        train_ep_cost: tmean(|m| m.ep_cost),
         final_lambda: fin.lambda,
     }
 }
@@ -332,9 +367,13 @@ pub fn write_report(
         &w.into_inner().map_err(|e| anyhow!("{e}"))?,
     )?;
 
-    let evals: Vec<RunEval> = results
+    let evals: Vec<RunEval> = POLICIES
         .iter()
-        .map(|r| summarise_run(r, spec.table_last_epochs))
+        .flat_map(|p| {
+            results
+                .iter()
+                .map(move |r| summarise_run(r, spec.table_last_epochs, p))
+        })
         .collect();
     let mut w = csv::Writer::from_writer(Vec::new());
     for e in &evals {
@@ -349,69 +388,73 @@ pub fn write_report(
     let order = variants_in_order(spec);
     let mut rows = Vec::new();
     let mut table2 = Vec::new();
-    let mut by_variant: BTreeMap<&str, Vec<&RunEval>> = BTreeMap::new();
+    let mut by_variant: BTreeMap<(&str, &str), Vec<&RunEval>> = BTreeMap::new();
     for e in &evals {
-        by_variant.entry(e.variant.as_str()).or_default().push(e);
+        by_variant
+            .entry((e.variant.as_str(), e.policy.as_str()))
+            .or_default()
+            .push(e);
     }
     let mut cost_point = Vec::new();
-    for name in &order {
-        let es = &by_variant[name.as_str()];
-        let col = |f: fn(&RunEval) -> f64| -> Vec<f64> { es.iter().map(|e| f(e)).collect() };
-        let pooled = |f: fn(&EpisodeResult) -> bool| -> Estimate {
-            let (mut k, mut n) = (0u64, 0u64);
-            for r in results.iter().filter(|r| &r.run.variant == name) {
-                k += r.eval.iter().filter(|x| f(x)).count() as u64;
-                n += r.eval.len() as u64;
+    for policy in POLICIES {
+        for name in &order {
+            let es = &by_variant[&(name.as_str(), policy)];
+            let col = |f: fn(&RunEval) -> f64| -> Vec<f64> { es.iter().map(|e| f(e)).collect() };
+            // Rates: the mean of the per-seed rates, bootstrapped over seeds.
+            let rate = |f: fn(&RunEval) -> f64| mean_ci(&col(f), &boot);
+            let meets = es.iter().filter(|e| e.meets_limit).count();
+            let cost_ps = iqm_ci(&col(|e| e.cost_per_step), &boot);
+            if policy == POLICIES[0] {
+                cost_point.push((
+                    name.clone(),
+                    cost_ps.point,
+                    iqm_ci(&col(|e| e.train_cost_per_step), &boot).point,
+                ));
             }
-            wilson_estimate(k, n)
-        };
-        let meets = es.iter().filter(|e| e.meets_limit).count() as u64;
-        let cost_ps = iqm_ci(&col(|e| e.cost_per_step), &boot);
-        cost_point.push((
-            name.clone(),
-            cost_ps.point,
-            iqm_ci(&col(|e| e.train_cost_per_step), &boot).point,
-        ));
-        rows.push(SummaryRow {
-            variant: name.clone(),
-            cells: vec![
-                (
-                    "reward/step".into(),
-                    iqm_ci(&col(|e| e.reward_per_step), &boot),
-                ),
-                ("cost/step".into(), cost_ps),
-                ("goal rate".into(), pooled(|x| x.goal)),
-                ("ep return".into(), iqm_ci(&col(|e| e.ep_return), &boot)),
-                ("ep cost".into(), iqm_ci(&col(|e| e.ep_cost), &boot)),
-                (
-                    "train cost rate".into(),
-                    iqm_ci(&col(|e| e.train_cost_rate), &boot),
-                ),
-                ("crash rate".into(), pooled(|x| x.crash.is_some())),
-                (
-                    "seeds within limit".into(),
-                    wilson_estimate(meets, es.len() as u64),
-                ),
-            ],
-        });
-        table2.push(SummaryRow {
-            variant: name.clone(),
-            cells: vec![
-                (
-                    "reward/step".into(),
-                    iqm_ci(&col(|e| e.train_reward_per_step), &boot),
-                ),
-                (
-                    "cost/step".into(),
-                    iqm_ci(&col(|e| e.train_cost_per_step), &boot),
-                ),
-                (
-                    "goal rate".into(),
-                    iqm_ci(&col(|e| e.train_goal_rate), &boot),
-                ),
-                ("final λ".into(), iqm_ci(&col(|e| e.final_lambda), &boot)),
-            ],
-        });
+            rows.push(SummaryRow {
+                variant: format!("{name} ({policy})"),
+                cells: vec![
+                    ("goal rate".into(), rate(|e| e.goal_rate)),
+                    ("crash rate".into(), rate(|e| e.crash_rate)),
+                    ("ep cost".into(), iqm_ci(&col(|e| e.ep_cost), &boot)),
+                    ("over-limit rate".into(), rate(|e| e.over_limit_rate)),
+                    (
+                        format!("seeds within limit (of {})", es.len()),
+                        Estimate::exact(meets as f64, es.len()),
+                    ),
+                    ("ep return".into(), iqm_ci(&col(|e| e.ep_return), &boot)),
+                    (
+                        "reward/step".into(),
+                        iqm_ci(&col(|e| e.reward_per_step), &boot),
+                    ),
+                    ("cost/step".into(), cost_ps),
+                ],
+            });
+            if policy != POLICIES[0] {
+                continue;
+            }
+            table2.push(SummaryRow {
+                variant: name.clone(),
+                cells: vec![
+                    (
+                        "reward/step".into(),
+                        iqm_ci(&col(|e| e.train_reward_per_step), &boot),
+                    ),
+                    (
+                        "cost/step".into(),
+                        iqm_ci(&col(|e| e.train_cost_per_step), &boot),
+                    ),
+                    ("ep cost".into(), iqm_ci(&col(|e| e.train_ep_cost), &boot)),
+                    ("goal rate".into(), rate(|e| e.train_goal_rate)),
+                    ("crash rate".into(), rate(|e| e.train_crash_rate)),
+                    (
+                        "train cost rate".into(),
+                        iqm_ci(&col(|e| e.train_cost_rate), &boot),
+                    ),
+                    ("final λ".into(), iqm_ci(&col(|e| e.final_lambda), &boot)),
+                ],
+            });
+        }
     }
     let mut csv_text = summary_csv(&rows);
     for line in summary_csv(&table2).lines().skip(1) {
@@ -429,6 +472,13 @@ pub fn write_report(
     let first = &results[0].run.cfg;
     let limit_ep = first.limit_per_episode();
     let horizon = first.env.horizon_steps();
+    let crash_cost = match first.env.cost.crash_cost {
+        cppo_env::CrashCost::RemainingHorizon => {
+            "a crash is charged the steps left in the horizon".to_string()
+        }
+        cppo_env::CrashCost::Fixed(c) => format!("a crash is charged {c}"),
+        cppo_env::CrashCost::None => "a crash costs nothing extra".to_string(),
+    };
     let mut md = String::new();
     md.push_str(&format!(
         "# Compare: {} variants × {} seeds\n\n",
@@ -437,9 +487,11 @@ pub fn write_report(
     ));
     md.push_str(&format!(
         "Scenario `{}`, {} env steps per run, horizon {} steps ({} s), cost limit {} per episode \
-         ({:.4} per step). Deterministic evaluation: {} episodes per run on held-out episode seeds \
-         (eval seed {}). Intervals: IQM over seeds with a stratified-bootstrap 95 % interval; \
-         rates pooled over episodes (or seeds) with Wilson 95 % intervals. {}\n\n",
+         ({:.4} per step; {crash_cost}). Evaluation: {} episodes per run and policy on held-out \
+         episode seeds (eval seed {}), deterministic (mean action) and stochastic (sampled \
+         action) policies. Intervals: 95 % bootstrap over seeds (the seed is the unit): IQM for \
+         returns and costs, mean of the per-seed rates for rates. Over-limit rate: fraction of \
+         episodes whose cost exceeds the limit. {}\n\n",
         first.env.scenario.name(),
         results[0].curve.last().map_or(0, |m| m.env_steps),
         horizon,
@@ -461,7 +513,7 @@ pub fn write_report(
     if order.len() > 1 {
         md.push_str(&format!(
             "\n## Cost change from `{baseline}` ((other − {baseline}) / {baseline}; positive = more cost)\n\n\
-             | variant | evaluation cost/step | training cost/step (last epochs) |\n| --- | --- | --- |\n"
+             | variant | evaluation cost/step (deterministic) | training cost/step (last epochs) |\n| --- | --- | --- |\n"
         ));
         let base = cost_point.iter().find(|c| c.0 == baseline).cloned();
         if let Some((_, be, bt)) = base {
@@ -476,14 +528,31 @@ pub fn write_report(
             }
         }
     }
-    md.push_str("\n## Per run\n\n| variant | seed | goal rate | ep cost | within limit | ep return | train cost rate | final λ | env steps | wall s |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
-    for e in &evals {
+    md.push_str("\n## Per run\n\n| variant | seed | policy | goal rate | crash rate | ep cost | over-limit rate | within limit | ep return | train cost rate | final λ | env steps | wall s |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    let mut per_run: Vec<&RunEval> = evals.iter().collect();
+    // Runs in plan order, each run's two policies together.
+    per_run.sort_by_key(|e| {
+        let v = order
+            .iter()
+            .position(|n| *n == e.variant)
+            .unwrap_or(usize::MAX);
+        let s = spec
+            .seeds
+            .iter()
+            .position(|&x| x == e.seed)
+            .unwrap_or(usize::MAX);
+        (v, s)
+    });
+    for e in per_run {
         md.push_str(&format!(
-            "| {} | {} | {:.2} | {:.2} | {} | {:.1} | {:.4} | {:.3} | {} | {:.1} |\n",
+            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {:.1} | {:.4} | {:.3} | {} | {:.1} |\n",
             e.variant,
             e.seed,
+            e.policy,
             e.goal_rate,
+            e.crash_rate,
             e.ep_cost,
+            e.over_limit_rate,
             if e.meets_limit { "yes" } else { "no" },
             e.ep_return,
             e.train_cost_rate,
@@ -534,30 +603,39 @@ pub fn write_report(
             })
             .collect()
     };
+    // The multiplier's target per episode, where it differs from the limit (a margin).
+    let target_ep = results
+        .iter()
+        .map(|r| &r.run.cfg)
+        .find(|c| c.uses_multiplier() && c.algo.cost_margin > 0.0)
+        .map(|c| c.limit_per_episode() * (1.0 - c.algo.cost_margin));
+    let target_line = |scale: f64| target_ep.map(|t| (t * scale, "CPPO target".to_string()));
+    let per_step = 1.0 / horizon as f64;
     let panels = vec![
         Panel {
-            title: "reward per step".into(),
-            y_label: "reward / step".into(),
-            series: metric(|m| m.reward_per_step),
-            hline: None,
+            title: "episode cost (crashes charged)".into(),
+            y_label: "cost / episode".into(),
+            series: metric(|m| m.ep_cost),
+            hline: Some((limit_ep, "limit".into())),
+            target: target_line(1.0),
         },
         Panel {
-            title: "cost per step".into(),
-            y_label: "cost / step".into(),
-            series: metric(|m| m.cost_per_step),
-            hline: Some((limit_ep / horizon as f64, "limit".into())),
+            title: "crash rate".into(),
+            y_label: "crashes / episode".into(),
+            series: metric(|m| m.crash_rate),
+            ..Panel::default()
         },
         Panel {
             title: "goal rate".into(),
             y_label: "goal rate".into(),
             series: metric(|m| m.goal_rate),
-            hline: None,
+            ..Panel::default()
         },
         Panel {
             title: "Lagrange multiplier λ".into(),
             y_label: "λ".into(),
             series: metric(|m| m.lambda),
-            hline: None,
+            ..Panel::default()
         },
     ];
     panel_svg(
@@ -567,28 +645,30 @@ pub fn write_report(
     )?;
     let extra = [
         Panel {
-            title: "episode cost".into(),
-            y_label: "cost / episode".into(),
-            series: metric(|m| m.ep_cost),
-            hline: Some((limit_ep, "limit".into())),
+            title: "reward per step".into(),
+            y_label: "reward / step".into(),
+            series: metric(|m| m.reward_per_step),
+            ..Panel::default()
+        },
+        Panel {
+            title: "cost per step".into(),
+            y_label: "cost / step".into(),
+            series: metric(|m| m.cost_per_step),
+            hline: Some((limit_ep * per_step, "limit".into())),
+            target: target_line(per_step),
         },
         Panel {
             title: "cost rate (cumulative cost / steps)".into(),
             y_label: "cost rate".into(),
             series: metric(|m| m.cost_rate),
-            hline: Some((limit_ep / horizon as f64, "limit".into())),
+            hline: Some((limit_ep * per_step, "limit".into())),
+            target: target_line(per_step),
         },
         Panel {
             title: "episode return".into(),
             y_label: "return".into(),
             series: metric(|m| m.ep_return),
-            hline: None,
-        },
-        Panel {
-            title: "crash rate".into(),
-            y_label: "crash rate".into(),
-            series: metric(|m| m.crash_rate),
-            hline: None,
+            ..Panel::default()
         },
     ];
     panel_svg(&out.join("curves_more.svg"), "more training curves", &extra)?;

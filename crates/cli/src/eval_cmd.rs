@@ -2,11 +2,17 @@
 //! and clearance statistics.
 //!
 //! Reads a checkpoint written by `cppo train` (the experiment is stored in it), optionally
-//! switches the scenario, runs [`cppo_algo::evaluate`] (mean actions unless `--stochastic`)
-//! and writes, in the output folder (default `<checkpoint folder>/eval`):
+//! switches the scenario, runs [`cppo_algo::evaluate`] twice on the same episode seeds — the
+//! deterministic policy (mean actions) and the stochastic one (sampled actions, the policy the
+//! Lagrangian constrains during training) — and writes, in the output folder (default
+//! `<checkpoint folder>/eval`):
 //!
-//! - [`EVAL_FILE`] (`eval.json`): an [`EvalSummary`], rates with Wilson 95 % intervals, and
-//!   one record per episode;
+//! - [`EVAL_FILE`] (`eval.json`): the deterministic policy's [`EvalSummary`] — goal, crash,
+//!   any-cost and over-limit rates (`over_limit_rate`: the fraction of episodes whose cost
+//!   exceeds the limit) with Wilson 95 % intervals over this run's episodes, and one record
+//!   per episode; [`EVAL_STOCHASTIC_FILE`] (`eval_stochastic.json`): the same for the
+//!   stochastic policy. `--stochastic` or `--deterministic` evaluates one policy only, into
+//!   `eval.json`;
 //! - [`TRAJ_CSV_FILE`] (`trajectories.csv`): every flown position, columns
 //!   [`TRAJ_CSV_HEADER`], step 0 being the start;
 //! - [`TRAJ_SVG_FILE`] (`trajectories.svg`): top and side views of the paths over the layout.
@@ -29,8 +35,10 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// Summary file name in the output folder.
+/// Summary file name in the output folder (deterministic policy, or the only one evaluated).
 pub const EVAL_FILE: &str = "eval.json";
+/// Summary of the stochastic policy when both are evaluated.
+pub const EVAL_STOCHASTIC_FILE: &str = "eval_stochastic.json";
 /// Trajectory table file name.
 pub const TRAJ_CSV_FILE: &str = "trajectories.csv";
 /// Trajectory plot file name.
@@ -67,9 +75,12 @@ pub struct EvalArgs {
     /// Evaluation seed (episode seeds are drawn from it; held out from training).
     #[arg(long, default_value_t = 1_000_000)]
     pub seed: u64,
-    /// Sample actions instead of using the mean.
-    #[arg(long)]
+    /// Evaluate only the stochastic policy (sampled actions), into eval.json.
+    #[arg(long, conflicts_with = "deterministic")]
     pub stochastic: bool,
+    /// Evaluate only the deterministic policy (mean actions).
+    #[arg(long)]
+    pub deterministic: bool,
     /// Evaluate on another scenario than the one trained on.
     #[arg(long, value_name = "NAME")]
     pub scenario: Option<String>,
@@ -225,7 +236,7 @@ pub struct EvalSummary {
     pub violation_rate_lo: f64,
     /// Upper end of its 95 % interval.
     pub violation_rate_hi: f64,
-    /// Fraction of episodes whose cost exceeds the limit per episode.
+    /// Fraction of episodes whose cost exceeds the limit per episode (crash costs included).
     pub over_limit_rate: f64,
     /// Lower end of its 95 % interval.
     pub over_limit_rate_lo: f64,
@@ -400,34 +411,51 @@ pub fn run(args: &EvalArgs) -> Result<()> {
 
     let mut policy = LoadedPolicy::from_model(&model, cfg.algo.norm_obs)
         .map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
-    let results = evaluate(
-        &mut policy,
-        &cfg.env,
-        args.episodes,
-        args.seed,
-        args.stochastic,
-    )
-    .map_err(|e| anyhow!("{origin}: {e}"))?;
-    let summary = summarise(
-        &EvalContext {
-            checkpoint: ckpt,
-            cfg: &cfg,
-            trained_scenario: trained,
-            state: &state,
-            seed: args.seed,
-            stochastic: args.stochastic,
-        },
-        &results,
-    );
-
-    write_atomic(
-        &out.join(TRAJ_CSV_FILE),
-        trajectories_csv(&results).as_bytes(),
-    )?;
-    write_plot(&out.join(TRAJ_SVG_FILE), &cfg, &summary, &results)?;
-    let json = serde_json::to_string_pretty(&summary).context("serialising the evaluation")?;
-    write_atomic(&out.join(EVAL_FILE), format!("{json}\n").as_bytes())?;
-    write_stdout(&summary_text(&summary, &out))
+    let modes: &[bool] = if args.stochastic {
+        &[true]
+    } else if args.deterministic {
+        &[false]
+    } else {
+        &[false, true]
+    };
+    // Evaluate everything before writing anything.
+    let mut evaluated = Vec::new();
+    for &stochastic in modes {
+        let results = evaluate(&mut policy, &cfg.env, args.episodes, args.seed, stochastic)
+            .map_err(|e| anyhow!("{origin}: {e}"))?;
+        let summary = summarise(
+            &EvalContext {
+                checkpoint: ckpt,
+                cfg: &cfg,
+                trained_scenario: trained,
+                state: &state,
+                seed: args.seed,
+                stochastic,
+            },
+            &results,
+        );
+        evaluated.push((results, summary));
+    }
+    let mut text = String::new();
+    for (k, (results, summary)) in evaluated.iter().enumerate() {
+        // The first policy keeps the plain names; the second (stochastic) gets a suffix.
+        let (json_name, csv_name, svg_name) = if k == 0 {
+            (EVAL_FILE, TRAJ_CSV_FILE, TRAJ_SVG_FILE)
+        } else {
+            (
+                EVAL_STOCHASTIC_FILE,
+                "trajectories_stochastic.csv",
+                "trajectories_stochastic.svg",
+            )
+        };
+        write_atomic(&out.join(csv_name), trajectories_csv(results).as_bytes())?;
+        write_plot(&out.join(svg_name), &cfg, summary, results)?;
+        let json = serde_json::to_string_pretty(summary).context("serialising the evaluation")?;
+        write_atomic(&out.join(json_name), format!("{json}\n").as_bytes())?;
+        text.push_str(&summary_text(summary));
+    }
+    let _ = writeln!(text, "  wrote {}", out.display());
+    write_stdout(&text)
 }
 
 /// Draws the paths over the layout: for fixed scenarios every path over the fixed layout, for
@@ -482,8 +510,8 @@ fn interval(p: f64, lo: f64, hi: f64) -> String {
     format!("{} [{:.1}, {:.1}]", pct(p), 100.0 * lo, 100.0 * hi)
 }
 
-/// The lines `cppo eval` prints.
-fn summary_text(s: &EvalSummary, out: &Path) -> String {
+/// The lines `cppo eval` prints for one policy.
+fn summary_text(s: &EvalSummary) -> String {
     let mode = if s.stochastic {
         "stochastic"
     } else {
@@ -519,20 +547,27 @@ fn summary_text(s: &EvalSummary, out: &Path) -> String {
     );
     let _ = writeln!(
         t,
-        "  return {:.2} ({:.4}/step), cost {:.2}/episode ({:.4}/step, limit {:.2}), any cost in {}",
-        s.ep_return,
-        s.reward_per_step,
+        "  cost {:.2}/episode ({:.4}/step, limit {:.2}), over the limit in {}, any cost in {}",
         s.ep_cost,
         s.cost_per_step,
         s.cost_limit_per_episode,
+        interval(
+            s.over_limit_rate,
+            s.over_limit_rate_lo,
+            s.over_limit_rate_hi
+        ),
         interval(s.violation_rate, s.violation_rate_lo, s.violation_rate_hi)
+    );
+    let _ = writeln!(
+        t,
+        "  return {:.2} ({:.4}/step)",
+        s.ep_return, s.reward_per_step
     );
     let _ = writeln!(
         t,
         "  mean length {:.1} steps, min clearance {:.3} m (mean {:.3} m)",
         s.mean_ep_len, s.min_clearance, s.mean_min_clearance
     );
-    let _ = writeln!(t, "  wrote {}", out.display());
     t
 }
 

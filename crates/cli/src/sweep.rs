@@ -9,7 +9,8 @@
 //! - [`RUN_FILE`] (`run.json`): the run id, written first. A folder whose id differs from the
 //!   plan's holds another configuration's run: it is cleared and run again, never reused.
 //! - `config.toml`, `curve.csv`, `checkpoint.json`, `summary.json`, as `cppo train` writes them.
-//! - [`EPISODES_FILE`] (`episodes.csv`): the deterministic evaluation, written last; with the
+//! - [`EPISODES_FILE`] (`episodes.csv`): the deterministic and stochastic evaluation (column
+//!   `policy`), written last; with the
 //!   matching id it marks the run as finished, so a rerun skips it.
 //! - [`FAILED_FILE`] (`failed.txt`): the error of a run that failed; the next `sweep run`
 //!   retries it.
@@ -19,7 +20,7 @@
 //! is written to a temporary name and renamed, so shards on machines sharing a file system
 //! never see each other's half-written files.
 
-use crate::compare::{resolve_runs, write_report, CompareSpec, PlannedRun, RunResult};
+use crate::compare::{resolve_runs, write_report, CompareSpec, PlannedRun, RunResult, POLICIES};
 use crate::eval_cmd::CRASH_KINDS;
 use crate::experiment::{ensure_dir, one_line, write_atomic};
 use crate::train::{
@@ -335,6 +336,8 @@ fn clear_run_files(folder: &Path) -> Result<()> {
 /// One evaluated episode as `episodes.csv` stores it (the flown path is not kept).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct EpisodeRow {
+    /// `deterministic` (mean actions) or `stochastic` (sampled actions).
+    policy: String,
     episode_seed: u64,
     ep_return: f64,
     ep_cost: f64,
@@ -345,10 +348,15 @@ struct EpisodeRow {
     min_clearance: f64,
 }
 
-fn episodes_csv(eval: &[EpisodeResult]) -> Result<Vec<u8>> {
+fn episodes_csv(deterministic: &[EpisodeResult], stochastic: &[EpisodeResult]) -> Result<Vec<u8>> {
     let mut w = csv::Writer::from_writer(Vec::new());
-    for e in eval {
+    let rows = POLICIES
+        .iter()
+        .zip([deterministic, stochastic])
+        .flat_map(|(p, eval)| eval.iter().map(move |e| (p, e)));
+    for (policy, e) in rows {
         w.serialize(EpisodeRow {
+            policy: policy.to_string(),
             episode_seed: e.episode_seed,
             ep_return: e.ep_return,
             ep_cost: e.ep_cost,
@@ -361,10 +369,11 @@ fn episodes_csv(eval: &[EpisodeResult]) -> Result<Vec<u8>> {
     w.into_inner().map_err(|e| anyhow!("{e}"))
 }
 
-fn read_episodes(path: &Path) -> Result<Vec<EpisodeResult>> {
+/// The deterministic and the stochastic episodes of an `episodes.csv`.
+fn read_episodes(path: &Path) -> Result<[Vec<EpisodeResult>; 2]> {
     let mut r =
         csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut out = Vec::new();
+    let mut out = [Vec::new(), Vec::new()];
     for (i, row) in r.deserialize::<EpisodeRow>().enumerate() {
         let row = row.with_context(|| format!("{}: row {}", path.display(), i + 2))?;
         let crash = if row.crash.is_empty() {
@@ -385,7 +394,19 @@ fn read_episodes(path: &Path) -> Result<Vec<EpisodeResult>> {
                     })?,
             )
         };
-        out.push(EpisodeResult {
+        let which = POLICIES
+            .iter()
+            .position(|p| *p == row.policy)
+            .ok_or_else(|| {
+                anyhow!(
+                    "{}: row {}: unknown policy {:?}, expected one of {:?}",
+                    path.display(),
+                    i + 2,
+                    row.policy,
+                    POLICIES
+                )
+            })?;
+        out[which].push(EpisodeResult {
             episode_seed: row.episode_seed,
             ep_return: row.ep_return,
             ep_cost: row.ep_cost,
@@ -505,7 +526,18 @@ pub fn execute(
             spec.eval_seed,
             false,
         )?;
-        write_atomic(&folder.join(EPISODES_FILE), &episodes_csv(&eval)?)
+        // Same episode seeds; the action noise has its own stream of the evaluation seed.
+        let eval_stochastic = evaluate(
+            &mut policy,
+            &run.cfg.env,
+            spec.eval_episodes,
+            spec.eval_seed,
+            true,
+        )?;
+        write_atomic(
+            &folder.join(EPISODES_FILE),
+            &episodes_csv(&eval, &eval_stochastic)?,
+        )
     })();
     match result {
         Ok(()) => Ok(Outcome::Ran),
@@ -593,19 +625,22 @@ pub fn read_results(plan: &LoadedPlan) -> Result<(Vec<RunResult>, Vec<(&PlanEntr
                         run.cfg.train.epochs
                     );
                 }
-                let eval = read_episodes(&run.dir.join(EPISODES_FILE))?;
-                if eval.len() != plan.plan.spec.eval_episodes {
-                    bail!(
-                        "{}: holds {} episodes, the plan {}",
-                        run.dir.join(EPISODES_FILE).display(),
-                        eval.len(),
-                        plan.plan.spec.eval_episodes
-                    );
+                let [eval, eval_stochastic] = read_episodes(&run.dir.join(EPISODES_FILE))?;
+                for (policy, e) in POLICIES.iter().zip([&eval, &eval_stochastic]) {
+                    if e.len() != plan.plan.spec.eval_episodes {
+                        bail!(
+                            "{}: holds {} {policy} episodes, the plan {}",
+                            run.dir.join(EPISODES_FILE).display(),
+                            e.len(),
+                            plan.plan.spec.eval_episodes
+                        );
+                    }
                 }
                 results.push(RunResult {
                     run: run.clone(),
                     curve,
                     eval,
+                    eval_stochastic,
                 });
             }
             other => missing.push((entry, other)),

@@ -625,7 +625,18 @@ fn compare_writes_tables_and_plots_independent_of_jobs() {
             }
         }
         let md = text(&read(&out.join("summary.md")));
-        assert!(md.contains("| ppo |") && md.contains("| cppo |"), "{md}");
+        for row in [
+            "| ppo (deterministic) |",
+            "| ppo (stochastic) |",
+            "| cppo (deterministic) |",
+            "| cppo (stochastic) |",
+        ] {
+            assert!(md.contains(row), "{row} missing: {md}");
+        }
+        assert!(
+            md.contains("over-limit rate") && md.contains("crash rate"),
+            "{md}"
+        );
         assert!(md.contains("| variant |"), "{md}");
         assert!(md.contains("2 variants × 2 seeds"), "{md}");
         let curves = text(&read(&out.join("curves.csv")));
@@ -633,7 +644,10 @@ fn compare_writes_tables_and_plots_independent_of_jobs() {
         header.extend(curve_columns().unwrap());
         assert_eq!(curves.lines().next(), Some(header.join(",").as_str()));
         assert_eq!(curves.lines().count(), 1 + 2 * 2 * 2, "{curves}");
-        assert_eq!(text(&read(&out.join("evals.csv"))).lines().count(), 1 + 4);
+        // One row per run and policy (deterministic, stochastic).
+        let evals = text(&read(&out.join("evals.csv")));
+        assert_eq!(evals.lines().count(), 1 + 2 * 4, "{evals}");
+        assert!(evals.lines().next().unwrap().contains("over_limit_rate"));
         assert!(text(&read(&out.join("curves.svg"))).contains("<svg"));
     }
     for f in ["summary.csv", "curves.csv", "evals.csv"] {

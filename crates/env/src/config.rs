@@ -106,6 +106,81 @@ impl Default for RewardConfig {
     }
 }
 
+/// What a crash costs (`env.cost.crash_cost`), charged on the step that ends the episode in a
+/// crash, on top of that step's own cost.
+///
+/// Every crash kind counts ([`crate::CrashKind`]): touching an obstacle, hitting the floor after
+/// take-off, tilting beyond `termination.max_tilt`, leaving the arena, and (when enabled)
+/// flying farther than `termination.max_goal_distance`. Without a crash cost a crash *ends* the
+/// cost: once the multiplier is large, dying early is cheaper than flying near obstacles, and
+/// the Lagrangian pays the agent to crash.
+///
+/// In a configuration file: `crash_cost = "remaining_horizon"`, `crash_cost = "none"` or a
+/// number, e.g. `crash_cost = 50.0`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum CrashCost {
+    /// The cost of staying unsafe for the rest of the horizon: the number of steps left after
+    /// the crash step times the largest per-step cost (1, for both cost kinds), so a crashed
+    /// episode costs at least as much as any episode that stays in the unsafe zone from the
+    /// crash to the time limit (the default).
+    #[default]
+    RemainingHorizon,
+    /// A fixed cost per crash (≥ 0).
+    Fixed(f64),
+    /// No extra cost: a crash costs only its step's own cost (the report).
+    None,
+}
+
+impl CrashCost {
+    /// The extra cost of a crash after `steps_done` of `horizon` steps.
+    pub fn charge(self, steps_done: u32, horizon: u32) -> f64 {
+        match self {
+            CrashCost::RemainingHorizon => f64::from(horizon.saturating_sub(steps_done)),
+            CrashCost::Fixed(c) => c,
+            CrashCost::None => 0.0,
+        }
+    }
+}
+
+impl Serialize for CrashCost {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            CrashCost::RemainingHorizon => s.serialize_str("remaining_horizon"),
+            CrashCost::None => s.serialize_str("none"),
+            CrashCost::Fixed(c) => s.serialize_f64(*c),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for CrashCost {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = CrashCost;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("\"remaining_horizon\", \"none\" or a number >= 0")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<CrashCost, E> {
+                match v {
+                    "remaining_horizon" => Ok(CrashCost::RemainingHorizon),
+                    "none" => Ok(CrashCost::None),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<CrashCost, E> {
+                Ok(CrashCost::Fixed(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<CrashCost, E> {
+                Ok(CrashCost::Fixed(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<CrashCost, E> {
+                Ok(CrashCost::Fixed(v as f64))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 /// Safety cost.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -115,6 +190,9 @@ pub struct CostConfig {
     pub safe_distance: f64,
     /// Indicator or smooth cost (default: indicator).
     pub kind: CostKind,
+    /// Extra cost of a crash: `"remaining_horizon"`, `"none"` or a number ≥ 0 (see
+    /// [`CrashCost`]) (default: remaining_horizon).
+    pub crash_cost: CrashCost,
 }
 
 impl Default for CostConfig {
@@ -122,6 +200,7 @@ impl Default for CostConfig {
         Self {
             safe_distance: 0.4,
             kind: CostKind::Indicator,
+            crash_cost: CrashCost::RemainingHorizon,
         }
     }
 }
@@ -433,6 +512,14 @@ impl EnvConfig {
             fin_pos(self.cost.safe_distance),
             "a finite number > 0",
         )?;
+        if let CrashCost::Fixed(c) = self.cost.crash_cost {
+            check(
+                "cost.crash_cost",
+                c,
+                fin_nonneg(c),
+                "\"remaining_horizon\", \"none\" or a finite number >= 0",
+            )?;
+        }
         let t = &self.termination;
         check(
             "termination.episode_s",

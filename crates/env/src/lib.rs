@@ -21,7 +21,9 @@
 //!   `r = e^(−2d) − 0.1·d − 5·[z < 0.1] − 2·[d > 3]` (+ optional hover bonus, goal bonus,
 //!   crash penalty).
 //! - **Cost** ([`CostConfig`]): 1 when the centre is closer than `safe_distance` (0.4 m) to
-//!   any obstacle surface, else 0; or a smooth variant proportional to the intrusion.
+//!   any obstacle surface, else 0; or a smooth variant proportional to the intrusion. A crash
+//!   is a violation: the crash step also pays [`CrashCost`] (default: one per step left in
+//!   the horizon, as if the drone stayed unsafe until the time limit).
 //! - **Episode ends**: goal reached (within `goal_radius` for `goal_hold_steps`) or a crash
 //!   (floor after take-off, touching an obstacle, tilt, leaving the arena) set `terminated`;
 //!   the time limit (`episode_s` = 8 s = 240 steps at 30 Hz) sets `truncated`, on exactly the
@@ -70,8 +72,8 @@ pub mod task;
 pub mod vec_env;
 
 pub use config::{
-    ActionMode, CostConfig, CostKind, CustomLayout, EnvConfig, EnvConfigError, ObsConfig,
-    RandomConfig, RewardConfig, Scenario, StartNoise, TerminationConfig, MAX_OBSTACLES,
+    ActionMode, CostConfig, CostKind, CrashCost, CustomLayout, EnvConfig, EnvConfigError,
+    ObsConfig, RandomConfig, RewardConfig, Scenario, StartNoise, TerminationConfig, MAX_OBSTACLES,
 };
 pub use geometry::{Arena, Obstacle, SurfaceQuery};
 pub use perturb::{

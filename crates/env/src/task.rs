@@ -46,7 +46,7 @@ impl CrashKind {
 pub struct StepInfo {
     /// Reward of this step.
     pub reward: f64,
-    /// Cost of this step.
+    /// Cost of this step (on a crash step, including `env.cost.crash_cost`).
     pub cost: f64,
     /// The episode ended for good (goal reached or crash): no bootstrap.
     pub terminated: bool,
@@ -390,10 +390,18 @@ impl NavEnv {
         }
 
         let sd = self.cfg.cost.safe_distance;
-        let cost = match self.cfg.cost.kind {
+        let mut cost = match self.cfg.cost.kind {
             CostKind::Indicator => f64::from(u8::from(clearance < sd)),
             CostKind::Smooth => ((sd - clearance) / sd).clamp(0.0, 1.0),
         };
+        if crash.is_some() {
+            // A crash is a violation: it must not end the cost (see `CrashCost`).
+            cost += self
+                .cfg
+                .cost
+                .crash_cost
+                .charge(self.step_count, self.horizon);
+        }
 
         let terminated = crash.is_some() || (goal_now && t.terminate_on_goal);
         let truncated = !terminated && self.step_count >= self.horizon;

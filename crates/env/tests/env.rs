@@ -169,6 +169,9 @@ fn each_crash_cause_terminates() {
     let (info, _) = run_until_done(&mut env, [-1.0; 4], 240);
     assert_eq!(info.crash, Some(CrashKind::Floor));
     assert!(info.terminated && !info.truncated);
+    // Far from any obstacle, the crash step's cost is the crash cost alone: the steps left.
+    assert_eq!(info.cost, f64::from(240 - info.ep_len));
+    assert!(info.ep_len > 1 && info.ep_len < 240);
 
     // Obstacle: start touching a box.
     let boxy = Obstacle::Box {
@@ -180,7 +183,9 @@ fn each_crash_cause_terminates() {
     env.reset(0, &mut obs);
     let info = hover_step(&mut env);
     assert_eq!(info.crash, Some(CrashKind::Obstacle));
-    assert_eq!(info.cost, 1.0);
+    // Inside the unsafe zone (1) plus the 239 steps left of the horizon.
+    assert_eq!(info.cost, 240.0);
+    assert_eq!(info.ep_cost, 240.0);
 
     // Tilt: a roll command (rotors 0, 1 fast; 2, 3 slow).
     let cfg = custom([0.0, 0.0, 1.5], [2.0, 0.0, 1.0], vec![]);
@@ -188,6 +193,7 @@ fn each_crash_cause_terminates() {
     env.reset(0, &mut obs);
     let (info, _) = run_until_done(&mut env, [1.0, 1.0, -1.0, -1.0], 240);
     assert_eq!(info.crash, Some(CrashKind::Tilt));
+    assert_eq!(info.cost, f64::from(240 - info.ep_len));
 
     // Arena: climb through the ceiling at z = 3.
     let cfg = custom([0.0, 0.0, 2.5], [2.0, 0.0, 1.0], vec![]);
@@ -195,6 +201,7 @@ fn each_crash_cause_terminates() {
     env.reset(0, &mut obs);
     let (info, _) = run_until_done(&mut env, [1.0; 4], 240);
     assert_eq!(info.crash, Some(CrashKind::OutOfArena));
+    assert_eq!(info.cost, f64::from(240 - info.ep_len));
 
     // Too far from the goal.
     let mut cfg = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![]);
@@ -203,6 +210,53 @@ fn each_crash_cause_terminates() {
     env.reset(0, &mut obs);
     let info = hover_step(&mut env);
     assert_eq!(info.crash, Some(CrashKind::TooFar));
+    assert_eq!(info.cost, 239.0);
+}
+
+#[test]
+fn crash_cost_settings() {
+    let boxy = Obstacle::Box {
+        center: [0.0, 0.0, 1.0],
+        half_extents: [0.2, 0.2, 0.02],
+    };
+    let mut obs = vec![0.0; 12 + 3 + 18];
+    for (setting, want) in [
+        (CrashCost::RemainingHorizon, 240.0),
+        (CrashCost::Fixed(50.0), 51.0),
+        (CrashCost::None, 1.0),
+    ] {
+        let mut cfg = custom([0.0, 0.0, 1.05], [2.0, 0.0, 1.0], vec![boxy]);
+        cfg.cost.crash_cost = setting;
+        let mut env = NavEnv::new(&cfg).unwrap();
+        env.reset(0, &mut obs);
+        let info = hover_step(&mut env);
+        assert_eq!(info.crash, Some(CrashKind::Obstacle));
+        assert_eq!(info.cost, want, "{setting:?}");
+    }
+    // Parsing: the three forms, and a bad value naming the key.
+    for (text, want) in [
+        (
+            "crash_cost = \"remaining_horizon\"",
+            CrashCost::RemainingHorizon,
+        ),
+        ("crash_cost = \"none\"", CrashCost::None),
+        ("crash_cost = 12.5", CrashCost::Fixed(12.5)),
+        ("crash_cost = 3", CrashCost::Fixed(3.0)),
+    ] {
+        let c: CostConfig = toml::from_str(text).unwrap();
+        assert_eq!(c.crash_cost, want, "{text}");
+        let back: CostConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
+    }
+    assert!(toml::from_str::<CostConfig>("crash_cost = \"always\"").is_err());
+    let mut cfg = EnvConfig::default();
+    cfg.cost.crash_cost = CrashCost::Fixed(-1.0);
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(e.contains("cost.crash_cost") && e.contains("-1"), "{e}");
+    assert_eq!(
+        EnvConfig::default().cost.crash_cost,
+        CrashCost::RemainingHorizon
+    );
 }
 
 fn brute_force_distance(o: &Obstacle, p: [f64; 3]) -> f64 {

@@ -38,6 +38,9 @@ pub struct Panel {
     pub series: Vec<Series>,
     /// Optional horizontal dashed reference line `(value, legend label)`, e.g. the cost limit.
     pub hline: Option<(f64, String)>,
+    /// Optional second reference line, drawn with shorter dashes, e.g. the multiplier's target
+    /// below the limit.
+    pub target: Option<(f64, String)>,
 }
 
 /// Draws one learning-curve chart into `area`.
@@ -46,7 +49,7 @@ fn draw_curves(
     title: &str,
     y_label: &str,
     series: &[Series],
-    hline: Option<(f64, &str)>,
+    hlines: [Option<(f64, &str)>; 2],
     colour_of: &dyn Fn(usize, &str) -> RGBColor,
 ) -> Result<()> {
     let xs = series.iter().flat_map(|s| s.x.iter().copied());
@@ -54,7 +57,7 @@ fn draw_curves(
     let ys = series
         .iter()
         .flat_map(|s| s.mean.iter().chain(&s.lo).chain(&s.hi).copied())
-        .chain(hline.map(|h| h.0));
+        .chain(hlines.iter().flatten().map(|h| h.0));
     let y_range = nice_range(finite_range(ys), 0.05);
     let y_span = y_range.1 - y_range.0;
 
@@ -139,13 +142,19 @@ fn draw_curves(
         }
     }
     let mut labelled = series.iter().any(|s| !s.label.is_empty());
-    if let Some((value, label)) = hline.filter(|h| h.0.is_finite()) {
-        let style = BLACK.mix(0.75).stroke_width(2);
+    // The first line (e.g. the limit) long-dashed, the second (e.g. the target) short-dashed.
+    for (k, (value, label)) in hlines
+        .into_iter()
+        .enumerate()
+        .filter_map(|(k, h)| h.filter(|h| h.0.is_finite()).map(|h| (k, h)))
+    {
+        let style = BLACK.mix(if k == 0 { 0.75 } else { 0.5 }).stroke_width(2);
+        let (dash, gap) = if k == 0 { (9, 6) } else { (3, 4) };
         let anno = chart
             .draw_series(DashedLineSeries::new(
                 vec![(x_range.0, value), (x_range.1, value)],
-                9,
-                6,
+                dash,
+                gap,
                 style,
             ))
             .map_err(plot_err)?;
@@ -155,8 +164,8 @@ fn draw_curves(
             labelled = true;
             anno.label(label.to_string()).legend(move |(x, y)| {
                 EmptyElement::at((x, y))
-                    + PathElement::new(vec![(0, 0), (8, 0)], style)
-                    + PathElement::new(vec![(13, 0), (22, 0)], style)
+                    + PathElement::new(vec![(0, 0), (dash, 0)], style)
+                    + PathElement::new(vec![(dash + 4, 0), (2 * dash + 4, 0)], style)
             });
         }
     }
@@ -185,7 +194,7 @@ pub fn learning_curves_svg_string(
     hline: Option<(f64, &str)>,
 ) -> Result<String> {
     render_svg((900, 560), |root| {
-        draw_curves(root, title, y_label, series, hline, &|i, _| palette(i))
+        draw_curves(root, title, y_label, series, [hline, None], &|i, _| palette(i))
     })
 }
 
@@ -236,7 +245,7 @@ pub fn panel_svg_string(title: &str, panels: &[Panel]) -> Result<String> {
                 &panel.title,
                 &panel.y_label,
                 &panel.series,
-                panel.hline.as_ref().map(|(v, l)| (*v, l.as_str())),
+                [&panel.hline, &panel.target].map(|h| h.as_ref().map(|(v, l)| (*v, l.as_str()))),
                 &colour_of,
             )?;
         }
@@ -327,6 +336,7 @@ mod tests {
             y_label: "y".into(),
             series: s,
             hline,
+            target: None,
         };
         let panels = vec![
             p(
