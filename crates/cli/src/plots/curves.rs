@@ -194,7 +194,9 @@ pub fn learning_curves_svg_string(
     hline: Option<(f64, &str)>,
 ) -> Result<String> {
     render_svg((900, 560), |root| {
-        draw_curves(root, title, y_label, series, [hline, None], &|i, _| palette(i))
+        draw_curves(root, title, y_label, series, [hline, None], &|i, _| {
+            palette(i)
+        })
     })
 }
 
