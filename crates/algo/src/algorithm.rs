@@ -328,17 +328,19 @@ impl Trainer {
 
         // J: the measured cost the multiplier compares with the limit.
         let horizon = self.cfg.env.horizon_steps() as f64;
+        let window = a.cost_window.max(totals.episodes);
+        let n = self.recent_ep_costs.len().min(window);
+        let recent = || self.recent_ep_costs.iter().rev().take(n).copied();
         let j = match a.cost_measure {
             CostMeasure::EpochSteps => cost_per_step,
-            CostMeasure::Episodes => {
-                let window = a.cost_window.max(totals.episodes);
-                let n = self.recent_ep_costs.len().min(window);
-                if n == 0 {
-                    // No episode has finished yet: the per-step rate over a full episode.
-                    cost_per_step * horizon
-                } else {
-                    self.recent_ep_costs.iter().rev().take(n).sum::<f64>() / n as f64
-                }
+            // No episode has finished yet: the per-step rate over a full episode.
+            CostMeasure::Episodes | CostMeasure::EpisodeQuantile if n == 0 => {
+                cost_per_step * horizon
+            }
+            CostMeasure::Episodes => recent().sum::<f64>() / n as f64,
+            CostMeasure::EpisodeQuantile => {
+                let mut costs: Vec<f64> = recent().collect();
+                quantile(&mut costs, a.cost_quantile)
             }
         };
         let d = self.cfg.limit_for_multiplier();
@@ -955,4 +957,14 @@ impl Default for UpdateStats {
             bad_grad: None,
         }
     }
+}
+
+/// The `q` quantile of `x` (not empty), linear interpolation between order statistics
+/// (numpy's default): position q·(n − 1) in the sorted values.
+pub fn quantile(x: &mut [f64], q: f64) -> f64 {
+    x.sort_by(f64::total_cmp);
+    let pos = q * (x.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = (lo + 1).min(x.len() - 1);
+    x[lo] + (pos - lo as f64) * (x[hi] - x[lo])
 }

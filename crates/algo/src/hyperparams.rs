@@ -39,6 +39,11 @@ pub enum CostMeasure {
     Episodes,
     /// Mean per-step cost of the epoch's steps (the report); compared with the limit per step.
     EpochSteps,
+    /// The `cost_quantile` quantile of the costs of the last `cost_window` episodes; compared
+    /// with the limit per episode. A chance constraint: J ≤ d means that at most a fraction
+    /// 1 − q of the (stochastic policy's) episodes exceed the limit, where the mean constrains
+    /// only the average and leaves the tail free.
+    EpisodeQuantile,
 }
 
 /// When λ is updated relative to the policy step.
@@ -192,6 +197,10 @@ pub struct AlgoConfig {
     /// Episodes averaged for `cost_measure = "episodes"`, counting back from the newest; the
     /// epoch's own episodes are always included (default: 20).
     pub cost_window: usize,
+    /// Quantile q in (0, 1) of the recent episode costs for `cost_measure =
+    /// "episode_quantile"`, linear interpolation between order statistics (numpy's default)
+    /// (default: 0.9).
+    pub cost_quantile: f64,
     /// When λ is updated (default: before).
     pub lambda_timing: LambdaTiming,
     /// Multiplier rule and its parameters.
@@ -231,6 +240,7 @@ impl Default for AlgoConfig {
             cost_margin: 0.0,
             cost_measure: CostMeasure::Episodes,
             cost_window: 20,
+            cost_quantile: 0.9,
             lambda_timing: LambdaTiming::Before,
             lagrange: LagrangeConfig::default(),
         }
@@ -426,6 +436,12 @@ impl ExperimentConfig {
             a.cost_window >= 1,
             "an integer >= 1",
         )?;
+        range(
+            "algo.cost_quantile",
+            a.cost_quantile,
+            a.cost_quantile.is_finite() && a.cost_quantile > 0.0 && a.cost_quantile < 1.0,
+            "a number in (0, 1)",
+        )?;
         a.lagrange.validate()?;
         self.env.validate()?;
         Ok(())
@@ -435,7 +451,9 @@ impl ExperimentConfig {
     pub fn limit_for_multiplier(&self) -> f64 {
         let h = self.env.horizon_steps() as usize;
         match self.algo.cost_measure {
-            CostMeasure::Episodes => self.algo.cost_limit.in_units(CostPer::Episode, h),
+            CostMeasure::Episodes | CostMeasure::EpisodeQuantile => {
+                self.algo.cost_limit.in_units(CostPer::Episode, h)
+            }
             CostMeasure::EpochSteps => self.algo.cost_limit.in_units(CostPer::Step, h),
         }
     }

@@ -34,7 +34,7 @@ pub mod lagrange;
 pub mod metrics;
 pub mod parallel;
 
-pub use algorithm::{Trainer, TrainerState};
+pub use algorithm::{quantile, Trainer, TrainerState};
 pub use errors::TrainError;
 pub use eval::{evaluate, EpisodeResult, EvalError, LoadedPolicy};
 pub use hyperparams::{

@@ -544,6 +544,34 @@ mod gae_and_lagrange {
     }
 }
 
+mod cost_quantile {
+    use cppo_algo::{quantile, CostMeasure, ExperimentConfig};
+
+    #[test]
+    fn quantile_interpolates_like_numpy() {
+        // numpy.quantile([1, 2, 3, 4, 10], q): 0.9 -> 7.6, 0.5 -> 3.0, 0.25 -> 2.0.
+        for (q, want) in [(0.9, 7.6), (0.5, 3.0), (0.25, 2.0)] {
+            let mut x = vec![10.0, 3.0, 1.0, 4.0, 2.0];
+            let got = quantile(&mut x, q);
+            assert!((got - want).abs() < 1e-12, "q = {q}: {got} != {want}");
+        }
+        assert_eq!(quantile(&mut [5.0], 0.9), 5.0);
+    }
+
+    #[test]
+    fn quantile_measure_is_validated_and_per_episode() {
+        let mut cfg = ExperimentConfig::default();
+        cfg.algo.cost_measure = CostMeasure::EpisodeQuantile;
+        cfg.validate().unwrap();
+        assert_eq!(cfg.limit_for_multiplier(), cfg.limit_per_episode());
+        for bad in [0.0, 1.0, f64::NAN, -0.5] {
+            cfg.algo.cost_quantile = bad;
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains("algo.cost_quantile"), "{e}");
+        }
+    }
+}
+
 mod trainer {
     use cppo_algo::{AlgoKind, EpochMetrics, ExperimentConfig, Trainer};
     use cppo_env::{CustomLayout, Obstacle, Scenario};

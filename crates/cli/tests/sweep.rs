@@ -267,8 +267,10 @@ fn shards_collect_to_the_bytes_of_compare_and_reruns_skip() {
         let id: serde_json::Value = serde_json::from_slice(&read(&run.join("run.json"))).unwrap();
         assert_eq!(id["run_id"].as_str(), Some(ids[i].as_str()));
         let episodes = read_string(&run.join("episodes.csv"));
-        assert_eq!(episodes.lines().count(), 1 + 3, "{episodes}");
-        assert!(episodes.starts_with("episode_seed,ep_return,ep_cost,ep_len,goal,crash,"));
+        // Three episodes for each of the deterministic and the stochastic policy.
+        assert_eq!(episodes.lines().count(), 1 + 2 * 3, "{episodes}");
+        assert!(episodes.starts_with("policy,episode_seed,ep_return,ep_cost,ep_len,goal,crash,"));
+        assert_eq!(episodes.matches("\nstochastic,").count(), 3, "{episodes}");
     }
 
     // Rerunning everything is a no-op: every run is skipped, no file is rewritten.
@@ -452,9 +454,22 @@ fn collect_lists_missing_failed_and_stale_runs() {
     let o = ok(&["sweep", "collect", s(&sw), "--partial"]);
     assert!(text(&o.stderr).contains("3 of 4 runs are not finished"));
     let evals = read_string(&sw.join("evals.csv"));
-    assert_eq!(evals.lines().count(), 2, "{evals}");
+    // One row per policy (deterministic, stochastic) of the one finished run.
+    assert_eq!(evals.lines().count(), 3, "{evals}");
     assert!(
-        evals.lines().nth(1).unwrap().starts_with("ppo,0,"),
+        evals
+            .lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("ppo,0,deterministic,"),
+        "{evals}"
+    );
+    assert!(
+        evals
+            .lines()
+            .nth(2)
+            .unwrap()
+            .starts_with("ppo,0,stochastic,"),
         "{evals}"
     );
     let md = read_string(&sw.join("summary.md"));
