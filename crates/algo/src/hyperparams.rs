@@ -251,7 +251,9 @@ impl Default for AlgoConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExperimentConfig {
-    /// Run seed: every random draw of the run derives from it (default: 0).
+    /// Run seed: every random draw of the run derives from it, any u64 (default: 0). TOML
+    /// integers stop at 2^63 − 1: larger seeds are written as a string, `seed = "18446744073709551615"`.
+    #[serde(with = "seed_serde")]
     pub seed: u64,
     /// Budget and parallelism.
     pub train: TrainConfig,
@@ -468,5 +470,42 @@ impl ExperimentConfig {
     /// Whether λ can change in this experiment.
     pub fn uses_multiplier(&self) -> bool {
         self.algo.kind == AlgoKind::Cppo && self.algo.lagrange.rule != UpdateRule::Fixed
+    }
+}
+
+/// A u64 seed in TOML, whose integers are signed 64-bit: written as an integer up to
+/// 2^63 − 1 and as a decimal string above; read from either.
+pub mod seed_serde {
+    use serde::{de, Deserializer, Serializer};
+
+    /// Integer when it fits TOML, decimal string otherwise.
+    pub fn serialize<S: Serializer>(seed: &u64, s: S) -> Result<S::Ok, S::Error> {
+        match i64::try_from(*seed) {
+            Ok(v) => s.serialize_i64(v),
+            Err(_) => s.serialize_str(&seed.to_string()),
+        }
+    }
+
+    /// A non-negative integer or a decimal string of one.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        struct V;
+        impl de::Visitor<'_> for V {
+            type Value = u64;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an integer in 0..=18446744073709551615 (a string above 2^63 - 1)")
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<u64, E> {
+                Ok(v)
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<u64, E> {
+                u64::try_from(v).map_err(|_| E::invalid_value(de::Unexpected::Signed(v), &self))
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<u64, E> {
+                v.trim()
+                    .parse()
+                    .map_err(|_| E::invalid_value(de::Unexpected::Str(v), &self))
+            }
+        }
+        d.deserialize_any(V)
     }
 }

@@ -10,7 +10,7 @@
 //! seeds into one Wilson interval would treat 500 episodes of 5 policies as independent and
 //! give intervals that are too narrow.
 
-use crate::experiment::{load_experiment, parse_override, write_atomic, Override};
+use crate::experiment::{ensure_dir, load_experiment, parse_override, write_atomic, Override};
 use crate::plots::{panel_svg, Panel, Series};
 use crate::stats::{
     iqm_ci, markdown_table, mean, mean_ci, relative_change, summary_csv, BootstrapConfig, Estimate,
@@ -297,25 +297,50 @@ pub struct CompareRequest {
     pub config: PathBuf,
     /// Output folder.
     pub out: PathBuf,
-    /// Parallel runs (0 = one per core).
+    /// Parallel runs (0 = one per core); capped at the number of runs.
     pub jobs: usize,
+    /// `--force`: replace the compare already in `out`.
+    pub force: bool,
     /// No progress bar.
     pub quiet: bool,
 }
 
 /// `cppo compare`: `cppo sweep` plan + run + collect on the local cores. The output folder is
-/// a sweep folder: a rerun skips the runs that are finished and resumes interrupted ones.
+/// a sweep folder: a rerun of the same compare skips the runs that are finished and resumes
+/// interrupted ones; a folder holding anything else is refused unless `force`.
 pub fn compare(req: &CompareRequest) -> Result<()> {
     let plan = sweep::make_plan(&req.config, &req.out)?;
+    for r in &plan.runs {
+        crate::train::check_run_memory(&r.cfg)
+            .with_context(|| format!("variant {} seed {}", r.variant, r.seed))?;
+    }
+    ensure_dir(&req.out)?;
+    let _lock = crate::outcome::FolderLock::acquire(&req.out)?;
+    plan.claim_folder(req.force, sweep::OtherPlan::Refuse)?;
     plan.write()?;
     let indices: Vec<usize> = (0..plan.runs.len()).collect();
     let jobs = sweep::resolve_jobs(req.jobs, indices.len());
+    if req.jobs > indices.len() {
+        eprintln!("--jobs {}: capped at {jobs}, the number of runs", req.jobs);
+    }
+    // Installed before any run starts: Ctrl-C / SIGTERM stop every run after its epoch.
+    crate::outcome::stop_flag();
     let bar = sweep::epoch_bar(&plan, &indices, req.quiet, jobs);
     let started = std::time::Instant::now();
     let outcomes = sweep::run_many(&plan, &indices, jobs, &bar)?;
     bar.finish_and_clear();
-    let failed = outcomes.iter().filter(|o| o.is_err()).count();
-    if let Some(Err(first)) = outcomes.into_iter().find(|o| o.is_err()) {
+    let mut stopped = 0usize;
+    let mut errors = Vec::new();
+    for o in outcomes {
+        match o {
+            Err(e) if e.downcast_ref::<crate::outcome::Interrupted>().is_some() => stopped += 1,
+            Err(e) => errors.push(e),
+            Ok(_) => {}
+        }
+    }
+    let failed = errors.len();
+    if let Some(first) = errors.into_iter().next() {
+        // A failed run is never a result: no table ranks the runs that did finish.
         if failed == 1 {
             return Err(first);
         }
@@ -324,14 +349,30 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
             sweep::FAILED_FILE
         )));
     }
+    if stopped > 0 {
+        return Err(crate::outcome::Interrupted(format!(
+            "compare stopped: {stopped} of {} runs interrupted (checkpoints saved), no summary \
+             written; rerun the same command to continue",
+            plan.runs.len()
+        ))
+        .into());
+    }
     let wall = started.elapsed().as_secs_f64();
     sweep::collect(
         &plan,
         false,
-        &format!("Wall time {wall:.1} s on {jobs} threads."),
+        &format!("Wall time {wall:.1} s on {}.", threads(jobs)),
     )?;
-    print!("{}", std::fs::read_to_string(req.out.join("summary.md"))?);
-    Ok(())
+    crate::config_cmd::write_stdout(&std::fs::read_to_string(req.out.join("summary.md"))?)
+}
+
+/// "1 thread", "4 threads".
+pub fn threads(n: usize) -> String {
+    if n == 1 {
+        "1 thread".into()
+    } else {
+        format!("{n} threads")
+    }
 }
 
 fn variants_in_order(spec: &CompareSpec) -> Vec<String> {

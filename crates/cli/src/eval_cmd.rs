@@ -66,7 +66,8 @@ pub(crate) const CRASH_KINDS: [CrashKind; 5] = [
 /// Arguments of `cppo eval`.
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
-    /// Checkpoint or model file to evaluate.
+    /// Checkpoint written by `cppo train` or `cppo compare` (it stores the experiment to
+    /// evaluate on; a policy-only model file has none and is refused).
     #[arg(long, value_name = "FILE")]
     pub checkpoint: PathBuf,
     /// Episodes to run.
@@ -407,6 +408,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         ckpt.parent()
             .map_or_else(|| PathBuf::from("eval"), |p| p.join("eval"))
     });
+    // Every flown position is kept for trajectories.csv: x, y, z per step, episode and
+    // evaluated policy (both unless --deterministic or --stochastic).
+    let horizon = f64::from(cfg.env.horizon_steps()) + 1.0;
+    let policies = if args.stochastic || args.deterministic {
+        1.0
+    } else {
+        2.0
+    };
+    crate::outcome::check_memory(
+        &format!("--episodes {}", args.episodes),
+        policies * args.episodes as f64 * (horizon * 3.0 * 8.0 + 512.0),
+    )?;
     ensure_dir(&out)?;
 
     let mut policy = LoadedPolicy::from_model(&model, cfg.algo.norm_obs)
@@ -437,6 +450,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         evaluated.push((results, summary));
     }
     let mut text = String::new();
+    let mut files = Vec::new();
     for (k, (results, summary)) in evaluated.iter().enumerate() {
         // The first policy keeps the plain names; the second (stochastic) gets a suffix.
         let (json_name, csv_name, svg_name) = if k == 0 {
@@ -448,10 +462,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 "trajectories_stochastic.svg",
             )
         };
-        write_atomic(&out.join(csv_name), trajectories_csv(results).as_bytes())?;
-        write_plot(&out.join(svg_name), &cfg, summary, results)?;
         let json = serde_json::to_string_pretty(summary).context("serialising the evaluation")?;
-        write_atomic(&out.join(json_name), format!("{json}\n").as_bytes())?;
+        files.extend([csv_name, svg_name, json_name]);
+        let written = write_atomic(&out.join(csv_name), trajectories_csv(results).as_bytes())
+            .and_then(|()| write_plot(&out.join(svg_name), &cfg, summary, results))
+            .and_then(|()| write_atomic(&out.join(json_name), format!("{json}\n").as_bytes()));
+        if let Err(e) = written {
+            // All files or none: never trajectories without the eval.json they belong to.
+            for f in &files {
+                let _ = std::fs::remove_file(out.join(f));
+            }
+            return Err(e);
+        }
         text.push_str(&summary_text(summary));
     }
     let _ = writeln!(text, "  wrote {}", out.display());

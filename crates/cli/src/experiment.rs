@@ -148,32 +148,23 @@ pub fn override_config(
     Ok(cfg)
 }
 
-/// Writes `text` to `path` atomically (temporary file in the same folder, then rename).
+/// Writes `bytes` to `path` with the project's one writer, [`cppo_nets::atomic`]: a regular
+/// file is replaced atomically (temporary file, fsync, rename, fsync of the folder), a FIFO or
+/// device is written through, a symlink is followed; errors name the file and the OS error.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty());
-    let dir = dir.unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .ok_or_else(|| anyhow!("{}: not a file path", path.display()))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| {
-        let _ = std::fs::remove_file(&tmp);
-        format!("cannot write {}", path.display())
-    })
+    Ok(cppo_nets::atomic::write_atomic(path, bytes)?)
 }
 
 /// Creates an output folder, or explains why it cannot.
 pub fn ensure_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create the output folder {}", dir.display()))?;
-    let probe = dir.join(format!(".cppo-write-test{}", std::process::id()));
+    let probe = dir.join(format!(".cppo-write-test.tmp-{}-0", std::process::id()));
     std::fs::write(&probe, b"")
         .with_context(|| format!("the output folder {} is not writable", dir.display()))?;
     let _ = std::fs::remove_file(probe);
+    // Temporary files of writers that were killed (kill -9, power cut) are debris.
+    cppo_nets::atomic::remove_stale_temps(dir)
+        .with_context(|| format!("cannot clean the output folder {}", dir.display()))?;
     Ok(())
 }

@@ -6,6 +6,7 @@ pub mod config_cmd;
 pub mod eval_cmd;
 pub mod experiment;
 pub mod export;
+pub mod outcome;
 pub mod plots;
 pub mod robustness;
 pub mod simulate;

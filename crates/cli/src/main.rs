@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use cppo_cli::experiment::parse_override;
+use cppo_cli::outcome;
 use cppo_cli::train::{train, TrainRequest};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -56,6 +57,9 @@ struct TrainArgs {
     /// number of the results.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// Replace the run already in --out (its checkpoint, curve, config, summary and eval/).
+    #[arg(long, conflicts_with = "resume")]
+    force: bool,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -69,9 +73,12 @@ struct CompareArgs {
     /// Output folder (default: `compare/<file stem>`).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
-    /// Runs in parallel (default: one per core).
-    #[arg(long, default_value_t = 0)]
-    jobs: usize,
+    /// Runs in parallel (default: one per core; never more than there are runs).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Replace the compare already in --out (its runs, tables and plots).
+    #[arg(long)]
+    force: bool,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -96,6 +103,7 @@ fn run() -> anyhow::Result<()> {
                 out: a.out,
                 overrides,
                 resume: a.resume,
+                force: a.force,
                 quiet: a.quiet,
             })
         }
@@ -110,7 +118,8 @@ fn run() -> anyhow::Result<()> {
             cppo_cli::compare::compare(&cppo_cli::compare::CompareRequest {
                 config: a.config,
                 out,
-                jobs: a.jobs,
+                jobs: a.jobs.unwrap_or(0),
+                force: a.force,
                 quiet: a.quiet,
             })
         }
@@ -125,9 +134,19 @@ fn run() -> anyhow::Result<()> {
 fn main() -> ExitCode {
     match run() {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of stdout went away (`cppo … | head`): end quietly, like other tools.
+        Err(e) if outcome::is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            let code = outcome::exit_code(&e);
+            let msg = outcome::shorten_message(&format!("{e:#}"));
+            let line = if code == outcome::EXIT_INTERRUPTED {
+                format!("{msg}\n")
+            } else {
+                format!("error: {msg}\n")
+            };
+            // Nothing more can be reported if stderr is closed too.
+            let _ = std::io::Write::write_all(&mut std::io::stderr(), line.as_bytes());
+            ExitCode::from(code)
         }
     }
 }

@@ -14,6 +14,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 use cppo_dynamics::{DroneParams, DroneState, Physics, SimConfig, World};
 
+/// Largest RPM accepted in an input file: 5 × the Crazyflie's largest RPM (`MAX_RPM` =
+/// 21702.6). Beyond it the simulated thrust is not a drone's, and at 1e300 the state overflows.
+pub const RPM_LIMIT: f64 = 5.0 * cppo_dynamics::MAX_RPM;
+
+/// Longest line accepted in an input CSV (bytes): a real row is ~400 bytes; a device such
+/// as `/dev/zero` or a binary file is refused instead of filling the memory.
+pub const MAX_LINE_BYTES: usize = 64 * 1024;
+
 /// Columns of the output file (those of the reference trajectories).
 pub const HEADER: &str =
     "step,t,x,y,z,qx,qy,qz,qw,roll,pitch,yaw,vx,vy,vz,wx,wy,wz,rpm0,rpm1,rpm2,rpm3,contact";
@@ -41,7 +49,8 @@ pub struct SimulateArgs {
     /// CSV of commands, columns rpm0..rpm3, one row per control step; use with --init.
     #[arg(long, value_name = "RPMS.csv")]
     pub rpm: Option<PathBuf>,
-    /// Output CSV (written to a temporary file next to it, then renamed).
+    /// Output CSV (a file is replaced atomically; a FIFO or device such as /dev/stdout is
+    /// written through, never replaced).
     #[arg(long, value_name = "OUT.csv")]
     pub out: PathBuf,
 }
@@ -70,9 +79,23 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     write_row(&mut text, 0, args.ctrl_hz, world.drone(0), &[0.0; 4]);
     for (k, rpm) in commands.iter().enumerate() {
         world.step_control(std::slice::from_ref(rpm));
-        write_row(&mut text, k + 1, args.ctrl_hz, world.drone(0), rpm);
+        let s = world.drone(0);
+        let finite = s
+            .pos
+            .iter()
+            .chain(&s.vel)
+            .chain(&s.ang_vel)
+            .chain(&s.quat)
+            .all(|v| v.is_finite());
+        if !finite {
+            bail!(
+                "command {} (RPMs {rpm:?}): the simulated state is no longer finite; nothing was written",
+                k + 1
+            );
+        }
+        write_row(&mut text, k + 1, args.ctrl_hz, s, rpm);
     }
-    write_atomically(&args.out, text.as_bytes())
+    crate::experiment::write_atomic(&args.out, text.as_bytes())
 }
 
 /// One output row.
@@ -134,6 +157,47 @@ fn parse_init(s: &str) -> Result<[f64; 3]> {
     Ok(p)
 }
 
+/// A reader that fails on a line longer than [`MAX_LINE_BYTES`].
+struct LineLimit<R> {
+    inner: R,
+    line_len: usize,
+    line: u64,
+}
+
+impl<R> LineLimit<R> {
+    fn new(inner: R) -> Self {
+        LineLimit {
+            inner,
+            line_len: 0,
+            line: 1,
+        }
+    }
+}
+
+impl<R: std::io::Read> std::io::Read for LineLimit<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        for &b in &buf[..n] {
+            if b == b'\n' {
+                self.line_len = 0;
+                self.line += 1;
+            } else {
+                self.line_len += 1;
+                if self.line_len > MAX_LINE_BYTES {
+                    return Err(std::io::Error::new(
+                        std::io::ErrorKind::InvalidData,
+                        format!(
+                            "line {} is longer than {MAX_LINE_BYTES} bytes (not an RPM table)",
+                            self.line
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(n)
+    }
+}
+
 /// A CSV file read into memory with its column names.
 struct Sheet {
     path: PathBuf,
@@ -145,10 +209,10 @@ struct Sheet {
 impl Sheet {
     fn read(path: &Path) -> Result<Sheet> {
         let name = path.display();
+        let file = std::fs::File::open(path).with_context(|| format!("cannot read {name}"))?;
         let mut reader = csv::ReaderBuilder::new()
             .trim(csv::Trim::All)
-            .from_path(path)
-            .with_context(|| format!("cannot read {name}"))?;
+            .from_reader(LineLimit::new(std::io::BufReader::new(file)));
         let columns = reader
             .headers()
             .with_context(|| format!("cannot read the header of {name}"))?
@@ -211,7 +275,7 @@ impl Sheet {
         Ok(out)
     }
 
-    /// RPM rows `from..`: finite and >= 0.
+    /// RPM rows `from..`: finite, >= 0 and at most [`RPM_LIMIT`].
     fn rpms(&self, from: usize) -> Result<Vec<[f64; 4]>> {
         const NAMES: [&str; 4] = ["rpm0", "rpm1", "rpm2", "rpm3"];
         let idx = self.find(NAMES)?;
@@ -221,6 +285,16 @@ impl Sheet {
             if let Some(k) = rpm.iter().position(|v| *v < 0.0) {
                 bail!(
                     "{}: line {}, column {}: RPM {} is negative",
+                    self.path.display(),
+                    self.rows[i].0,
+                    NAMES[k],
+                    rpm[k]
+                );
+            }
+            if let Some(k) = rpm.iter().position(|v| *v > RPM_LIMIT) {
+                bail!(
+                    "{}: line {}, column {}: RPM {} is beyond {RPM_LIMIT:.0} (5 × the \
+                     Crazyflie's largest RPM)",
                     self.path.display(),
                     self.rows[i].0,
                     NAMES[k],
@@ -268,24 +342,6 @@ fn read_replay(path: &Path) -> Result<(DroneState, Vec<[f64; 4]>)> {
 /// RPM file → commands.
 fn read_rpm_file(path: &Path) -> Result<Vec<[f64; 4]>> {
     Sheet::read(path)?.rpms(0)
-}
-
-/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`, so that a
-/// failure never leaves a half-written file.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| anyhow!("--out {}: not a file name", path.display()))?;
-    let mut tmp_name = file_name.to_os_string();
-    tmp_name.push(format!(".tmp-{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let result = std::fs::write(&tmp, bytes)
-        .and_then(|_| std::fs::rename(&tmp, path))
-        .with_context(|| format!("cannot write {}", path.display()));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }
 
 #[cfg(test)]

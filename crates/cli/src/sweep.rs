@@ -230,6 +230,107 @@ impl LoadedPlan {
     }
 }
 
+/// Files of compare's report in a sweep folder (written by `collect`).
+pub const REPORT_FILES: [&str; 6] = [
+    "curves.csv",
+    "evals.csv",
+    "summary.csv",
+    "summary.md",
+    "curves.svg",
+    "curves_more.svg",
+];
+
+/// What [`LoadedPlan::claim_folder`] does with a folder holding another plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OtherPlan {
+    /// `cppo compare`: refused unless `--force` (a compare never silently replaces another).
+    Refuse,
+    /// `cppo sweep plan`: re-planning is how a sweep is changed; runs whose id is unchanged are
+    /// kept, the others are cleared when they run, and the older report is removed at once.
+    Replan,
+}
+
+impl LoadedPlan {
+    /// Checks that the sweep folder is this plan's or free before anything is written: a
+    /// folder holding the same plan continues (finished runs are skipped, interrupted ones
+    /// resumed); one holding another plan is handled as `other` says; one holding a
+    /// `cppo train` run, a report without a plan or an unreadable `plan.json` is refused.
+    /// `force` removes whatever plan, runs and report the folder holds first. A report of
+    /// an older plan never survives beside a new plan.
+    pub fn claim_folder(&self, force: bool, other: OtherPlan) -> Result<()> {
+        let dir = &self.dir;
+        let plan_path = dir.join(PLAN_FILE);
+        let held = match std::fs::read_to_string(&plan_path) {
+            Ok(text) => Some(serde_json::from_str::<SweepPlan>(&text).ok()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => {
+                return Err(e).with_context(|| format!("cannot read {}", plan_path.display()))
+            }
+        };
+        let what = match &held {
+            Some(Some(old)) if same_plan(old, &self.plan) => return Ok(()),
+            Some(Some(_)) if other == OtherPlan::Replan && !force => {
+                for f in REPORT_FILES {
+                    remove_path(&dir.join(f))?;
+                }
+                return Ok(());
+            }
+            Some(Some(_)) => "a different compare (its plan.json lists other runs)".to_string(),
+            Some(None) => format!("an unreadable {PLAN_FILE}"),
+            None => {
+                let mut found: Vec<&str> = crate::train::run_files_in(dir);
+                found.extend(REPORT_FILES.iter().filter(|f| dir.join(f).exists()));
+                if dir.join("runs").exists() {
+                    found.push("runs/");
+                }
+                if found.is_empty() {
+                    return Ok(());
+                }
+                format!("other results ({})", found.join(", "))
+            }
+        };
+        if !force {
+            bail!(
+                "{} already holds {what}: pass --force to replace it, or choose another --out",
+                dir.display()
+            );
+        }
+        remove_path(&plan_path)?;
+        remove_path(&dir.join("runs"))?;
+        for f in REPORT_FILES.iter().chain(&crate::train::RUN_FILES) {
+            remove_path(&dir.join(f))?;
+        }
+        Ok(())
+    }
+}
+
+/// Removes a file or a folder tree; a missing one is fine.
+fn remove_path(p: &Path) -> Result<()> {
+    let r = if p.is_dir() {
+        std::fs::remove_dir_all(p)
+    } else {
+        std::fs::remove_file(p)
+    };
+    match r {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(e).with_context(|| format!("cannot remove {}", p.display()))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// Whether two plans hold the same runs (ids and folders) and settings; the compare file's
+/// path as typed does not matter.
+fn same_plan(a: &SweepPlan, b: &SweepPlan) -> bool {
+    let runs = |p: &SweepPlan| -> Vec<(String, String)> {
+        p.runs
+            .iter()
+            .map(|e| (e.run_id.clone(), e.dir.clone()))
+            .collect()
+    };
+    a.format == b.format && a.spec == b.spec && runs(a) == runs(b)
+}
+
 /// `run.json`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -463,6 +564,10 @@ pub fn execute(
         bar.inc(run.cfg.train.epochs as u64);
         return Ok(Outcome::Skipped);
     }
+    if crate::outcome::stop_flag().load(std::sync::atomic::Ordering::SeqCst) {
+        // Ctrl-C / SIGTERM arrived: runs not yet started stay untouched for the rerun.
+        return Err(crate::outcome::Interrupted(format!("{what}: not started")).into());
+    }
     let result = (|| -> Result<()> {
         match &state {
             RunState::Stale(held) => {
@@ -512,7 +617,7 @@ pub fn execute(
                 out: folder.clone(),
                 progress: false,
                 print_summary: false,
-                stop: None,
+                stop: Some(crate::outcome::stop_flag()),
                 shared_bar: Some(bar.clone()),
             },
         )?;
@@ -541,6 +646,8 @@ pub fn execute(
     })();
     match result {
         Ok(()) => Ok(Outcome::Ran),
+        // An interrupted run is not a failure: its checkpoint resumes it on the rerun.
+        Err(e) if e.downcast_ref::<crate::outcome::Interrupted>().is_some() => Err(e),
         Err(e) => {
             let e = e.context(what);
             // Best effort: the error is returned whether or not the record can be written.
@@ -731,6 +838,9 @@ pub struct PlanArgs {
     /// training one epoch of each variant).
     #[arg(long, value_name = "STEPS_PER_S")]
     pub throughput: Option<f64>,
+    /// Replace the sweep already in --out (its plan, runs and report).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Options of `cppo sweep run`.
@@ -891,6 +1001,7 @@ fn plan_cmd(a: &PlanArgs) -> Result<()> {
         Some(t) => vec![t; plan.plan.spec.variants.len()],
         None => measure_throughput(&plan)?,
     };
+    plan.claim_folder(a.force, OtherPlan::Replan)?;
     plan.write()?;
     let core_s: f64 = plan
         .plan

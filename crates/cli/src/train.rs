@@ -1,6 +1,7 @@
 //! `cppo train`: one run, with curve, checkpoint, resolved config and summary.
 
 use crate::experiment::{ensure_dir, load_experiment, override_config, write_atomic, Override};
+use crate::outcome::{check_memory, stop_flag, FolderLock, Interrupted, UsageError};
 use anyhow::{anyhow, bail, Context, Result};
 use cppo_algo::{EpochMetrics, ExperimentConfig, Trainer};
 use cppo_nets::ModelFile;
@@ -19,6 +20,49 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.json";
 pub const CONFIG_FILE: &str = "config.toml";
 /// Summary file name.
 pub const SUMMARY_FILE: &str = "summary.json";
+/// What makes a folder hold a run: any of these files (and `eval/`, removed by `--force`).
+pub const RUN_FILES: [&str; 4] = [CHECKPOINT_FILE, CURVE_FILE, CONFIG_FILE, SUMMARY_FILE];
+
+/// The run files present in `dir`, in [`RUN_FILES`] order.
+pub fn run_files_in(dir: &Path) -> Vec<&'static str> {
+    RUN_FILES
+        .into_iter()
+        .filter(|f| dir.join(f).exists())
+        .collect()
+}
+
+/// Removes a run's files (and its `eval/` folder) from `dir`, for `--force`.
+pub fn remove_run_files(dir: &Path) -> Result<()> {
+    for f in RUN_FILES {
+        let p = dir.join(f);
+        if p.exists() {
+            std::fs::remove_file(&p).with_context(|| format!("cannot remove {}", p.display()))?;
+        }
+    }
+    let eval = dir.join("eval");
+    if eval.is_dir() {
+        std::fs::remove_dir_all(&eval)
+            .with_context(|| format!("cannot remove {}", eval.display()))?;
+    }
+    Ok(())
+}
+
+/// Refuses to start when the rollout buffers of `cfg` would not fit in memory.
+pub fn check_run_memory(cfg: &ExperimentConfig) -> Result<()> {
+    // Per stored step: observation (twice: rollout and minibatch copies), action, log-prob,
+    // two values, two returns, two advantages and the permutation, in 4- and 8-byte numbers.
+    let obs = 64.0_f64;
+    let per_step = 4.0 * (2.0 * obs + 4.0 + 8.0) + 8.0 * 4.0;
+    let steps = cfg.train.steps_per_epoch as f64;
+    let envs = cfg.train.num_envs as f64;
+    check_memory(
+        &format!(
+            "train.steps_per_epoch = {} on train.num_envs = {}",
+            cfg.train.steps_per_epoch, cfg.train.num_envs
+        ),
+        steps * per_step + envs * 64.0 * 1024.0,
+    )
+}
 
 /// Column names of `curve.csv`, in order: the fields of [`EpochMetrics`], as csv's serde
 /// support writes them (so the header cannot drift from the struct).
@@ -171,13 +215,28 @@ pub fn run_training(
         ProgressBar::hidden()
     };
     let every = cfg.train.checkpoint_every;
+    let mut saved = ckpt.exists().then(|| trainer.epoch());
     while !trainer.done() {
-        let m = trainer.run_epoch()?;
+        let m = match trainer.run_epoch() {
+            Ok(m) => m,
+            Err(e) => {
+                bar.abandon();
+                let kept = match saved {
+                    Some(epoch) => format!(
+                        "the last good checkpoint (epoch {epoch}) is kept: {}",
+                        ckpt.display()
+                    ),
+                    None => "no checkpoint had been written yet".to_string(),
+                };
+                bail!("{e}; {kept}");
+            }
+        };
         rows.push(m);
         write_atomic(&opts.out.join(CURVE_FILE), &curve_csv(&rows)?)?;
         let stop = opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst));
         if trainer.done() || stop || (every > 0 && m.epoch % every == 0) {
             trainer.save_checkpoint(&ckpt)?;
+            saved = Some(m.epoch);
         }
         bar.set_position(m.epoch as u64);
         if let Some(b) = &opts.shared_bar {
@@ -193,12 +252,12 @@ pub fn run_training(
         ));
         if stop && !trainer.done() {
             bar.abandon();
-            eprintln!(
+            return Err(Interrupted(format!(
                 "stopped after epoch {} (checkpoint saved: resume with --resume {})",
                 m.epoch,
                 ckpt.display()
-            );
-            return Ok(rows);
+            ))
+            .into());
         }
     }
     bar.finish_and_clear();
@@ -208,19 +267,23 @@ pub fn run_training(
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
     if opts.print_summary {
-        print_summary(&summary, &opts.out);
+        print_summary(&summary, &opts.out)?;
     }
     Ok(rows)
 }
 
-fn print_summary(s: &RunSummary, out: &Path) {
+fn print_summary(s: &RunSummary, out: &Path) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut t = String::new();
     let f = &s.final_epoch;
-    println!(
+    let _ = writeln!(
+        t,
         "{} on {} (seed {}): {} epochs, {} env steps",
         s.algo, s.scenario, s.seed, s.epochs, s.env_steps
     );
     if s.wall_s > 0.0 {
-        println!(
+        let _ = writeln!(
+            t,
             "  wall {:.1} s, {:.0} env steps/s ({:.0} % rollout, {:.0} % update)",
             s.wall_s,
             s.steps_per_s,
@@ -228,7 +291,8 @@ fn print_summary(s: &RunSummary, out: &Path) {
             100.0 * (1.0 - s.rollout_share)
         );
     }
-    println!(
+    let _ = writeln!(
+        t,
         "  final epoch: return {:.2}, ep cost {:.2} (limit {:.2}), goal {:.1} %, crash {:.1} %, λ {:.4}",
         f.ep_return,
         f.ep_cost,
@@ -237,7 +301,8 @@ fn print_summary(s: &RunSummary, out: &Path) {
         100.0 * f.crash_rate,
         f.lambda
     );
-    println!(
+    let _ = writeln!(
+        t,
         "  last {} epochs: reward/step {:.4}, cost/step {:.4}, goal {:.1} %; cost rate {:.4}",
         s.last_epochs,
         s.last_reward_per_step,
@@ -245,7 +310,8 @@ fn print_summary(s: &RunSummary, out: &Path) {
         100.0 * s.last_goal_rate,
         s.cost_rate
     );
-    println!("  wrote {}", out.display());
+    let _ = writeln!(t, "  wrote {}", out.display());
+    crate::config_cmd::write_stdout(&t)
 }
 
 /// Arguments of `cppo train`, validated.
@@ -261,37 +327,90 @@ pub struct TrainRequest {
     pub overrides: Vec<Override>,
     /// `--resume`.
     pub resume: Option<PathBuf>,
+    /// `--force`: replace the run already in `out`.
+    pub force: bool,
     /// `--quiet`.
     pub quiet: bool,
 }
 
+/// The dotted keys whose values differ between two experiments (`a` the checkpoint's),
+/// with both values, for the resume mismatch message.
+pub fn differing_keys(a: &ExperimentConfig, b: &ExperimentConfig) -> Vec<String> {
+    fn flat(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    flat(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_string(), other.to_string());
+            }
+        }
+    }
+    let table = |c: &ExperimentConfig| {
+        let mut m = std::collections::BTreeMap::new();
+        if let Ok(t) = toml::Table::try_from(c) {
+            flat("", &toml::Value::Table(t), &mut m);
+        }
+        m
+    };
+    let (ta, tb) = (table(a), table(b));
+    let mut keys: Vec<&String> = ta.keys().chain(tb.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| ta.get(*k) != tb.get(*k))
+        .map(|k| {
+            let show =
+                |v: Option<&String>| v.map_or("(unset)".to_string(), |s| crate::outcome::cut(s));
+            format!(
+                "{k} (checkpoint {}, now {})",
+                show(ta.get(k)),
+                show(tb.get(k))
+            )
+        })
+        .collect()
+}
+
 /// `cppo train`.
 pub fn train(req: &TrainRequest) -> Result<()> {
-    let mut overrides = req.overrides.clone();
-    if let Some(seed) = req.seed {
-        overrides.push(crate::experiment::parse_override(&format!("seed={seed}"))?);
-    }
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        // A second Ctrl-C while stopping falls through to the default (the handler is set
-        // once per process; failing to set it only loses the graceful stop).
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        });
-    }
-    let (trainer, rows, out) = match &req.resume {
+    let overrides = req.overrides.clone();
+    let stop = stop_flag();
+    let (trainer, rows, out, fresh) = match &req.resume {
         Some(ckpt) => {
             // The message already holds its cause: flatten it (`{:#}` would repeat it).
             let model = ModelFile::load(ckpt).map_err(|e| anyhow!("{e}"))?;
             let (_, stored) =
                 Trainer::read_state(&model).map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
-            let cfg = match &req.config {
+            let mut cfg = match &req.config {
                 Some(p) => load_experiment(Some(p), &overrides)?,
                 None => override_config(&stored, &overrides, &ckpt.display().to_string())?,
             };
+            if let Some(seed) = req.seed {
+                cfg.seed = seed;
+            }
+            let mut same = stored.clone();
+            same.train.epochs = cfg.train.epochs;
+            same.train.checkpoint_every = cfg.train.checkpoint_every;
+            same.train.wall_clock = cfg.train.wall_clock;
+            same.train.threads = cfg.train.threads;
+            let diff = differing_keys(&same, &cfg);
+            if !diff.is_empty() {
+                bail!(
+                    "{}: the experiment differs from the checkpoint's in {}; only train.epochs, \
+                     train.checkpoint_every, train.wall_clock and train.threads may change on \
+                     resume",
+                    ckpt.display(),
+                    diff.join(", ")
+                );
+            }
+            check_run_memory(&cfg)?;
             let trainer = Trainer::from_checkpoint(&model, cfg)
                 .map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
             let out = req
@@ -314,30 +433,62 @@ pub fn train(req: &TrainRequest) -> Result<()> {
                     trainer.epoch()
                 );
             }
-            (trainer, rows, out)
+            (trainer, rows, out, false)
         }
         None => {
-            let path = req
-                .config
-                .as_deref()
-                .ok_or_else(|| anyhow!("train needs --config FILE (or --resume CHECKPOINT)"))?;
-            let cfg = load_experiment(Some(path), &overrides)?;
+            let path = req.config.as_deref().ok_or_else(|| {
+                UsageError("train needs --config FILE (or --resume CHECKPOINT)".into())
+            })?;
+            let mut cfg = load_experiment(Some(path), &overrides)?;
+            if let Some(seed) = req.seed {
+                cfg.seed = seed;
+            }
+            check_run_memory(&cfg)?;
             let out = req.out.clone().unwrap_or_else(|| default_out(&cfg));
-            (Trainer::new(cfg)?, Vec::new(), out)
+            let present = run_files_in(&out);
+            if !present.is_empty() && !req.force {
+                bail!(
+                    "{} already holds a run ({}): pass --force to replace it, or --resume {} to \
+                     continue it",
+                    out.display(),
+                    present.join(", "),
+                    out.join(CHECKPOINT_FILE).display()
+                );
+            }
+            (Trainer::new(cfg)?, Vec::new(), out, true)
         }
     };
-    run_training(
+    let created = !out.exists();
+    ensure_dir(&out)?;
+    let lock = FolderLock::acquire(&out)?;
+    if fresh && req.force {
+        remove_run_files(&out)?;
+    }
+    let result = run_training(
         trainer,
         rows,
         &RunOptions {
-            out,
+            out: out.clone(),
             progress: !req.quiet,
             print_summary: true,
             stop: Some(stop),
             shared_bar: None,
         },
-    )?;
-    Ok(())
+    );
+    if let Err(e) = &result {
+        // A fresh run that failed before its first checkpoint leaves nothing behind.
+        let interrupted = e.downcast_ref::<Interrupted>().is_some();
+        if fresh && !interrupted && !out.join(CHECKPOINT_FILE).exists() {
+            for f in RUN_FILES {
+                let _ = std::fs::remove_file(out.join(f));
+            }
+            drop(lock);
+            if created {
+                let _ = std::fs::remove_dir(&out);
+            }
+        }
+    }
+    result.map(|_| ())
 }
 
 /// `runs/<algo>-<scenario>-seed<k>`.

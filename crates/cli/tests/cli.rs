@@ -253,9 +253,14 @@ fn resume_equals_an_uninterrupted_run() {
 /// Runs `cppo args...`, expects exit code 1, one `error: ` line containing every needle, and
 /// nothing written into `out`.
 fn expect_error(args: &[&str], out: &Path, needles: &[&str]) {
+    expect_error_code(args, out, needles, 1);
+}
+
+/// [`expect_error`] with another exit code (2 for usage errors).
+fn expect_error_code(args: &[&str], out: &Path, needles: &[&str], code: i32) {
     let o = cppo(args);
     let err = text(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{args:?}: stderr {err:?}");
+    assert_eq!(o.status.code(), Some(code), "{args:?}: stderr {err:?}");
     let lines: Vec<&str> = err.lines().collect();
     assert_eq!(lines.len(), 1, "{args:?}: expected one line, got {err:?}");
     assert!(lines[0].starts_with("error: "), "{args:?}: {err:?}");
@@ -417,8 +422,8 @@ fn bad_experiments_fail_with_one_line_and_no_output() {
         &["train.epochs", "key.path=value"],
     );
 
-    // No config at all.
-    expect_error(&["train", "--out", o], &out, &["--config"]);
+    // No config at all: a usage error, exit 2 (issue 11, case 14).
+    expect_error_code(&["train", "--out", o], &out, &["--config"], 2);
 
     // An --out under a regular file.
     let regular = d.join("regular");
@@ -1200,4 +1205,779 @@ fn fuzz_resumed_trainer_never_panics() {
     }
     eprintln!("resume fuzz: {trained} resumed and trained");
     assert!(trained > 50, "only {trained} resumed");
+}
+
+// ---------------------------------------------------------------------------------------------
+// 8. Issue 11: nothing lost, nothing mixed, nothing silently wrong. One test per case; the
+//    device-file cases use a FIFO and symlinks made here, never a system device.
+
+/// A small RPM file: hover-ish commands for two control steps.
+fn rpm_file(dir: &Path) -> PathBuf {
+    let p = dir.join("rpm.csv");
+    write(
+        &p,
+        "rpm0,rpm1,rpm2,rpm3\n14468,14468,14468,14468\n14468,14468,14468,14468\n",
+    );
+    p
+}
+
+fn mkfifo(p: &Path) {
+    let st = Command::new("mkfifo").arg(p).status().expect("mkfifo runs");
+    assert!(st.success(), "mkfifo {}", p.display());
+}
+
+fn is_fifo(p: &Path) -> bool {
+    use std::os::unix::fs::FileTypeExt;
+    std::fs::symlink_metadata(p).is_ok_and(|m| m.file_type().is_fifo())
+}
+
+/// Case 1: `--out` naming a FIFO streams into it; a symlink is followed and stays a link.
+#[test]
+fn case01_out_writes_through_a_fifo_and_follows_a_symlink() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let rpm = rpm_file(d);
+    let fifo = d.join("pipe");
+    mkfifo(&fifo);
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    let o = cppo(&[
+        "simulate",
+        "--init",
+        "0,0,1",
+        "--rpm",
+        s(&rpm),
+        "--out",
+        s(&fifo),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let streamed = reader.join().unwrap();
+    assert!(streamed.starts_with("step,t,x,y,z"), "{streamed:?}");
+    assert_eq!(streamed.lines().count(), 4);
+    assert!(is_fifo(&fifo), "the FIFO was replaced");
+    assert_eq!(
+        std::fs::read_dir(d).unwrap().count(),
+        2,
+        "debris beside the FIFO"
+    );
+
+    let target = d.join("target.csv");
+    write(&target, "old");
+    let link = d.join("link.csv");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let o = cppo(&[
+        "simulate",
+        "--init",
+        "0,0,1",
+        "--rpm",
+        s(&rpm),
+        "--out",
+        s(&link),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert!(String::from_utf8(read(&target))
+        .unwrap()
+        .starts_with("step,"));
+
+    // A dangling link and a folder are refused, never replaced.
+    let dangling = d.join("dangling.csv");
+    std::os::unix::fs::symlink(d.join("missing.csv"), &dangling).unwrap();
+    let o = cppo(&[
+        "simulate",
+        "--init",
+        "0,0,1",
+        "--rpm",
+        s(&rpm),
+        "--out",
+        s(&dangling),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o.stderr).contains("refusing to replace"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(std::fs::symlink_metadata(&dangling)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert!(!d.join("missing.csv").exists());
+    let o = cppo(&[
+        "simulate",
+        "--init",
+        "0,0,1",
+        "--rpm",
+        s(&rpm),
+        "--out",
+        s(d),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o.stderr).contains("folder"), "{}", text(&o.stderr));
+}
+
+/// Case 2: an existing run is refused without --force, --force replaces it (and its eval/),
+/// a held lock names its PID, and a refused run leaves the old config.toml alone.
+#[test]
+fn case02_an_existing_run_folder_is_refused_locked_and_replaced_only_with_force() {
+    let (dir, cfg) = tiny_dir();
+    let out = dir.path().join("run");
+    train_ok(&cfg, &out, &[]);
+    let config_before = read(&out.join("config.toml"));
+    let o = cppo(&[
+        "train",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&out),
+        "--quiet",
+        "--seed",
+        "7",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("already holds a run") && err.contains("--force"),
+        "{err}"
+    );
+    assert_eq!(read(&out.join("config.toml")), config_before);
+
+    // A live holder of the lock: this test process.
+    let lock = out.join(".cppo.lock");
+    write(&lock, &format!("{}\n", std::process::id()));
+    let o = cppo(&[
+        "train",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&out),
+        "--quiet",
+        "--force",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o.stderr);
+    assert!(
+        err.contains(&format!("PID {}", std::process::id())),
+        "{err}"
+    );
+    std::fs::remove_file(&lock).unwrap();
+
+    std::fs::create_dir_all(out.join("eval")).unwrap();
+    write(&out.join("eval/eval.json"), "{}");
+    train_ok(&cfg, &out, &["--force", "--seed", "7"]);
+    assert!(
+        !out.join("eval").exists(),
+        "the stale eval/ survived --force"
+    );
+    assert!(text(&read(&out.join("config.toml"))).contains("seed = 7"));
+    assert!(!lock.exists(), "the lock outlived the run");
+
+    // A compare folder: the same compare continues (nothing to redo), another one is
+    // refused, and --force replaces it without letting a stale run survive.
+    let cmp = dir.path().join("cmp.toml");
+    write(&cmp, &COMPARE.replace("seeds = [0, 1]", "seeds = [0]"));
+    let cout = dir.path().join("cmp");
+    let args = ["compare", "--config", s(&cmp), "--out", s(&cout), "--quiet"];
+    assert!(cppo(&args).status.success());
+    // The report without its wall time (the one line that may differ).
+    let report = || {
+        let md = text(&read(&cout.join("summary.md")));
+        md.split(". ")
+            .filter(|l| !l.starts_with("Wall time"))
+            .collect::<Vec<_>>()
+            .join(". ")
+    };
+    let summary = report();
+    let o = cppo(&args);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert_eq!(report(), summary);
+    write(&cmp, &COMPARE.replace("seeds = [0, 1]", "seeds = [1]"));
+    let o = cppo(&args);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o.stderr).contains("already holds a different compare")
+            && text(&o.stderr).contains("--force"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(
+        cout.join("runs/ppo/seed0").exists(),
+        "a refused compare touched the old runs"
+    );
+    let stale = cout.join("runs/old-variant/seed9");
+    std::fs::create_dir_all(&stale).unwrap();
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    let o = cppo(&forced);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(!stale.exists(), "a stale run of an older compare survived");
+    assert!(
+        !cout.join("runs/ppo/seed0").exists(),
+        "the older compare's run survived"
+    );
+    assert!(cout.join("runs/ppo/seed1/episodes.csv").exists());
+    // A train run is not a compare folder.
+    let o = cppo(&["compare", "--config", s(&cmp), "--out", s(&out), "--quiet"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o.stderr).contains("already holds other results"),
+        "{}",
+        text(&o.stderr)
+    );
+}
+
+/// Case 3: temporary files of dead writers are cleaned, a failed fresh run leaves nothing,
+/// and a full device is reported with the OS error.
+#[test]
+fn case03_no_debris_after_kills_or_failures() {
+    let (dir, cfg) = tiny_dir();
+    let out = dir.path().join("run");
+    train_ok(&cfg, &out, &[]);
+    // What a kill -9 between create and rename leaves (PID above Linux's largest).
+    let debris = [
+        out.join(".checkpoint.json.tmp-4294967295-0"),
+        out.join(".curve.csv.tmp-4294967295-3"),
+        out.join(".config.toml.tmp4294967295"),
+    ];
+    for p in &debris {
+        write(p, "half");
+    }
+    let ckpt = out.join("checkpoint.json");
+    let o = cppo(&[
+        "train",
+        "--resume",
+        s(&ckpt),
+        "--set",
+        "train.epochs=3",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    for p in &debris {
+        assert!(!p.exists(), "{} survived", p.display());
+    }
+
+    // A fresh run that fails before its first checkpoint leaves no folder behind.
+    let failed = dir.path().join("failed");
+    let o = cppo(&[
+        "train",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&failed),
+        "--quiet",
+        "--set",
+        "algo.pi_lr=1e30",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        !failed.exists(),
+        "a failed run left {:?}",
+        std::fs::read_dir(&failed).map(|d| d.count())
+    );
+
+    // The OS error is named as such.
+    let o = Command::new(BIN)
+        .args(["config", "--print-default"])
+        .stdout(
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/full")
+                .unwrap(),
+        )
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o.stderr).contains("No space left on device"),
+        "{}",
+        text(&o.stderr)
+    );
+}
+
+/// Case 4: a diverging run stops with an error naming the epoch; compare marks it failed.
+#[test]
+fn case04_divergence_stops_the_run_and_fails_the_compare() {
+    let (dir, cfg) = tiny_dir();
+    let out = dir.path().join("run");
+    let o = cppo(&[
+        "train",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&out),
+        "--quiet",
+        "--set",
+        "algo.pi_lr=1e30",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o.stderr);
+    assert!(
+        err.starts_with("error: training diverged in epoch 1:"),
+        "{err}"
+    );
+    assert!(
+        err.contains("not finite") && err.contains("no checkpoint"),
+        "{err}"
+    );
+
+    let cmp = dir.path().join("cmp.toml");
+    write(
+        &cmp,
+        &COMPARE.replace("seeds = [0, 1]", "seeds = [0]").replace(
+            "set = { \"algo.kind\" = \"cppo\" }",
+            "set = { \"algo.kind\" = \"cppo\", \"algo.pi_lr\" = 1e30 }",
+        ),
+    );
+    let cout = dir.path().join("cmp");
+    let o = cppo(&["compare", "--config", s(&cmp), "--out", s(&cout), "--quiet"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("cppo seed 0") && err.contains("diverged"),
+        "{err}"
+    );
+    assert!(!cout.join("summary.md").exists(), "a failed run was ranked");
+}
+
+/// Spawns `cppo args`, waits until `ready()` holds, sends `signal`, and returns the output.
+fn signal_when(args: &[&str], ready: impl Fn() -> bool, signal: &str) -> Output {
+    let mut child = Command::new(BIN)
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Polling for progress, not timing: the deadline only guards against a hang.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while !ready() {
+        if child.try_wait().unwrap().is_some() {
+            let o = child.wait_with_output().unwrap();
+            panic!(
+                "cppo ended before it was signalled: {:?} {}",
+                o.status,
+                text(&o.stderr)
+            );
+        }
+        assert!(std::time::Instant::now() < deadline, "never ready");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let st = Command::new("kill")
+        .args([signal, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    child.wait_with_output().unwrap()
+}
+
+/// Whether any run folder of the compare in `out` has a curve (a run is under way).
+fn any_curve(out: &Path) -> bool {
+    let Ok(variants) = std::fs::read_dir(out.join("runs")) else {
+        return false;
+    };
+    variants.flatten().any(|v| {
+        std::fs::read_dir(v.path())
+            .into_iter()
+            .flatten()
+            .flatten()
+            .any(|seed| seed.path().join("curve.csv").exists())
+    })
+}
+
+/// Case 5: Ctrl-C and SIGTERM stop gracefully with exit 130 and a checkpoint; compare too.
+#[test]
+fn case05_interrupts_exit_130_after_saving() {
+    let (dir, cfg) = tiny_dir();
+    for signal in ["-INT", "-TERM"] {
+        let out = dir.path().join(format!("run{signal}"));
+        let o = signal_when(
+            &[
+                "train",
+                "--config",
+                s(&cfg),
+                "--out",
+                s(&out),
+                "--quiet",
+                "--set",
+                "train.epochs=100000",
+            ],
+            || out.join("curve.csv").exists(),
+            signal,
+        );
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(130), "{signal}: {err}");
+        assert!(err.contains("stopped after epoch"), "{err}");
+        assert!(out.join("checkpoint.json").is_file());
+        assert!(!out.join("summary.json").exists());
+    }
+    let cmp = dir.path().join("cmp.toml");
+    write(
+        &cmp,
+        &COMPARE.replace("\"train.epochs\" = 2", "\"train.epochs\" = 100000"),
+    );
+    let cout = dir.path().join("cmp");
+    let o = signal_when(
+        &[
+            "compare",
+            "--config",
+            s(&cmp),
+            "--out",
+            s(&cout),
+            "--quiet",
+            "--jobs",
+            "1",
+        ],
+        || any_curve(&cout),
+        "-TERM",
+    );
+    assert_eq!(o.status.code(), Some(130), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("compare stopped"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(!cout.join("summary.md").exists());
+}
+
+/// Case 6: impossible tasks are refused, naming what is impossible.
+#[test]
+fn case06_impossible_tasks_are_refused() {
+    let (dir, tiny) = tiny_dir();
+    let d = dir.path();
+    let out = d.join("out");
+    let o = s(&out);
+    let custom = |obstacle: &str| {
+        format!(
+            "{TINY}\n[env.custom]\nstart = [0.0, 0.0, 1.0]\ngoal = [2.0, 0.0, 1.0]\nobstacles = [{obstacle}]\n"
+        )
+        .replace("scenario = \"crossing\"", "scenario = \"custom\"")
+    };
+    let cases: Vec<(&str, String, Vec<&str>)> = vec![
+        (
+            "start-inside.toml",
+            custom("{ kind = \"sphere\", center = [0.0, 0.0, 1.0], radius = 0.3 }"),
+            vec!["custom.start", "inside obstacle 0"],
+        ),
+        (
+            "huge.toml",
+            custom("{ kind = \"sphere\", center = [1.0, 0.0, 1.0], radius = 1e300 }"),
+            vec!["obstacle 0", "size 1e300"],
+        ),
+        (
+            "inf-centre.toml",
+            custom("{ kind = \"sphere\", center = [inf, 0.0, 1.0], radius = 0.2 }"),
+            vec!["obstacle 0", "centre coordinate inf"],
+        ),
+    ];
+    for (name, body, needles) in &cases {
+        let p = d.join(name);
+        write(&p, body);
+        expect_error(&["train", "--config", s(&p), "--out", o], &out, needles);
+    }
+    for (set, needles) in [
+        (
+            "env.arena.max=[1.5, 3.0, 3.0]",
+            vec!["goal", "outside env.arena"],
+        ),
+        (
+            "env.termination.touch_distance=5",
+            vec!["touch_distance", "first step"],
+        ),
+    ] {
+        expect_error(
+            &["train", "--config", s(&tiny), "--out", o, "--set", set],
+            &out,
+            &needles,
+        );
+    }
+    expect_error(
+        &[
+            "train",
+            "--config",
+            s(&tiny),
+            "--out",
+            o,
+            "--set",
+            "env.scenario=random",
+            "--set",
+            "env.random.min_goal_distance=100",
+        ],
+        &out,
+        &["min_goal_distance", "diagonal"],
+    );
+}
+
+/// Case 7: absurd RPMs are refused with their line.
+#[test]
+fn case07_simulate_refuses_rpms_beyond_the_physical_bound() {
+    let dir = tempfile::tempdir().unwrap();
+    let rpm = dir.path().join("rpm.csv");
+    write(&rpm, "rpm0,rpm1,rpm2,rpm3\n1e300,0,0,0\n");
+    let out = dir.path().join("out.csv");
+    expect_error(
+        &[
+            "simulate",
+            "--init",
+            "0,0,1",
+            "--rpm",
+            s(&rpm),
+            "--out",
+            s(&out),
+        ],
+        &out,
+        &["line 2", "rpm0", "beyond"],
+    );
+}
+
+/// Case 8: memory needs beyond the machine are refused with the figure; an endless input
+/// (a FIFO fed zeros, like /dev/zero) is refused instead of read whole.
+#[test]
+fn case08_huge_budgets_and_endless_inputs_are_errors_not_aborts() {
+    let (dir, tiny) = tiny_dir();
+    let out = dir.path().join("out");
+    for sets in [
+        vec!["train.steps_per_epoch=1000000000000"],
+        vec!["train.num_envs=4096", "train.steps_per_epoch=409600000000"],
+    ] {
+        let mut args = vec!["train", "--config", s(&tiny), "--out", s(&out)];
+        for v in &sets {
+            args.extend(["--set", v]);
+        }
+        expect_error(&args, &out, &["needs about", "this machine has"]);
+    }
+    let ckpt = shared_run().join("checkpoint.json");
+    let eout = dir.path().join("eval");
+    expect_error(
+        &[
+            "eval",
+            "--checkpoint",
+            s(&ckpt),
+            "--episodes",
+            "1000000000000",
+            "--out",
+            s(&eout),
+        ],
+        &eout,
+        &["--episodes 1000000000000", "needs about"],
+    );
+    let fifo = dir.path().join("zeros");
+    mkfifo(&fifo);
+    let feeder = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || {
+            use std::io::Write;
+            let mut f = std::fs::OpenOptions::new().write(true).open(fifo).unwrap();
+            let zeros = vec![0u8; 1 << 16];
+            // Ends when the reader closes the pipe.
+            while f.write_all(&zeros).is_ok() {}
+        })
+    };
+    let sim_out = dir.path().join("sim.csv");
+    expect_error(
+        &[
+            "simulate",
+            "--init",
+            "0,0,1",
+            "--rpm",
+            s(&fifo),
+            "--out",
+            s(&sim_out),
+        ],
+        &sim_out,
+        &["longer than"],
+    );
+    feeder.join().unwrap();
+}
+
+/// Case 9: --jobs is capped at the number of runs, and says so.
+#[test]
+fn case09_jobs_are_capped_at_the_number_of_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let cmp = dir.path().join("cmp.toml");
+    write(&cmp, &COMPARE.replace("seeds = [0, 1]", "seeds = [0]"));
+    let out = dir.path().join("cmp");
+    let o = cppo(&[
+        "compare",
+        "--config",
+        s(&cmp),
+        "--out",
+        s(&out),
+        "--quiet",
+        "--jobs",
+        "30000",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("--jobs 30000: capped at 2"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(text(&read(&out.join("summary.md"))).contains("on 2 threads"));
+}
+
+/// Case 10: a closed stdout ends quietly; a full one is an error line.
+#[test]
+fn case10_closed_stdout_is_quiet_and_a_full_one_is_an_error() {
+    let (dir, cfg) = tiny_dir();
+    let out = dir.path().join("run");
+    let script = format!(
+        "'{BIN}' train --config '{}' --out '{}' --quiet | true; echo \"status=${{PIPESTATUS[0]}}\"",
+        s(&cfg),
+        s(&out)
+    );
+    let o = Command::new("bash").args(["-c", &script]).output().unwrap();
+    let err = text(&o.stderr);
+    assert!(
+        !err.contains("panicked") && !err.contains("Broken pipe"),
+        "{err}"
+    );
+    assert!(
+        text(&o.stdout).contains("status=0"),
+        "{}{err}",
+        text(&o.stdout)
+    );
+    assert!(out.join("summary.json").is_file());
+
+    let out2 = dir.path().join("run2");
+    let o = Command::new(BIN)
+        .args(["train", "--config", s(&cfg), "--out", s(&out2), "--quiet"])
+        .stdout(
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/full")
+                .unwrap(),
+        )
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o.stderr);
+    assert!(
+        err.starts_with("error: ") && err.contains("No space left on device"),
+        "{err}"
+    );
+}
+
+/// Case 11: seeds are u64 everywhere, 2^64 − 1 included, and a resume reads them back.
+#[test]
+fn case11_seeds_above_2_pow_63_work() {
+    let (dir, cfg) = tiny_dir();
+    let out = dir.path().join("run");
+    train_ok(&cfg, &out, &["--seed", "18446744073709551615"]);
+    let config = text(&read(&out.join("config.toml")));
+    assert!(
+        config.contains("seed = \"18446744073709551615\""),
+        "{config}"
+    );
+    let o = cppo(&[
+        "train",
+        "--resume",
+        s(&out.join("checkpoint.json")),
+        "--set",
+        "train.epochs=3",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let loaded =
+        cppo_cli::experiment::load_experiment(Some(&out.join("config.toml")), &[]).unwrap();
+    assert_eq!(loaded.seed, u64::MAX);
+}
+
+/// Case 12: [env.arena] and [env.random.region] may give one corner.
+#[test]
+fn case12_partial_arena_tables_take_the_other_corner_from_the_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("partial.toml");
+    write(
+        &p,
+        &format!("{TINY}\n[env.arena]\nmin = [-2.5, -3.0, -1.0]\n\n[env.random.region]\nmax = [1.0, 1.0, 1.5]\n"),
+    );
+    let cfg = cppo_cli::experiment::load_experiment(Some(&p), &[]).unwrap();
+    let default = ExperimentConfig::default();
+    assert_eq!(cfg.env.arena.min, [-2.5, -3.0, -1.0]);
+    assert_eq!(cfg.env.arena.max, default.env.arena.max);
+    assert_eq!(cfg.env.random.region.min, default.env.random.region.min);
+    assert_eq!(cfg.env.random.region.max, [1.0, 1.0, 1.5]);
+}
+
+/// Case 13: a huge value gives a short error line.
+#[test]
+fn case13_error_lines_cut_long_values() {
+    let (dir, _) = tiny_dir();
+    let p = dir.path().join("long.toml");
+    let long = "x".repeat(5_000_000);
+    write(
+        &p,
+        &TINY.replace("scenario = \"crossing\"", &format!("scenario = \"{long}\"")),
+    );
+    let out = dir.path().join("out");
+    let o = cppo(&["train", "--config", s(&p), "--out", s(&out)]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o.stderr);
+    assert!(err.len() < 1200, "an error line of {} bytes", err.len());
+    assert!(err.contains("bytes in all"), "{err}");
+    let set = format!("algo.kind={}", "y".repeat(100_000));
+    let o = cppo(&["train", "--config", s(&p), "--out", s(&out), "--set", &set]);
+    assert!(text(&o.stderr).len() < 1200);
+}
+
+/// Case 14: usage errors exit 2, the resume mismatch names the keys, help and docs say what
+/// is true, runs/ is ignored by git.
+#[test]
+fn case14_messages_and_docs() {
+    let (dir, cfg) = tiny_dir();
+    let out = dir.path().join("out");
+    expect_error_code(&["train", "--quiet"], &out, &["--config"], 2);
+    let o = cppo(&[
+        "train",
+        "--resume",
+        s(&shared_run().join("checkpoint.json")),
+        "--out",
+        s(&out),
+        "--set",
+        "algo.gamma=0.5",
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("algo.gamma (checkpoint 0.99, now 0.5)"),
+        "{err}"
+    );
+    let _ = cfg;
+
+    let eval_help = text(&cppo(&["eval", "--help"]).stdout);
+    assert!(
+        eval_help.contains("policy-only model file has none"),
+        "{eval_help}"
+    );
+    let compare_help = text(&cppo(&["compare", "--help"]).stdout);
+    assert!(!compare_help.contains("[default: 0]"), "{compare_help}");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let reference = std::fs::read_to_string(root.join("configs/compare-reference.toml")).unwrap();
+    for key in [
+        "base",
+        "set",
+        "seeds",
+        "eval_episodes",
+        "eval_seed",
+        "table_last_epochs",
+        "baseline",
+        "[[variants]]",
+        "name",
+    ] {
+        assert!(
+            reference.contains(key),
+            "compare-reference.toml does not document {key}"
+        );
+    }
+    let (spec, runs) =
+        cppo_cli::compare::resolve_runs(&root.join("configs/compare-reference.toml"), &out)
+            .unwrap();
+    assert_eq!(runs.len(), spec.variants.len() * spec.seeds.len());
+    let ignore = std::fs::read_to_string(root.join(".gitignore")).unwrap();
+    assert!(ignore.lines().any(|l| l == "/runs/"), "{ignore}");
 }

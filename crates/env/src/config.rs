@@ -305,6 +305,7 @@ pub struct RandomConfig {
     pub min_goal_distance: f64,
     /// Region where start, goal and obstacle centres are drawn (default: x, y ∈ [−1.5, 1.5],
     /// z ∈ [0.5, 1.5]).
+    #[serde(deserialize_with = "region_or_default")]
     pub region: Arena,
     /// Grid spacing of the safe-path check, m (default: 0.1).
     pub grid: f64,
@@ -377,6 +378,7 @@ pub struct EnvConfig {
     pub start_noise: StartNoise,
     /// Arena the drone must stay in; leaving it is a crash (default: x ∈ [−2, 4],
     /// y ∈ [−3, 3], z ∈ [−1, 3]).
+    #[serde(deserialize_with = "arena_or_default")]
     pub arena: Arena,
     /// `random` scenario settings.
     pub random: RandomConfig,
@@ -449,6 +451,37 @@ pub enum EnvConfigError {
 
 /// Most obstacles in a layout (the observation and the world have fixed room for them).
 pub const MAX_OBSTACLES: usize = 6;
+
+/// Largest obstacle coordinate or size accepted (m): a drone arena is not 10 km wide, and
+/// larger numbers only lose precision in the distance computations.
+pub const MAX_COORDINATE: f64 = 1e4;
+
+/// `[env.arena]` with either corner left out takes that corner from the default arena.
+fn arena_or_default<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Arena, D::Error> {
+    partial_arena(d, EnvConfig::default().arena)
+}
+
+/// `[env.random.region]` with either corner left out takes it from the default region.
+fn region_or_default<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Arena, D::Error> {
+    partial_arena(d, RandomConfig::default().region)
+}
+
+fn partial_arena<'de, D: serde::Deserializer<'de>>(
+    d: D,
+    default: Arena,
+) -> Result<Arena, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct PartialArena {
+        min: Option<[f64; 3]>,
+        max: Option<[f64; 3]>,
+    }
+    let p = PartialArena::deserialize(d)?;
+    Ok(Arena {
+        min: p.min.unwrap_or(default.min),
+        max: p.max.unwrap_or(default.max),
+    })
+}
 
 /// `Ok` if `ok` holds and `value` is not NaN, else the range error naming `key` (relative to
 /// `env`), the value and what was expected.
@@ -641,22 +674,146 @@ impl EnvConfig {
                     reason: format!("{} obstacles, at most 6 allowed", c.obstacles.len()),
                 });
             }
-            if let Some(i) = c.obstacles.iter().position(|o| !o.is_valid()) {
-                return Err(EnvConfigError::Layout {
-                    key: "custom.obstacles",
-                    reason: format!("obstacle {i} has a non-finite or non-positive size"),
-                });
-            }
-            for (key, p) in [("custom.start", c.start), ("custom.goal", c.goal)] {
-                if !p.iter().all(|v| v.is_finite()) || !self.arena.contains(p) {
-                    return Err(EnvConfigError::Layout {
-                        key,
-                        reason: format!("{p:?} must be finite and inside env.arena"),
-                    });
+        }
+        self.check_task()?;
+        Ok(physics)
+    }
+
+    /// The task as a whole: every obstacle finite and of a sane size, the start and goal of
+    /// every fixed layout inside the arena and clear of the obstacles (farther than
+    /// `termination.touch_distance`, or every episode crashes at once), and a random scenario
+    /// whose settings can produce a layout at all.
+    fn check_task(&self) -> Result<(), EnvConfigError> {
+        let t = &self.termination;
+        let layout_err = |key: &'static str, reason: String| EnvConfigError::Layout { key, reason };
+        if self.scenario == Scenario::Custom {
+            for (i, o) in self.custom.obstacles.iter().enumerate() {
+                let (centre, sizes): (Vec<f64>, Vec<f64>) = match *o {
+                    Obstacle::Sphere { center, radius } => (center.to_vec(), vec![radius]),
+                    Obstacle::Box {
+                        center,
+                        half_extents,
+                    } => (center.to_vec(), half_extents.to_vec()),
+                    Obstacle::Cylinder {
+                        center_xy,
+                        radius,
+                        height,
+                    } => (center_xy.to_vec(), vec![radius, height]),
+                };
+                if let Some(v) = centre
+                    .iter()
+                    .find(|v| !v.is_finite() || v.abs() > MAX_COORDINATE)
+                {
+                    return Err(layout_err(
+                        "custom.obstacles",
+                        format!(
+                            "obstacle {i}: centre coordinate {v:?} is not a finite number within \
+                             ±{MAX_COORDINATE} m"
+                        ),
+                    ));
+                }
+                if let Some(v) = sizes
+                    .iter()
+                    .find(|v| !v.is_finite() || **v <= 0.0 || **v > MAX_COORDINATE)
+                {
+                    return Err(layout_err(
+                        "custom.obstacles",
+                        format!(
+                            "obstacle {i}: size {v:?} is not a finite number in (0, \
+                             {MAX_COORDINATE}] m"
+                        ),
+                    ));
                 }
             }
         }
-        Ok(physics)
+        if let Some(layout) = crate::scenario::fixed_layout(self) {
+            let what = self.scenario.name();
+            for (key, name, p) in [
+                ("custom.start", "start", layout.start),
+                ("custom.goal", "goal", layout.goal),
+            ] {
+                let key = if self.scenario == Scenario::Custom {
+                    key
+                } else {
+                    "arena"
+                };
+                if !p.iter().all(|v| v.is_finite()) || !self.arena.contains(p) {
+                    return Err(layout_err(
+                        key,
+                        format!(
+                            "the {what} scenario's {name} {p:?} lies outside env.arena (min {:?}, \
+                             max {:?})",
+                            self.arena.min, self.arena.max
+                        ),
+                    ));
+                }
+                for (i, o) in layout.obstacles().iter().enumerate() {
+                    let d = o.distance(p);
+                    if d <= 0.0 {
+                        return Err(layout_err(
+                            key,
+                            format!("the {what} scenario's {name} {p:?} lies inside obstacle {i}"),
+                        ));
+                    }
+                    if d <= t.touch_distance {
+                        return Err(layout_err(
+                            "termination.touch_distance",
+                            format!(
+                                "{} m: the {what} scenario's {name} {p:?} is only {d:.3} m from \
+                                 obstacle {i}, so {}",
+                                t.touch_distance,
+                                if name == "start" {
+                                    "every episode crashes at its first step"
+                                } else {
+                                    "reaching the goal is a crash"
+                                }
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        if self.scenario == Scenario::Random {
+            let rc = &self.random;
+            let ext: Vec<f64> = (0..3)
+                .map(|i| rc.region.max[i] - rc.region.min[i])
+                .collect();
+            let diagonal = ext.iter().map(|e| e * e).sum::<f64>().sqrt();
+            if rc.min_goal_distance >= diagonal {
+                return Err(layout_err(
+                    "random.min_goal_distance",
+                    format!(
+                        "{} m is not below the diagonal of env.random.region ({diagonal:.3} m): \
+                         no start and goal can be that far apart",
+                        rc.min_goal_distance
+                    ),
+                ));
+            }
+            let largest = ext.iter().copied().fold(0.0, f64::max);
+            if rc.max_size > largest {
+                return Err(layout_err(
+                    "random.max_size",
+                    format!(
+                        "{} m exceeds the largest extent of env.random.region ({largest:.3} m): \
+                         one obstacle could fill the region",
+                        rc.max_size
+                    ),
+                ));
+            }
+            let margin = self.cost.safe_distance + rc.grid;
+            if t.touch_distance > margin {
+                return Err(layout_err(
+                    "termination.touch_distance",
+                    format!(
+                        "{} m exceeds the clearance random layouts keep around the start \
+                         (cost.safe_distance + random.grid = {margin:.3} m): episodes could \
+                         crash at their first step",
+                        t.touch_distance
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Control steps in one episode (`episode_s · ctrl_hz`, rounded).

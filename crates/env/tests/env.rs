@@ -173,15 +173,17 @@ fn each_crash_cause_terminates() {
     assert_eq!(info.cost, f64::from(240 - info.ep_len));
     assert!(info.ep_len > 1 && info.ep_len < 240);
 
-    // Obstacle: start touching a box.
+    // Obstacle: fall onto a box from just outside the touch distance (a start that touches
+    // an obstacle is refused by validation).
     let boxy = Obstacle::Box {
         center: [0.0, 0.0, 1.0],
         half_extents: [0.2, 0.2, 0.02],
     };
-    let cfg = custom([0.0, 0.0, 1.05], [2.0, 0.0, 1.0], vec![boxy]);
+    let mut cfg = custom([0.0, 0.0, 1.1], [2.0, 0.0, 1.0], vec![boxy]);
+    cfg.action = ActionMode::Absolute;
     let mut env = NavEnv::new(&cfg).unwrap();
     env.reset(0, &mut obs);
-    let info = hover_step(&mut env);
+    let (info, _) = run_until_done(&mut env, [-1.0; 4], 240);
     assert_eq!(info.crash, Some(CrashKind::Obstacle));
     // Inside the unsafe zone (1) plus the 239 steps left of the horizon.
     assert_eq!(info.cost, 240.0);

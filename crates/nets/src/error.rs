@@ -17,6 +17,9 @@ pub enum NetsError {
         /// The underlying error.
         source: std::io::Error,
     },
+    /// Writing a file failed (names the file and the OS error, e.g. a full disk).
+    #[error(transparent)]
+    Write(#[from] crate::atomic::WriteError),
     /// The file is not valid JSON or does not have the structure of a model file (this is
     /// what a truncated file or a syntax error gives; the message has line and column).
     #[error("{}: not a valid model file: {source}", path.display())]

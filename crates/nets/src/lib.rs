@@ -159,6 +159,7 @@
 //! outside `f32` range, negative variances, a non-positive clip.
 
 mod adam;
+pub mod atomic;
 mod error;
 mod float;
 mod init;

@@ -1,9 +1,7 @@
 //! The JSON model file (format described in the crate documentation).
 
 use std::fs;
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -223,8 +221,6 @@ impl PolicyRecord {
     }
 }
 
-static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
-
 impl ModelFile {
     /// Model file holding `policy`, `normalizer` (applied: `normalize_obs = true`, see
     /// [`ModelFile::with_normalize_obs`]) and `obs_layout` (one name per observation entry), no
@@ -360,50 +356,22 @@ impl ModelFile {
             .map_err(|e| NetsError::Model(format!("serialisation failed: {e}")))
     }
 
-    /// Saves atomically: validates, writes a temporary file in the same directory, flushes it
-    /// to disk, then renames it over `path` (readers see the old or the new file, never a
-    /// partial one). Refuses (without touching `path`) a model that does not validate.
+    /// Saves atomically with [`crate::atomic::write_atomic_with`]: validates, writes a
+    /// temporary file in the same directory, `fsync`s it, renames it over `path` and `fsync`s
+    /// the folder (readers see the old or the new file, never a partial one). Refuses (without
+    /// touching `path`) a model that does not validate. A full disk is
+    /// [`NetsError::Write`] naming the OS error.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetsError> {
         let path = path.as_ref();
         self.check().map_err(|reason| NetsError::Invalid {
             path: path.to_path_buf(),
             reason: format!("refusing to save: {reason}"),
         })?;
-        let io_err = |p: &Path, source| NetsError::Io {
-            path: p.to_path_buf(),
-            source,
-        };
-        let file_name = path.file_name().ok_or_else(|| NetsError::Invalid {
-            path: path.to_path_buf(),
-            reason: "the path has no file name".into(),
+        crate::atomic::write_atomic_with(path, |w| {
+            serde_json::to_writer_pretty(&mut *w, self)?;
+            w.write_all(b"\n")
         })?;
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        let tmp = dir.join(format!(
-            ".{}.tmp-{}-{}",
-            file_name.to_string_lossy(),
-            std::process::id(),
-            TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-        ));
-        let write = || -> Result<(), NetsError> {
-            let file = fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
-            let mut w = BufWriter::new(file);
-            serde_json::to_writer_pretty(&mut w, self).map_err(|e| NetsError::Invalid {
-                path: path.to_path_buf(),
-                reason: format!("serialisation failed: {e}"),
-            })?;
-            w.write_all(b"\n").map_err(|e| io_err(&tmp, e))?;
-            let file = w.into_inner().map_err(|e| io_err(&tmp, e.into_error()))?;
-            file.sync_all().map_err(|e| io_err(&tmp, e))?;
-            fs::rename(&tmp, path).map_err(|e| io_err(path, e))
-        };
-        let result = write();
-        if result.is_err() {
-            let _ = fs::remove_file(&tmp);
-        }
-        result
+        Ok(())
     }
 
     /// Loads and fully validates a model file. Every failure is an error naming the file:
