@@ -34,6 +34,16 @@ run_compare() { # name config
 
 [[ -n "${ONLY:-}" ]] || : > "$out/timings.txt"
 touch "$out/timings.txt"
+# --- Tuning (issue 10): every choice of the flagship and random configs was made here, on
+# seeds 100-104 and eval seed 7, never on the reported seeds 0-4 / eval seed 1000000.
+# `ONLY=tuning` reruns just these; skipped by --quick.
+if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; then
+  mkdir -p "$out/tuning"
+  for t in crossing-kl crossing-multiplier crossing-quantile random random-bound; do
+    ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
+  done
+fi
+# ---------------------------------------------------------------------------------------------
 run_compare crossing configs/compare-crossing.toml
 run_compare report-fixed configs/compare-report-fixed.toml
 run_compare random configs/compare-random.toml

@@ -32,13 +32,22 @@ section() { # name title command
   echo
   echo "![ppo paths](crossing/eval-ppo-seed0/trajectories.svg)"
   echo
-  section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
-  section report-as-it-was "The report's experiment as it was (5 seeds)" "cppo compare --config configs/compare-report.toml"
   section random "Random layouts (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random.toml"
-  section ablations "Ablations on crossing (3 seeds)" "cppo compare --config configs/compare-ablations.toml"
   # Robustness (issue 14): written by scripts/robustness.sh.
   if [[ -f "$out/robustness/README.md" ]]; then
     sed -e 's#](nominal/#](robustness/nominal/#; s#](robust/#](robustness/robust/#' "$out/robustness/README.md"
     echo
   fi
+  echo "# Tuning runs (seeds 100-104 / 100-101, eval seed 7; never the reported seeds)"
+  echo
+  section tuning/crossing-kl "Tuning: where the KL stop is checked (crossing)" "cppo compare --config configs/tuning/crossing-kl.toml"
+  section tuning/crossing-multiplier "Tuning: margins of the mean-cost multiplier (crossing)" "cppo compare --config configs/tuning/crossing-multiplier.toml"
+  section tuning/crossing-quantile "Tuning: the cost quantile as J (crossing)" "cppo compare --config configs/tuning/crossing-quantile.toml"
+  section tuning/random "Tuning: the multiplier's warm-up (random layouts)" "cppo compare --config configs/tuning/random.toml"
+  section tuning/random-bound "Tuning: warm-up with a bound on λ (random layouts)" "cppo compare --config configs/tuning/random-bound.toml"
+  echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
+  echo
+  section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
+  section report-as-it-was "The report's experiment as it was (5 seeds)" "cppo compare --config configs/compare-report.toml"
+  section ablations "Ablations on crossing (3 seeds)" "cppo compare --config configs/compare-ablations.toml"
 } > "$out/README.md"

@@ -146,6 +146,12 @@ pub struct LagrangeConfig {
     /// > 0 and finite; omit for no bound (default: none, as OmniSafe).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error_clip: Option<f64>,
+    /// Epochs at the start of a run during which λ stays at `lambda_init` and the rule's state
+    /// (integral, averages, Adam moments) does not move. An untrained policy crashes in most
+    /// episodes, and with crashes charged the rest of the horizon its J is tens of times the
+    /// limit: without a warm-up those epochs wind λ up before the policy can fly, and
+    /// 1/(1 + λ) shrinks the reward signal that would teach it (default: 0).
+    pub warmup_epochs: u64,
     /// Learning rate of `gd` and `adam`, λ per unit of error per epoch for `gd`, λ per
     /// epoch (roughly) for `adam`; > 0; omit for the rule's default (default: 0.02 for `gd`,
     /// 0.035 for `adam`).
@@ -182,6 +188,7 @@ impl Default for LagrangeConfig {
             lambda_max: None,
             error_scale: ErrorScale::None,
             error_clip: None,
+            warmup_epochs: 0,
             lr: None,
             adam_beta1: 0.9,
             adam_beta2: 0.999,
@@ -669,8 +676,12 @@ impl Multiplier {
         }
         let c = &self.config;
         let max = c.effective_lambda_max();
+        let warming_up = self.updates < c.warmup_epochs;
         self.updates = self.updates.saturating_add(1);
         self.last_error = e;
+        if warming_up {
+            return Ok(self.lambda);
+        }
         match c.rule {
             UpdateRule::Fixed => {}
             UpdateRule::Gd => {
@@ -682,7 +693,8 @@ impl Multiplier {
                 let (b1, b2) = (c.adam_beta1, c.adam_beta2);
                 self.adam_m = b1 * self.adam_m + (1.0 - b1) * g;
                 self.adam_v = b2 * self.adam_v + (1.0 - b2) * g * g;
-                let t = i32::try_from(self.updates).unwrap_or(i32::MAX);
+                // Steps of the rule itself: the warm-up epochs do not count.
+                let t = i32::try_from(self.updates - c.warmup_epochs).unwrap_or(i32::MAX);
                 let bc1 = 1.0 - b1.powi(t);
                 let bc2 = 1.0 - b2.powi(t);
                 let step_size = c.effective_lr() / bc1;

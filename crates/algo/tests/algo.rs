@@ -172,6 +172,26 @@ mod gae_and_lagrange {
     }
 
     #[test]
+    fn warmup_holds_lambda_then_the_rule_starts_from_a_clean_state() {
+        for rule in RULES {
+            let mut warm = cfg(rule);
+            warm.warmup_epochs = 3;
+            let mut m = Multiplier::new(warm);
+            let init = m.lambda();
+            for _ in 0..3 {
+                // A crash-heavy start: J far above the limit.
+                assert_eq!(m.update(50.0, 1.0), init, "{rule:?}");
+            }
+            assert_eq!(m.updates(), 3);
+            // After the warm-up the rule runs as if it started now.
+            let mut fresh = Multiplier::new(cfg(rule));
+            for j in [2.0, 0.5, 3.0] {
+                assert_eq!(m.update(j, 1.0), fresh.update(j, 1.0), "{rule:?}");
+            }
+        }
+    }
+
+    #[test]
     fn every_rule_falls_to_zero_and_stays_nonnegative_while_cost_below_limit() {
         for rule in RULES {
             let mut m = Multiplier::new(cfg(rule));
