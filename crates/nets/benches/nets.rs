@@ -224,6 +224,60 @@ fn matmul_peak_matrixmultiply(bencher: Bencher) {
         });
 }
 
+/// The same products with the kernels of `cppo_nets::gemm` (what the layers call on CPUs
+/// with AVX2 + FMA): A·B, Aᵀ·B from A as stored, and A·Bᵀ through a transposed copy of B (as
+/// the input gradient does, copy included).
+#[divan::bench]
+fn matmul_peak_simd_kernels(bencher: Bencher) {
+    use cppo_nets::gemm::{sgemm, Gemm, Post, Start};
+    let (a, b, mut c) = operands();
+    let mut bt: Vec<Vec<f32>> = b.iter().map(|b| vec![0.0; b.len()]).collect();
+    if !sgemm(Gemm {
+        m: 1,
+        k: 1,
+        n: 1,
+        a: &[0.0],
+        a_trans: false,
+        b: &[0.0],
+        c: &mut [0.0],
+        start: Start::Zero,
+        post: Post::None,
+    }) {
+        eprintln!("matmul_peak_simd_kernels: no AVX2 + FMA on this CPU");
+        return;
+    }
+    bencher
+        .counter(ItemsCount::new(wide_flop()))
+        .bench_local(|| {
+            for (i, &(m, k, n, ta, tb)) in WIDE.iter().enumerate() {
+                let bs = b[i].as_slice().unwrap();
+                let bm: &[f32] = if tb {
+                    // b[i] is n × k: its transpose, k × n, row-major.
+                    for p in 0..k {
+                        for j in 0..n {
+                            bt[i][p * n + j] = bs[j * k + p];
+                        }
+                    }
+                    &bt[i]
+                } else {
+                    bs
+                };
+                sgemm(Gemm {
+                    m,
+                    k,
+                    n,
+                    a: a[i].as_slice().unwrap(),
+                    a_trans: ta,
+                    b: bm,
+                    c: c[i].as_slice_mut().unwrap(),
+                    start: Start::Accumulate,
+                    post: Post::None,
+                });
+            }
+            black_box(&c);
+        });
+}
+
 /// The trainer's CPPO minibatch step at 64 rows: policy (clipped loss, gradient, clipping,
 /// Adam) and both critics (MSE, gradient, clipping, Adam). Counter: matrix-product FLOP.
 #[divan::bench]

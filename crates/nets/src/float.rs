@@ -54,6 +54,14 @@ pub trait Float:
     fn max(self, other: Self) -> Self;
     /// Smaller of the two (NaN-ignoring like `f32::min`).
     fn min(self, other: Self) -> Self;
+    /// Runs a layer's matrix product with the SIMD kernels of [`crate::gemm`] if there are
+    /// some for this type and CPU (`f32` with AVX2 + FMA); `false` (nothing written) if not,
+    /// and the caller uses `matrixmultiply`.
+    #[inline]
+    fn simd_gemm(g: crate::gemm::Gemm<'_, Self>) -> bool {
+        let _ = g;
+        false
+    }
 }
 
 impl Float for f32 {
@@ -99,6 +107,10 @@ impl Float for f32 {
     #[inline]
     fn min(self, other: Self) -> Self {
         f32::min(self, other)
+    }
+    #[inline]
+    fn simd_gemm(g: crate::gemm::Gemm<'_, Self>) -> bool {
+        crate::gemm::sgemm(g)
     }
 }
 

@@ -162,6 +162,7 @@ mod adam;
 pub mod atomic;
 mod error;
 mod float;
+pub mod gemm;
 mod init;
 mod kernels;
 mod mlp;

@@ -5,6 +5,7 @@ use ndarray::{ArrayView1, ArrayView2, ArrayViewMut1, ArrayViewMut2};
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
 
+use crate::gemm::{Gemm, Post, Start};
 use crate::{init, kernels, Float, NetsError};
 
 /// Element-wise activation of a layer.
@@ -199,7 +200,7 @@ pub struct MlpWorkspace<F: Float> {
     deltas: Vec<Vec<F>>,
     /// ∂L/∂x.
     grad_in: Vec<F>,
-    /// Transposed weights / weight gradients of the narrow layers.
+    /// Transposed weights / weight gradients of a layer.
     scratch: Vec<F>,
 }
 
@@ -249,7 +250,6 @@ impl MlpLayout {
             .spec
             .sizes
             .windows(2)
-            .filter(|w| w[1] <= kernels::NARROW)
             .map(|w| w[0] * w[1])
             .max()
             .unwrap_or(0);
@@ -328,7 +328,17 @@ impl MlpLayout {
                         kernels::narrow_forward(input, wt, out, n, din, dout);
                         act.apply(out);
                     });
-                } else {
+                } else if !F::simd_gemm(Gemm {
+                    m: n,
+                    k: din,
+                    n: dout,
+                    a: input,
+                    a_trans: false,
+                    b: w,
+                    c: &mut *out,
+                    start: Start::Bias(b),
+                    post: Post::Activate(act),
+                }) {
                     for row in out.chunks_exact_mut(dout) {
                         row.copy_from_slice(b);
                     }
@@ -402,7 +412,19 @@ impl MlpLayout {
                     kernels::narrow_weight_grad(x, dz_buf, gw, scratch, n, din, dout);
                 }
             });
-            if !narrow {
+            if !narrow
+                && !F::simd_gemm(Gemm {
+                    m: din,
+                    k: n,
+                    n: dout,
+                    a: x,
+                    a_trans: true,
+                    b: dz_buf,
+                    c: &mut *gw,
+                    start: Start::Accumulate,
+                    post: Post::None,
+                })
+            {
                 general_mat_mul(
                     F::ONE,
                     &view2(x, n, din).t(),
@@ -427,6 +449,29 @@ impl MlpLayout {
                         kernels::narrow_input_grad(dz_buf, wt, prev, n, din, dout);
                     });
                 } else {
+                    // δ Wᵀ with Wᵀ copied once (B of the kernels is row-major), the activation's
+                    // derivative applied to each tile before it is stored.
+                    let wt = &mut scratch[..din * dout];
+                    kernels::vectorized(|| kernels::transpose_into(w, din, dout, wt));
+                    let y = &ws.acts[l][..n * din];
+                    let post = if l > 0 {
+                        Post::Backprop(hidden_act, y)
+                    } else {
+                        Post::None
+                    };
+                    if F::simd_gemm(Gemm {
+                        m: n,
+                        k: dout,
+                        n: din,
+                        a: dz_buf,
+                        a_trans: false,
+                        b: wt,
+                        c: &mut *prev,
+                        start: Start::Zero,
+                        post,
+                    }) {
+                        continue;
+                    }
                     general_mat_mul(
                         F::ONE,
                         &view2(dz_buf, n, dout),
