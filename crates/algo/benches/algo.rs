@@ -1,20 +1,50 @@
 //! End-to-end training throughput at the default settings (observation 33, 64×64 tanh actor
 //! and two critics, 4096 steps per epoch on 16 environments, 10 update epochs of minibatch
 //! 64): one epoch (rollout + update) per iteration, on 1 and 2 threads (`train.threads`).
-//! The counter is env steps, so divan's `item/s` column is env steps per second. The KL early
-//! stop is off so that every iteration does the full update (the worst case); `cppo train`
-//! prints the real figure of a run.
+//! The counter is env steps, so divan's `item/s` column is env steps per second (wall clock).
+//! The KL early stop is off so that every iteration does the full update (the worst case);
+//! `cppo train` prints the real figure of a run.
 //!
-//! After the benchmarks, the split of an epoch (rollout / update / rest) is printed for each
-//! configuration: the fastest of 10 epochs with the wall clock on.
+//! After the benchmarks, a report against the machine's own ceiling:
+//!
+//! * **peak**: the wide matrix products of one update chunk (`UPDATE_CHUNK_ROWS` rows: each
+//!   network's 33/64 × 64 forward, weight-gradient and input-gradient products, the input
+//!   gradient's transposed weight copy included) timed bare, with the kernels the layers use
+//!   (`cppo_nets::gemm`) and with `matrixmultiply`; the faster is the peak.
+//! * per configuration, the epoch split rollout / update / other, env steps/s and the update's
+//!   GFLOP/s (matrix-product FLOP of the full update, `Trainer::update_flop`) as a fraction of
+//!   that peak (of twice the peak on 2 threads).
+//!
+//! One thread is reported in **CPU time** of the trainer's thread (Linux schedstat): on a
+//! shared machine a thread waiting for a core does not count, so the figure is what one core
+//! delivers. Two threads are reported in wall-clock time, the fastest of the epochs, next to
+//! the load average: they are only meaningful on an otherwise idle machine.
 
+use std::time::Instant;
+
+use cppo_algo::parallel::UPDATE_CHUNK_ROWS;
+use cppo_algo::timing::thread_cpu_s;
 use cppo_algo::{AlgoKind, ExperimentConfig, Trainer};
+use cppo_nets::gemm::{sgemm, Gemm, Post, Start};
+use ndarray::Array2;
 
 fn main() {
     divan::main();
+    let cfg = config(AlgoKind::Cppo, 1);
+    let d = cppo_env::obs_layout(&cfg.env).len();
+    let mut sizes = vec![d];
+    sizes.extend(&cfg.algo.hidden);
+    let (kernels, mm) = peak(&sizes, UPDATE_CHUNK_ROWS);
+    let peak = kernels.max(mm);
+    println!(
+        "load average {}; matrix-product peak at the update's shapes ({UPDATE_CHUNK_ROWS}-row \
+         chunks, sizes {sizes:?}), one core, CPU time: {kernels:.1} GFLOP/s (cppo_nets::gemm), \
+         {mm:.1} GFLOP/s (matrixmultiply)",
+        loadavg()
+    );
     for kind in [AlgoKind::Cppo, AlgoKind::Ppo] {
         for threads in [1, 2] {
-            split(kind, threads);
+            report(kind, threads, peak);
         }
     }
 }
@@ -33,29 +63,175 @@ fn trainer(kind: AlgoKind, threads: usize) -> Trainer {
     Trainer::new(config(kind, threads)).expect("default config is valid")
 }
 
-/// Prints the fastest epoch's rollout and update seconds.
-fn split(kind: AlgoKind, threads: usize) {
-    let mut cfg = config(kind, threads);
-    cfg.train.wall_clock = true;
-    let mut tr = Trainer::new(cfg).expect("default config is valid");
-    let mut best: Option<(f64, f64, f64)> = None;
-    for _ in 0..10 {
-        let m = tr.run_epoch().expect("finite");
-        let epoch = 4096.0 / m.steps_per_s;
-        if best.is_none_or(|b| epoch < b.0) {
-            best = Some((epoch, m.rollout_s, m.update_s));
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+/// Seconds of `f` on the calling thread's CPU clock (wall clock where there is none).
+fn cpu_seconds(f: impl FnOnce()) -> f64 {
+    let (c0, w0) = (thread_cpu_s(), Instant::now());
+    f();
+    match (c0, thread_cpu_s()) {
+        (Some(a), Some(b)) => b - a,
+        _ => w0.elapsed().as_secs_f64(),
+    }
+}
+
+/// GFLOP/s of the wide products of one chunk of `rows` rows through `sizes` (input, hidden…;
+/// the narrow heads are left out), with the `gemm` kernels and with matrixmultiply: the best
+/// of 7 timings of 400 chunks.
+fn peak(sizes: &[usize], rows: usize) -> (f64, f64) {
+    let fill = |len: usize, salt: usize| -> Vec<f32> {
+        (0..len)
+            .map(|i| ((i * 7919 + salt * 104_729) % 1000) as f32 / 500.0 - 1.0)
+            .collect()
+    };
+    // (m, k, n, a_trans, b_trans) for C (m × n) = op(A) · op(B).
+    let mut shapes = Vec::new();
+    for (l, w) in sizes.windows(2).enumerate() {
+        let (din, dout) = (w[0], w[1]);
+        shapes.push((rows, din, dout, false, false));
+        shapes.push((din, rows, dout, true, false));
+        if l > 0 {
+            shapes.push((rows, dout, din, false, true));
         }
     }
-    let (e, r, u) = best.expect("ten epochs ran");
+    let flop: usize = shapes.iter().map(|&(m, k, n, _, _)| 2 * m * k * n).sum();
+    let ops: Vec<_> = shapes
+        .iter()
+        .enumerate()
+        .map(|(i, &(m, k, n, _, _))| (fill(m * k, i), fill(k * n, i + 50), vec![0.0f32; m * n]))
+        .collect();
+    let mut ops_k = ops.clone();
+    let mut bt: Vec<Vec<f32>> = shapes
+        .iter()
+        .map(|&(_, k, n, _, _)| vec![0.0; k * n])
+        .collect();
+    let mut run_kernels = || {
+        for (i, &(m, k, n, ta, tb)) in shapes.iter().enumerate() {
+            let (a, b, c) = &mut ops_k[i];
+            let b: &[f32] = if tb {
+                // b holds Bᵀ (n × k): the transposed copy the input gradient makes.
+                for p in 0..k {
+                    for j in 0..n {
+                        bt[i][p * n + j] = b[j * k + p];
+                    }
+                }
+                &bt[i]
+            } else {
+                b
+            };
+            sgemm(Gemm {
+                m,
+                k,
+                n,
+                a,
+                a_trans: ta,
+                b,
+                c,
+                start: Start::Accumulate,
+                post: Post::None,
+            });
+        }
+    };
+    let mut ops_m: Vec<_> = shapes
+        .iter()
+        .zip(&ops)
+        .map(|(&(m, k, n, ta, tb), (a, b, _))| {
+            let a = if ta {
+                Array2::from_shape_vec((k, m), a.clone()).unwrap()
+            } else {
+                Array2::from_shape_vec((m, k), a.clone()).unwrap()
+            };
+            let b = if tb {
+                Array2::from_shape_vec((n, k), b.clone()).unwrap()
+            } else {
+                Array2::from_shape_vec((k, n), b.clone()).unwrap()
+            };
+            (a, b, Array2::<f32>::zeros((m, n)))
+        })
+        .collect();
+    let mut run_mm = || {
+        for (&(_, _, _, ta, tb), (a, b, c)) in shapes.iter().zip(ops_m.iter_mut()) {
+            let av = if ta { a.t() } else { a.view() };
+            let bv = if tb { b.t() } else { b.view() };
+            ndarray::linalg::general_mat_mul(1.0, &av, &bv, 1.0, c);
+        }
+    };
+    let best = |run: &mut dyn FnMut()| {
+        let reps = 400;
+        (0..7)
+            .map(|_| {
+                cpu_seconds(|| {
+                    for _ in 0..reps {
+                        run();
+                    }
+                })
+            })
+            .fold(f64::INFINITY, f64::min)
+            .recip()
+            * (reps * flop) as f64
+            * 1e-9
+    };
+    let kernels = best(&mut run_kernels);
+    let mm = best(&mut run_mm);
+    (kernels, mm)
+}
+
+/// Prints the epoch split, env steps/s and the update's GFLOP/s (one thread: CPU time, the
+/// median of 8 epochs; two threads: wall clock, the fastest epoch).
+fn report(kind: AlgoKind, threads: usize, peak: f64) {
+    let mut tr = trainer(kind, threads);
+    tr.run_epoch().expect("finite");
+    let flop = tr.update_flop();
+    let steps = tr.config().train.steps_per_epoch as f64;
+    let mut epochs = Vec::new();
+    for _ in 0..8 {
+        tr.run_epoch().expect("finite");
+        let t = tr.last_timing();
+        let phases = [t.rollout, t.update, t.other];
+        let secs: Vec<f64> = if threads == 1 {
+            phases.iter().map(|p| p.cpu_s.unwrap_or(p.wall_s)).collect()
+        } else {
+            phases.iter().map(|p| p.wall_s).collect()
+        };
+        epochs.push(secs);
+    }
+    let total = |e: &Vec<f64>| e.iter().sum::<f64>();
+    epochs.sort_by(|a, b| total(a).total_cmp(&total(b)));
+    let e = if threads == 1 {
+        &epochs[epochs.len() / 2]
+    } else {
+        &epochs[0]
+    };
+    let (r, u, o) = (e[0], e[1], e[2]);
+    let all = r + u + o;
+    let gflops = flop / u * 1e-9;
+    let ceiling = peak * threads as f64;
     println!(
-        "{kind:?} {threads} thread(s): epoch {:.1} ms = {:.0} env steps/s; rollout {:.1} ms ({:.0} %), \
-         update incl. GAE and multiplier {:.1} ms ({:.0} %)",
-        1e3 * e,
-        4096.0 / e,
+        "{kind:?}, {threads} thread(s) [{}; load {}]: epoch {:.1} ms = {:.0} env steps/s; rollout \
+         {:.1} ms ({:.0} %), update {:.1} ms ({:.0} %), other {:.1} ms ({:.0} %); update {:.1} \
+         GFLOP/s = {:.0} % of {:.1} GFLOP/s ({} × peak)",
+        if threads == 1 {
+            "CPU time, median of 8 epochs"
+        } else {
+            "wall clock, fastest of 8 epochs"
+        },
+        loadavg(),
+        1e3 * all,
+        steps / all,
         1e3 * r,
-        100.0 * r / e,
+        100.0 * r / all,
         1e3 * u,
-        100.0 * u / e
+        100.0 * u / all,
+        1e3 * o,
+        100.0 * o / all,
+        gflops,
+        100.0 * gflops / ceiling,
+        ceiling,
+        threads
     );
 }
 

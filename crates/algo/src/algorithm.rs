@@ -8,6 +8,7 @@ use crate::kl_stop::KlStop;
 use crate::lagrange::Multiplier;
 use crate::metrics::EpochMetrics;
 use crate::parallel::{Minibatch, Train, Workers};
+use crate::timing::{EpochTiming, Stamp};
 use cppo_env::{obs_layout, stream_rng, RngState, VecEnv, VecEnvSnapshot};
 use cppo_nets::{
     approx_kl, fill_standard_normal, linear_decay, Activation, Adam, AdamState, GaussianPolicy,
@@ -171,6 +172,7 @@ pub struct Trainer {
     buf: Buffers,
     obs_layout: Vec<String>,
     workers: Workers,
+    timing: EpochTiming,
 }
 
 fn hidden_act(a: Act) -> Activation {
@@ -219,6 +221,7 @@ impl Trainer {
         let workers = Workers::new(threads, &policy, &vf_r, &vf_c, a.minibatch_size, t.num_envs)
             .map_err(TrainError::Config)?;
         let mut tr = Self {
+            timing: EpochTiming::default(),
             workers,
             obs_layout: obs_layout(&cfg.env),
             buf: Buffers::new(t.steps_per_epoch, t.num_envs, d, act_dim, a.minibatch_size),
@@ -285,6 +288,29 @@ impl Trainer {
         Ok(())
     }
 
+    /// Wall-clock and CPU time of the phases of the last epoch (measured whatever
+    /// `train.wall_clock` says; never written to an output).
+    pub fn last_timing(&self) -> EpochTiming {
+        self.timing
+    }
+
+    /// Floating-point operations of the matrix products of one complete update (every
+    /// minibatch of every update epoch, as without a KL stop): per row, the policy's and the
+    /// critics' [`MlpSpec::train_flop_per_row`]. What the update's GFLOP/s are counted in.
+    pub fn update_flop(&self) -> f64 {
+        let a = &self.cfg.algo;
+        let steps = self.cfg.train.steps_per_epoch as f64;
+        let critics = if a.kind == AlgoKind::Cppo { 2.0 } else { 1.0 }
+            * self.vf_r.spec().train_flop_per_row() as f64;
+        let policy = self.policy.spec().train_flop_per_row() as f64;
+        let epochs = a.update_epochs as f64;
+        if a.critic_full_batch_steps > 0 {
+            steps * (epochs * policy + a.critic_full_batch_steps as f64 * critics)
+        } else {
+            steps * epochs * (policy + critics)
+        }
+    }
+
     /// Epochs completed.
     pub fn epoch(&self) -> usize {
         self.epoch
@@ -305,6 +331,7 @@ impl Trainer {
 
     /// Runs one epoch: rollout, multiplier update, policy and critic updates.
     pub fn run_epoch(&mut self) -> Result<EpochMetrics, TrainError> {
+        let stamp_start = Stamp::now();
         let started = Instant::now();
         let epoch = self.epoch + 1;
         let a = self.cfg.algo.clone();
@@ -318,6 +345,7 @@ impl Trainer {
             self.venv.reset();
         }
         let totals = self.rollout(epoch)?;
+        let stamp_rolled = Stamp::now();
         let rollout_s = started.elapsed().as_secs_f64();
         let steps = self.cfg.train.steps_per_epoch;
         let reward_per_step = self.buf.rew.iter().map(|&r| r as f64).sum::<f64>() / steps as f64;
@@ -353,12 +381,21 @@ impl Trainer {
         let terms = self.multiplier.terms();
 
         self.advantages(lambda);
+        let stamp_update = Stamp::now();
         let up = self.update();
+        let stamp_updated = Stamp::now();
         if multiplier_active && a.lambda_timing == LambdaTiming::After {
             self.multiplier.try_update(j, target)?;
         }
         self.epoch = epoch;
         let epoch_s = started.elapsed().as_secs_f64();
+        self.timing = EpochTiming::from_stamps(
+            stamp_start,
+            stamp_rolled,
+            stamp_update,
+            stamp_updated,
+            Stamp::now(),
+        );
         let wall = self.cfg.train.wall_clock;
         if wall {
             self.wall_s += epoch_s;

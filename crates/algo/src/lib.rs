@@ -8,6 +8,8 @@
 //!   the clipped-surrogate update on the combined advantage with KL early stop; the critics'
 //!   regression on their returns.
 //! - [`eval`]: deterministic evaluation of a saved policy on held-out episode seeds.
+//! - [`parallel`]: `train.threads` (fixed chunks, bit-identical for any thread count);
+//!   [`timing`]: where an epoch's time goes.
 //!
 //! # Episode ends
 //! `terminated` (goal, crash) stops the GAE chain with no bootstrap; `truncated` (time limit)
@@ -33,6 +35,7 @@ pub mod kl_stop;
 pub mod lagrange;
 pub mod metrics;
 pub mod parallel;
+pub mod timing;
 
 pub use algorithm::{quantile, Trainer, TrainerState};
 pub use errors::TrainError;
@@ -42,3 +45,4 @@ pub use hyperparams::{
     LambdaTiming, TrainConfig,
 };
 pub use metrics::EpochMetrics;
+pub use timing::{EpochTiming, Phase};

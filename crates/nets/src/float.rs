@@ -62,6 +62,12 @@ pub trait Float:
         let _ = g;
         false
     }
+    /// `wt` (`n × k`) = transpose of `w` (`k × n`, row-major); [`crate::gemm::transpose`]
+    /// for `f32`.
+    #[inline]
+    fn transpose(w: &[Self], k: usize, n: usize, wt: &mut [Self]) {
+        crate::kernels::transpose_into(w, k, n, wt);
+    }
 }
 
 impl Float for f32 {
@@ -111,6 +117,10 @@ impl Float for f32 {
     #[inline]
     fn simd_gemm(g: crate::gemm::Gemm<'_, Self>) -> bool {
         crate::gemm::sgemm(g)
+    }
+    #[inline]
+    fn transpose(w: &[Self], k: usize, n: usize, wt: &mut [Self]) {
+        crate::gemm::transpose(w, k, n, wt);
     }
 }
 

@@ -89,6 +89,29 @@ pub fn sgemm(g: Gemm<'_, f32>) -> bool {
     false
 }
 
+/// `wt` (`n × k`) = transpose of `w` (`k × n`, row-major), with 8 × 8 register transposes
+/// where the CPU has AVX2 (a copy: no arithmetic, the same bits on any path).
+///
+/// # Panics
+/// If a slice is shorter than `k·n`.
+pub fn transpose(w: &[f32], k: usize, n: usize, wt: &mut [f32]) {
+    assert!(
+        w.len() >= k * n && wt.len() >= k * n,
+        "transpose: slices shorter than {k}×{n}"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        if let Some(simd) = pulp::x86::V3::try_new() {
+            simd.vectorize(
+                #[inline(always)]
+                move || avx::transpose(simd, w, k, n, wt),
+            );
+            return;
+        }
+    }
+    crate::kernels::transpose_into(w, k, n, wt);
+}
+
 fn check<F>(g: &Gemm<'_, F>) {
     let (m, k, n) = (g.m, g.k, g.n);
     assert!(
@@ -127,6 +150,7 @@ fn post_scalar(post: Post<'_, f32>, v: f32, y_at: usize) -> f32 {
 mod avx {
     use super::{post_scalar, Gemm, Post, Start};
     use crate::Activation;
+    use core::arch::x86_64::__m256;
     use pulp::x86::V3;
     use pulp::{f32x8, Simd};
 
@@ -277,6 +301,55 @@ mod avx {
         }
     }
 
+    /// `wt` = `w`ᵀ: 8 × 8 blocks through registers (unpack, shuffle, lane permute), the
+    /// edges element by element.
+    #[inline(always)]
+    pub(super) fn transpose(s: V3, w: &[f32], k: usize, n: usize, wt: &mut [f32]) {
+        let (k8, n8) = (k - k % 8, n - n % 8);
+        for p0 in (0..k8).step_by(8) {
+            for j0 in (0..n8).step_by(8) {
+                let r: [__m256; 8] =
+                    core::array::from_fn(|i| pulp::cast(ld(&w[(p0 + i) * n + j0..])));
+                let x = s.avx;
+                let t0 = x._mm256_unpacklo_ps(r[0], r[1]);
+                let t1 = x._mm256_unpackhi_ps(r[0], r[1]);
+                let t2 = x._mm256_unpacklo_ps(r[2], r[3]);
+                let t3 = x._mm256_unpackhi_ps(r[2], r[3]);
+                let t4 = x._mm256_unpacklo_ps(r[4], r[5]);
+                let t5 = x._mm256_unpackhi_ps(r[4], r[5]);
+                let t6 = x._mm256_unpacklo_ps(r[6], r[7]);
+                let t7 = x._mm256_unpackhi_ps(r[6], r[7]);
+                let u0 = x._mm256_shuffle_ps::<0x44>(t0, t2);
+                let u1 = x._mm256_shuffle_ps::<0xEE>(t0, t2);
+                let u2 = x._mm256_shuffle_ps::<0x44>(t1, t3);
+                let u3 = x._mm256_shuffle_ps::<0xEE>(t1, t3);
+                let u4 = x._mm256_shuffle_ps::<0x44>(t4, t6);
+                let u5 = x._mm256_shuffle_ps::<0xEE>(t4, t6);
+                let u6 = x._mm256_shuffle_ps::<0x44>(t5, t7);
+                let u7 = x._mm256_shuffle_ps::<0xEE>(t5, t7);
+                let o = [
+                    x._mm256_permute2f128_ps::<0x20>(u0, u4),
+                    x._mm256_permute2f128_ps::<0x20>(u1, u5),
+                    x._mm256_permute2f128_ps::<0x20>(u2, u6),
+                    x._mm256_permute2f128_ps::<0x20>(u3, u7),
+                    x._mm256_permute2f128_ps::<0x31>(u0, u4),
+                    x._mm256_permute2f128_ps::<0x31>(u1, u5),
+                    x._mm256_permute2f128_ps::<0x31>(u2, u6),
+                    x._mm256_permute2f128_ps::<0x31>(u3, u7),
+                ];
+                for (i, v) in o.into_iter().enumerate() {
+                    st(&mut wt[(j0 + i) * k + p0..], pulp::cast(v));
+                }
+            }
+        }
+        for p in 0..k {
+            let js = if p < k8 { n8 } else { 0 };
+            for j in js..n {
+                wt[j * k + p] = w[p * n + j];
+            }
+        }
+    }
+
     #[inline(always)]
     pub(super) fn gemm(s: V3, mut g: Gemm<'_, f32>) {
         let (m, k, n) = (g.m, g.k, g.n);
@@ -407,6 +480,20 @@ mod tests {
                             "{m}x{k}x{n} trans {a_trans} case {which} entry {i}: {x} vs {w}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn transpose_moves_every_entry() {
+        for (k, n) in [(64, 64), (33, 64), (64, 33), (7, 5), (16, 9), (1, 1)] {
+            let w = data(k * n, 7);
+            let mut wt = vec![f32::NAN; k * n];
+            transpose(&w, k, n, &mut wt);
+            for p in 0..k {
+                for j in 0..n {
+                    assert_eq!(wt[j * k + p].to_bits(), w[p * n + j].to_bits(), "{k}x{n}");
                 }
             }
         }

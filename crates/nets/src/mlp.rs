@@ -152,6 +152,21 @@ impl MlpSpec {
         self.sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum()
     }
 
+    /// Floating-point operations of the matrix products of one row's forward pass:
+    /// 2 Σ in·out (bias, activation and loss are not counted).
+    pub fn forward_flop_per_row(&self) -> usize {
+        self.sizes.windows(2).map(|w| 2 * w[0] * w[1]).sum()
+    }
+
+    /// Matrix-product operations of one row's forward and backward pass as training does
+    /// them: the forward, the weight gradients (2 Σ in·out again) and the input gradients of
+    /// every layer but the first (no gradient with respect to the observations). For
+    /// 30 → 64 → 64 → 4: 12 544 + 12 544 + 8 704 = 33 792.
+    pub fn train_flop_per_row(&self) -> usize {
+        let input_grads: usize = self.sizes.windows(2).skip(1).map(|w| 2 * w[0] * w[1]).sum();
+        2 * self.forward_flop_per_row() + input_grads
+    }
+
     /// Offset in the flat parameter vector of layer `l`'s weight matrix (its bias follows
     /// at `weight_offset(l) + in·out`).
     pub fn weight_offset(&self, l: usize) -> usize {
@@ -452,7 +467,7 @@ impl MlpLayout {
                     // δ Wᵀ with Wᵀ copied once (B of the kernels is row-major), the activation's
                     // derivative applied to each tile before it is stored.
                     let wt = &mut scratch[..din * dout];
-                    kernels::vectorized(|| kernels::transpose_into(w, din, dout, wt));
+                    F::transpose(w, din, dout, wt);
                     let y = &ws.acts[l][..n * din];
                     let post = if l > 0 {
                         Post::Backprop(hidden_act, y)
@@ -856,6 +871,9 @@ mod tests {
         s.validate().unwrap();
         assert_eq!(s.num_params(), 30 * 64 + 64 + 64 * 64 + 64 + 64 * 4 + 4);
         assert_eq!(s.weight_offset(1), 30 * 64 + 64);
+        assert_eq!(s.train_flop_per_row(), 33_792);
+        let critic = MlpSpec::new(vec![30, 64, 64, 1], Activation::Tanh, Activation::Identity);
+        assert_eq!(critic.train_flop_per_row(), 32_640);
     }
 
     #[test]
