@@ -25,7 +25,7 @@ use std::time::Instant;
 use cppo_algo::parallel::UPDATE_CHUNK_ROWS;
 use cppo_algo::timing::thread_cpu_s;
 use cppo_algo::{AlgoKind, ExperimentConfig, Trainer};
-use cppo_nets::gemm::{sgemm, Gemm, Post, Start};
+use cppo_nets::gemm::{sgemm, transpose, Gemm, Post, Start};
 use ndarray::Array2;
 
 fn main() {
@@ -114,11 +114,7 @@ fn peak(sizes: &[usize], rows: usize) -> (f64, f64) {
             let (a, b, c) = &mut ops_k[i];
             let b: &[f32] = if tb {
                 // b holds Bᵀ (n × k): the transposed copy the input gradient makes.
-                for p in 0..k {
-                    for j in 0..n {
-                        bt[i][p * n + j] = b[j * k + p];
-                    }
-                }
+                transpose(b, n, k, &mut bt[i]);
                 &bt[i]
             } else {
                 b

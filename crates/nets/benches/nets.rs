@@ -229,7 +229,7 @@ fn matmul_peak_matrixmultiply(bencher: Bencher) {
 /// the input gradient does, copy included).
 #[divan::bench]
 fn matmul_peak_simd_kernels(bencher: Bencher) {
-    use cppo_nets::gemm::{sgemm, Gemm, Post, Start};
+    use cppo_nets::gemm::{sgemm, transpose, Gemm, Post, Start};
     let (a, b, mut c) = operands();
     let mut bt: Vec<Vec<f32>> = b.iter().map(|b| vec![0.0; b.len()]).collect();
     if !sgemm(Gemm {
@@ -253,11 +253,7 @@ fn matmul_peak_simd_kernels(bencher: Bencher) {
                 let bs = b[i].as_slice().unwrap();
                 let bm: &[f32] = if tb {
                     // b[i] is n × k: its transpose, k × n, row-major.
-                    for p in 0..k {
-                        for j in 0..n {
-                            bt[i][p * n + j] = bs[j * k + p];
-                        }
-                    }
+                    transpose(bs, n, k, &mut bt[i]);
                     &bt[i]
                 } else {
                     bs

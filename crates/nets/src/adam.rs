@@ -107,11 +107,19 @@ impl<F: Float> Adam<F> {
     /// # Panics
     /// If a length differs from [`Adam::num_params`].
     pub fn step(&mut self, params: &mut [F], grads: &[F]) {
+        self.step_impl(params, Grads::Plain(grads));
+    }
+
+    fn step_impl(&mut self, params: &mut [F], grads: Grads<'_, F>) {
+        let glen = match &grads {
+            Grads::Plain(g) => g.len(),
+            Grads::Scaled(g, _) => g.len(),
+        };
         assert!(
-            params.len() == self.m.len() && grads.len() == self.m.len(),
+            params.len() == self.m.len() && glen == self.m.len(),
             "Adam::step: {} parameters and {} gradients for an optimiser of {}",
             params.len(),
-            grads.len(),
+            glen,
             self.m.len()
         );
         self.t += 1;
@@ -124,12 +132,28 @@ impl<F: Float> Adam<F> {
         let (c1, c2) = (F::from_f64(1.0 - self.beta1), F::from_f64(1.0 - self.beta2));
         let eps = F::from_f64(self.eps);
         let (ms, vs) = (&mut self.m, &mut self.v);
-        kernels::vectorized(|| {
-            for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(ms).zip(vs) {
-                *m = b1 * *m + c1 * g;
-                *v = b2 * *v + c2 * g * g;
-                let denom = v.sqrt() * inv_sqrt_bc2 + eps;
-                *p -= step_size * *m / denom;
+        let k = AdamConsts {
+            b1,
+            b2,
+            c1,
+            c2,
+            eps,
+            step_size,
+            inv_sqrt_bc2,
+        };
+        kernels::vectorized(|| match grads {
+            Grads::Plain(grads) => {
+                for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(ms).zip(vs) {
+                    k.update(p, g, m, v);
+                }
+            }
+            // The clipping's rescaling in the same pass (the same product g·s as a separate
+            // pass would store, so the same bits).
+            Grads::Scaled(grads, s) => {
+                for (((p, g), m), v) in params.iter_mut().zip(grads).zip(ms).zip(vs) {
+                    *g *= s;
+                    k.update(p, *g, m, v);
+                }
             }
         });
     }
@@ -151,12 +175,14 @@ impl<F: Float> Adam<F> {
         max_norm: Option<f64>,
     ) -> f64 {
         let (p, g) = model.params_and_grads_mut();
-        let norm = match max_norm {
-            Some(max) => clip_grad_norm(g, max),
-            None => grad_norm(g),
-        };
+        let norm = grad_norm(g);
         if norm.is_finite() {
-            self.step(p, g);
+            match max_norm {
+                Some(max) if norm > max => {
+                    self.step_impl(p, Grads::Scaled(g, clip_factor(max, norm)));
+                }
+                _ => self.step_impl(p, Grads::Plain(g)),
+            }
         }
         norm
     }
@@ -228,6 +254,40 @@ impl<F: Float> Adam<F> {
     }
 }
 
+/// The factors of one Adam step.
+struct AdamConsts<F> {
+    b1: F,
+    b2: F,
+    c1: F,
+    c2: F,
+    eps: F,
+    step_size: F,
+    inv_sqrt_bc2: F,
+}
+
+impl<F: Float> AdamConsts<F> {
+    /// One parameter's update (inlined into the vectorised loops of [`Adam::step`]).
+    #[inline(always)]
+    fn update(&self, p: &mut F, g: F, m: &mut F, v: &mut F) {
+        *m = self.b1 * *m + self.c1 * g;
+        *v = self.b2 * *v + self.c2 * g * g;
+        let denom = v.sqrt() * self.inv_sqrt_bc2 + self.eps;
+        *p -= self.step_size * *m / denom;
+    }
+}
+
+/// The gradients of one step, possibly with the clipping factor still to apply.
+enum Grads<'a, F> {
+    Plain(&'a [F]),
+    /// Multiplied by the factor (in place) as the step reads them.
+    Scaled(&'a mut [F], F),
+}
+
+/// PyTorch's clipping factor `max_norm / (norm + 1e-6)`.
+fn clip_factor<F: Float>(max_norm: f64, norm: f64) -> F {
+    F::from_f64(max_norm / (norm + 1e-6))
+}
+
 /// Global L2 norm of the gradients (squares accumulated in `f64`, eight lanes in a fixed order).
 pub fn grad_norm<F: Float>(grads: &[F]) -> f64 {
     kernels::vectorized(|| kernels::sum_sq_f64(grads)).sqrt()
@@ -250,7 +310,7 @@ pub fn clip_grad_norm_joint<F: Float>(parts: &mut [&mut [F]], max_norm: f64) -> 
         .sum::<f64>()
         .sqrt();
     if norm.is_finite() && norm > max_norm {
-        let s = F::from_f64(max_norm / (norm + 1e-6));
+        let s = clip_factor(max_norm, norm);
         for p in parts.iter_mut() {
             p.iter_mut().for_each(|g| *g *= s);
         }
@@ -271,4 +331,40 @@ pub fn linear_decay(initial: f64, final_value: f64, progress: f64) -> f64 {
         progress.clamp(0.0, 1.0)
     };
     initial * (1.0 - p) + final_value * p
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Flat(Vec<f32>, Vec<f32>);
+
+    impl Trainable<f32> for Flat {
+        fn params_and_grads_mut(&mut self) -> (&mut [f32], &mut [f32]) {
+            (&mut self.0, &mut self.1)
+        }
+    }
+
+    /// The fused clip-and-step gives the bits of clipping first and stepping after.
+    #[test]
+    fn clipped_step_is_clip_then_step() {
+        let params: Vec<f32> = (0..37).map(|i| (i as f32 * 0.37).sin()).collect();
+        for scale in [0.01f32, 3.0] {
+            let grads: Vec<f32> = (0..37).map(|i| scale * (i as f32 * 1.3).cos()).collect();
+            let mut fused = Flat(params.clone(), grads.clone());
+            let mut apart = Flat(params.clone(), grads.clone());
+            let (mut a, mut b) = (Adam::new(37, 1e-3, 1e-5), Adam::new(37, 1e-3, 1e-5));
+            for _ in 0..3 {
+                fused.1.copy_from_slice(&grads);
+                apart.1.copy_from_slice(&grads);
+                let n1 = a.step_model_clipped(&mut fused, Some(0.5));
+                let n2 = clip_grad_norm(&mut apart.1, 0.5);
+                b.step(&mut apart.0, &apart.1);
+                assert_eq!(n1.to_bits(), n2.to_bits());
+                assert_eq!(fused.1, apart.1, "gradients as left by the step");
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fused.0), bits(&apart.0), "scale {scale}");
+            }
+        }
+    }
 }
