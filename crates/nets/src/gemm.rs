@@ -220,9 +220,41 @@ mod avx {
         }
     }
 
-    /// Rows `i0..i0 + R`, columns `j0..j0 + 8·V` of C.
+    /// Inner dimensions up to which a row block of A is packed on the stack (beyond, the
+    /// tiles read A where it is, with the same arithmetic).
+    const KC: usize = 512;
+
+    /// One k step of a tile: `acc[r][v] = fma(A[r, p], B[p, v-th 8 columns], acc[r][v])`, with
+    /// `col(r)` = A[r, p] and `brow` the tile's columns of B's row p.
     #[inline(always)]
-    fn tile<const R: usize, const V: usize>(s: V3, g: &mut Gemm<'_, f32>, i0: usize, j0: usize) {
+    fn step<const R: usize, const V: usize>(
+        s: V3,
+        acc: &mut [[f32x8; V]; R],
+        col: impl Fn(usize) -> f32,
+        brow: &[f32],
+    ) {
+        let mut bv = [s.splat_f32s(0.0); V];
+        for v in 0..V {
+            bv[v] = ld(&brow[8 * v..]);
+        }
+        for r in 0..R {
+            let av = s.splat_f32s(col(r));
+            for v in 0..V {
+                acc[r][v] = s.mul_add_f32s(av, bv[v], acc[r][v]);
+            }
+        }
+    }
+
+    /// Rows `i0..i0 + R`, columns `j0..j0 + 8·V` of C; `packed` holds those rows of A as
+    /// `k × R` (p-major), if they were packed.
+    #[inline(always)]
+    fn tile<const R: usize, const V: usize>(
+        s: V3,
+        g: &mut Gemm<'_, f32>,
+        packed: Option<&[f32]>,
+        i0: usize,
+        j0: usize,
+    ) {
         let (m, k, n) = (g.m, g.k, g.n);
         let w = 8 * V;
         let mut acc = [[s.splat_f32s(0.0); V]; R];
@@ -244,34 +276,24 @@ mod avx {
                 }
             }
         }
-        if g.a_trans {
-            for p in 0..k {
-                let col = &g.a[p * m + i0..][..R];
-                let brow = &g.b[p * n + j0..][..w];
-                let mut bv = [s.splat_f32s(0.0); V];
-                for v in 0..V {
-                    bv[v] = ld(&brow[8 * v..]);
-                }
-                for r in 0..R {
-                    let av = s.splat_f32s(col[r]);
-                    for v in 0..V {
-                        acc[r][v] = s.mul_add_f32s(av, bv[v], acc[r][v]);
-                    }
+        let b = &g.b[..k * n];
+        match packed {
+            Some(packed) => {
+                for (col, brow) in packed.chunks_exact(R).zip(b.chunks_exact(n)) {
+                    let col: &[f32; R] = col.try_into().expect("R entries");
+                    step::<R, V>(s, &mut acc, |r| col[r], &brow[j0..j0 + w]);
                 }
             }
-        } else {
-            let rows: [&[f32]; R] = core::array::from_fn(|r| &g.a[(i0 + r) * k..][..k]);
-            for p in 0..k {
-                let brow = &g.b[p * n + j0..][..w];
-                let mut bv = [s.splat_f32s(0.0); V];
-                for v in 0..V {
-                    bv[v] = ld(&brow[8 * v..]);
+            None if g.a_trans => {
+                for (arow, brow) in g.a[..k * m].chunks_exact(m).zip(b.chunks_exact(n)) {
+                    let col = &arow[i0..i0 + R];
+                    step::<R, V>(s, &mut acc, |r| col[r], &brow[j0..j0 + w]);
                 }
-                for r in 0..R {
-                    let av = s.splat_f32s(rows[r][p]);
-                    for v in 0..V {
-                        acc[r][v] = s.mul_add_f32s(av, bv[v], acc[r][v]);
-                    }
+            }
+            None => {
+                let a = g.a;
+                for (p, brow) in b.chunks_exact(n).enumerate() {
+                    step::<R, V>(s, &mut acc, |r| a[(i0 + r) * k + p], &brow[j0..j0 + w]);
                 }
             }
         }
@@ -284,20 +306,36 @@ mod avx {
         }
     }
 
-    /// Columns `j0..j0 + 8·V` of every row.
+    /// Rows `i0..i0 + R` of C, all column panels of 16 and 8 (A's rows packed first when
+    /// k ≤ [`KC`], so that the tiles read them as one contiguous stream).
     #[inline(always)]
-    fn panel<const V: usize>(s: V3, g: &mut Gemm<'_, f32>, j0: usize) {
-        let m = g.m;
-        let mut i0 = 0;
-        while i0 + MR <= m {
-            tile::<MR, V>(s, g, i0, j0);
-            i0 += MR;
+    fn row_block<const R: usize>(s: V3, g: &mut Gemm<'_, f32>, pack: &mut [f32], i0: usize) {
+        let (m, k, n) = (g.m, g.k, g.n);
+        let packed = if k <= KC {
+            let pack = &mut pack[..k * R];
+            if g.a_trans {
+                for (dst, arow) in pack.chunks_exact_mut(R).zip(g.a.chunks_exact(m)) {
+                    dst.copy_from_slice(&arow[i0..i0 + R]);
+                }
+            } else {
+                for r in 0..R {
+                    let arow = &g.a[(i0 + r) * k..][..k];
+                    for (dst, &x) in pack.chunks_exact_mut(R).zip(arow) {
+                        dst[r] = x;
+                    }
+                }
+            }
+            Some(&pack[..])
+        } else {
+            None
+        };
+        let mut j0 = 0;
+        while j0 + 16 <= n {
+            tile::<R, 2>(s, g, packed, i0, j0);
+            j0 += 16;
         }
-        match m - i0 {
-            0 => {}
-            1 => tile::<1, V>(s, g, i0, j0),
-            2 => tile::<2, V>(s, g, i0, j0),
-            _ => tile::<3, V>(s, g, i0, j0),
+        if j0 + 8 <= n {
+            tile::<R, 1>(s, g, packed, i0, j0);
         }
     }
 
@@ -353,15 +391,19 @@ mod avx {
     #[inline(always)]
     pub(super) fn gemm(s: V3, mut g: Gemm<'_, f32>) {
         let (m, k, n) = (g.m, g.k, g.n);
-        let mut j0 = 0;
-        while j0 + 16 <= n {
-            panel::<2>(s, &mut g, j0);
-            j0 += 16;
+        let mut pack = [0.0f32; MR * KC];
+        let mut i0 = 0;
+        while i0 + MR <= m {
+            row_block::<MR>(s, &mut g, &mut pack, i0);
+            i0 += MR;
         }
-        if j0 + 8 <= n {
-            panel::<1>(s, &mut g, j0);
-            j0 += 8;
+        match m - i0 {
+            0 => {}
+            1 => row_block::<1>(s, &mut g, &mut pack, i0),
+            2 => row_block::<2>(s, &mut g, &mut pack, i0),
+            _ => row_block::<3>(s, &mut g, &mut pack, i0),
         }
+        let j0 = n - n % 8;
         // The last n mod 8 columns: the same chain per entry, one entry at a time.
         for j in j0..n {
             for i in 0..m {
