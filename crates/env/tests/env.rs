@@ -185,8 +185,9 @@ fn each_crash_cause_terminates() {
     env.reset(0, &mut obs);
     let (info, _) = run_until_done(&mut env, [-1.0; 4], 240);
     assert_eq!(info.crash, Some(CrashKind::Obstacle));
-    // Inside the unsafe zone (1) plus the 239 steps left of the horizon.
-    assert_eq!(info.cost, 240.0);
+    // The crash step inside the unsafe zone (1) plus the steps left of the horizon; every
+    // step before it was inside the unsafe zone too, so the episode costs the whole horizon.
+    assert_eq!(info.cost, 1.0 + f64::from(240 - info.ep_len));
     assert_eq!(info.ep_cost, 240.0);
 
     // Tilt: a roll command (rotors 0, 1 fast; 2, 3 slow).
@@ -227,12 +228,19 @@ fn crash_cost_settings() {
         (CrashCost::Fixed(50.0), 51.0),
         (CrashCost::None, 1.0),
     ] {
-        let mut cfg = custom([0.0, 0.0, 1.05], [2.0, 0.0, 1.0], vec![boxy]);
+        // Start just outside the touch distance (0.06 m) above the box, then fall onto it.
+        let mut cfg = custom([0.0, 0.0, 1.1], [2.0, 0.0, 1.0], vec![boxy]);
+        cfg.action = ActionMode::Absolute;
         cfg.cost.crash_cost = setting;
         let mut env = NavEnv::new(&cfg).unwrap();
         env.reset(0, &mut obs);
-        let info = hover_step(&mut env);
+        let (info, _) = run_until_done(&mut env, [-1.0; 4], 240);
         assert_eq!(info.crash, Some(CrashKind::Obstacle));
+        let want = if setting == CrashCost::RemainingHorizon {
+            1.0 + f64::from(240 - info.ep_len)
+        } else {
+            want
+        };
         assert_eq!(info.cost, want, "{setting:?}");
     }
     // Parsing: the three forms, and a bad value naming the key.
