@@ -153,7 +153,9 @@ pub fn traj_world(cfg: &EnvConfig, layout: &Layout) -> TrajWorld {
     }
     lo[2] = lo[2].min(0.0);
     let arena = &cfg.arena;
+    let mut clipped = false;
     for i in 0..3 {
+        clipped |= lo[i] - PLOT_MARGIN < arena.min[i] || hi[i] + PLOT_MARGIN > arena.max[i];
         lo[i] = (lo[i] - PLOT_MARGIN).max(arena.min[i]);
         hi[i] = (hi[i] + PLOT_MARGIN).min(arena.max[i]);
         if lo[i].is_nan() || hi[i].is_nan() || lo[i] >= hi[i] {
@@ -169,6 +171,13 @@ pub fn traj_world(cfg: &EnvConfig, layout: &Layout) -> TrajWorld {
         goal: layout.goal,
         goal_radius: cfg.termination.goal_radius,
         bounds: (lo, hi),
+        // The box is the layout's extent plus a margin, not the arena (whose walls are a
+        // crash), unless the arena cut it.
+        bounds_label: if clipped {
+            format!("layout + {PLOT_MARGIN} m, cut at the arena")
+        } else {
+            format!("layout + {PLOT_MARGIN} m (not the arena)")
+        },
     }
 }
 

@@ -63,10 +63,31 @@ pub fn apply_override(root: &mut toml::Table, o: &Override) -> Result<()> {
     Ok(())
 }
 
+/// Largest settings file read (bytes): a real one is a few KiB; a device such as `/dev/zero`
+/// or a huge file is refused instead of filling the memory.
+pub const MAX_SETTINGS_BYTES: u64 = 16 << 20;
+
+/// The text of a settings file, at most [`MAX_SETTINGS_BYTES`] long.
+fn read_text_capped(path: &Path) -> Result<String> {
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_SETTINGS_BYTES + 1).read_to_end(&mut bytes))
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    if bytes.len() as u64 > MAX_SETTINGS_BYTES {
+        bail!(
+            "{}: longer than {} MiB, not a settings file",
+            path.display(),
+            MAX_SETTINGS_BYTES >> 20
+        );
+    }
+    String::from_utf8(bytes)
+        .map_err(|e| anyhow!("cannot read {}: not UTF-8 text ({e})", path.display()))
+}
+
 /// Reads a TOML file into `T`, with the file's name and TOML's line and column in errors.
 pub fn read_toml<T: DeserializeOwned>(path: &Path) -> Result<(T, toml::Table)> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = read_text_capped(path)?;
     let table: toml::Table = toml::from_str(&text)
         .map_err(|e| anyhow!("{}: {}", path.display(), one_line(&e, &text)))?;
     let value: T = toml::from_str(&text)

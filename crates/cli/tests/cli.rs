@@ -1817,6 +1817,11 @@ fn case09_jobs_are_capped_at_the_number_of_runs() {
         text(&o.stderr)
     );
     assert!(text(&read(&out.join("summary.md"))).contains("on 2 threads"));
+    // The singular, as `--jobs 1` reports it.
+    assert_eq!(cppo_cli::compare::threads(1), "1 thread");
+    assert_eq!(cppo_cli::compare::threads(3), "3 threads");
+    let help = text(&cppo(&["compare", "--help"]).stdout);
+    assert!(help.contains("one per core"), "{help}");
 }
 
 /// Case 10: a closed stdout ends quietly; a full one is an error line.
@@ -1980,4 +1985,240 @@ fn case14_messages_and_docs() {
     assert_eq!(runs.len(), spec.variants.len() * spec.seeds.len());
     let ignore = std::fs::read_to_string(root.join(".gitignore")).unwrap();
     assert!(ignore.lines().any(|l| l == "/runs/"), "{ignore}");
+}
+
+/// Case 1 for `cppo export` (its own all-or-nothing writer): a FIFO among the targets is
+/// refused before anything is written and stays a FIFO; a symlink is followed.
+#[test]
+fn case01_export_never_replaces_a_non_regular_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("export");
+    std::fs::create_dir_all(&out).unwrap();
+    let fifo = out.join("cppo_policy.json");
+    mkfifo(&fifo);
+    let ckpt = shared_run().join("checkpoint.json");
+    let args = [
+        "export",
+        "--checkpoint",
+        s(&ckpt),
+        "--format",
+        "json",
+        "--out",
+        s(&out),
+    ];
+    let o = cppo(&args);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("refusing to replace"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(is_fifo(&fifo), "the FIFO was replaced");
+    std::fs::remove_file(&fifo).unwrap();
+    let target = dir.path().join("elsewhere.json");
+    write(&target, "old");
+    std::os::unix::fs::symlink(&target, &fifo).unwrap();
+    let o = cppo(&args);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(std::fs::symlink_metadata(&fifo)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert!(text(&read(&target)).contains("\"policy\""));
+}
+
+/// Case 14: the grey outline of trajectories.svg has a legend entry saying what it is.
+#[test]
+fn case14_trajectory_plot_labels_its_grey_outline() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("eval");
+    let ckpt = shared_run().join("checkpoint.json");
+    let o = cppo(&[
+        "eval",
+        "--checkpoint",
+        s(&ckpt),
+        "--episodes",
+        "1",
+        "--deterministic",
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let svg = text(&read(&out.join("trajectories.svg")));
+    assert!(svg.contains("layout + 0.3 m"), "the outline is unlabelled");
+}
+
+/// The seeds of the compare-file corpus: the issue's cases and edge values.
+const COMPARE_CORPUS: &[&str] = &[
+    "seeds = [18446744073709551615]\n[[variants]]\nname = \"a\"\n",
+    "seeds = [-1]\n[[variants]]\nname = \"a\"\n",
+    "seeds = []\n[[variants]]\nname = \"a\"\n",
+    "seeds = [0, 0]\n[[variants]]\nname = \"a\"\n",
+    "seeds = [0]\n",
+    "seeds = [0]\n[[variants]]\nname = \"../up\"\n",
+    "seeds = [0]\n[[variants]]\nname = \"a\"\n[[variants]]\nname = \"a\"\n",
+    "seeds = [0]\nbaseline = \"nope\"\n[[variants]]\nname = \"a\"\n",
+    "seeds = [0]\nbase = \"missing.toml\"\n[[variants]]\nname = \"a\"\n",
+    "seeds = [0]\neval_episodes = 0\n[[variants]]\nname = \"a\"\n",
+    "seeds = [0]\n[[variants]]\nname = \"a\"\nset = { \"algo.pi_lr\" = 1e30 }\n",
+    "seeds = [0]\n[[variants]]\nname = \"a\"\nset = { \"train.steps_per_epoch\" = 1000000000000 }\n",
+    "seeds = [0]\n[[variants]]\nname = \"a\"\nset = { \"env.termination.touch_distance\" = 5 }\n",
+    "seeds = [0]\n[[variants]]\nname = \"a\"\nset = { \"env.custom.obstacles\" = [] , \"env.scenario\" = \"custom\" }\n",
+    "seeds = [0]\n[[variants]]\nname = \"a\"\nset = { \"env.random.min_goal_distance\" = 100, \"env.scenario\" = \"random\" }\n",
+    "seeds = [0]\n[[variants]]\nname = \"a\"\nset = { \"x.y\" = 1 }\n",
+    "seeds = [0]\nunknown = 1\n[[variants]]\nname = \"a\"\n",
+];
+
+#[test]
+fn fuzz_compare_file_never_panics() {
+    let mut rng = ChaCha8Rng::seed_from_u64(0xc0_3a2e);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("fuzz-compare.toml");
+    let out = dir.path().join("out");
+    let long_name = format!(
+        "seeds = [0]\n[[variants]]\nname = \"{}\"\n",
+        "v".repeat(100_000)
+    );
+    let mut corpus: Vec<String> = COMPARE_CORPUS.iter().map(|c| c.to_string()).collect();
+    corpus.push(long_name);
+    corpus.push(COMPARE.to_string());
+    let (mut ok, mut err) = (0, 0);
+    for case in 0..300 {
+        let bytes: Vec<u8> = if case < corpus.len() {
+            corpus[case].clone().into_bytes()
+        } else {
+            let seed = &corpus[rng.random_range(0..corpus.len())];
+            match case % 3 {
+                0 => mutate(&mut rng, seed.as_bytes(), TOML_TOKENS),
+                1 => replace_value(&mut rng, COMPARE.as_bytes(), TOML_VALUES),
+                _ => mutate(&mut rng, COMPARE.as_bytes(), TOML_TOKENS),
+            }
+        };
+        std::fs::write(&path, &bytes).unwrap();
+        let r = std::panic::catch_unwind(|| {
+            cppo_cli::compare::resolve_runs(&path, &out).and_then(|(_, runs)| {
+                for r in &runs {
+                    cppo_cli::train::check_run_memory(&r.cfg)?;
+                }
+                Ok(runs.len())
+            })
+        });
+        match r {
+            Ok(Ok(_)) => ok += 1,
+            Ok(Err(e)) => {
+                let msg = cppo_cli::outcome::shorten_message(&format!("{e:#}"));
+                assert!(!msg.contains('\n'), "case {case}: multi-line error {msg:?}");
+                assert!(
+                    msg.len() < 2000,
+                    "case {case}: {} bytes of error",
+                    msg.len()
+                );
+                err += 1;
+            }
+            Err(_) => panic!(
+                "case {case}: resolve_runs panicked on {:?}",
+                String::from_utf8_lossy(&bytes)
+            ),
+        }
+    }
+    eprintln!("compare fuzz: {ok} resolved, {err} refused");
+    assert!(ok > 10 && err > 10, "ok {ok}, err {err}");
+}
+
+#[test]
+fn fuzz_replay_csv_never_panics() {
+    use cppo_cli::simulate::{run, SimulateArgs};
+    let mut rng = ChaCha8Rng::seed_from_u64(0x4e_91a7);
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.csv");
+    let out = dir.path().join("out.csv");
+    let reference = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../dynamics/tests/data/gpd/a_hover_pyb_ctrl30.csv"),
+    )
+    .unwrap();
+    // The header, the initial state and a few commands.
+    let base: String = reference
+        .lines()
+        .take(6)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let header = base.lines().next().unwrap().to_string();
+    let row = base.lines().nth(1).unwrap().to_string();
+    let with_rpm = |v: &str| {
+        let cols: Vec<&str> = header.split(',').collect();
+        let cells: Vec<String> = row
+            .split(',')
+            .zip(&cols)
+            .map(|(c, name)| {
+                if name.starts_with("rpm") {
+                    v.to_string()
+                } else {
+                    c.to_string()
+                }
+            })
+            .collect();
+        format!("{header}\n{row}\n{}\n", cells.join(","))
+    };
+    let mut corpus: Vec<String> = vec![
+        base.clone(),
+        with_rpm("1e300"),
+        with_rpm("NaN"),
+        with_rpm("-1"),
+        with_rpm("inf"),
+        format!("{header}\n"),
+        String::new(),
+        "x,y,z\n1,2,3\n".to_string(),
+        format!("{header}\n{}\n", "0".repeat(70_000)),
+    ];
+    corpus.push(base.replacen(",", ",,", 3));
+    let (mut ok, mut err) = (0, 0);
+    for case in 0..200 {
+        let bytes: Vec<u8> = if case < corpus.len() {
+            corpus[case].clone().into_bytes()
+        } else {
+            let tokens: &[&str] = &[",", "\n", "1e300", "NaN", "-0", "\"", "0.0", "", "1e-320"];
+            let pick = rng.random_range(0..corpus.len());
+            mutate(&mut rng, corpus[pick].as_bytes(), tokens)
+        };
+        std::fs::write(&input, &bytes).unwrap();
+        let args = SimulateArgs {
+            physics: cppo_dynamics::Physics::Pyb,
+            ctrl_hz: 30,
+            physics_hz: 240,
+            replay: Some(input.clone()),
+            init: None,
+            rpm: None,
+            out: out.clone(),
+        };
+        match std::panic::catch_unwind(|| run(&args)) {
+            Ok(Ok(())) => {
+                let written = std::fs::read_to_string(&out).unwrap();
+                assert!(
+                    !written.contains("NaN") && !written.contains("inf"),
+                    "case {case}: non-finite state written"
+                );
+                ok += 1;
+            }
+            Ok(Err(e)) => {
+                let msg = cppo_cli::outcome::shorten_message(&format!("{e:#}"));
+                assert!(!msg.contains('\n'), "case {case}: multi-line error {msg:?}");
+                assert!(
+                    msg.len() < 2000,
+                    "case {case}: {} bytes of error",
+                    msg.len()
+                );
+                err += 1;
+            }
+            Err(_) => panic!(
+                "case {case}: simulate panicked on {:?}",
+                String::from_utf8_lossy(&bytes)
+            ),
+        }
+    }
+    // Nothing but the input and (for accepted cases) the output: no temporary debris.
+    assert!(std::fs::read_dir(dir.path()).unwrap().count() <= 2);
+    eprintln!("replay fuzz: {ok} replayed, {err} refused");
+    // The unmutated file replays; most mutations break it.
+    assert!(ok >= 1 && err > 20, "ok {ok}, err {err}");
 }

@@ -523,27 +523,68 @@ pub fn json_model(m: &ExportModel) -> Result<String> {
 
 /// Writes `files` (name, bytes) into `dir` all-or-nothing: every file goes to a temporary
 /// name first; only when all are written are they renamed into place. On failure the
-/// temporary files are removed.
+/// temporary files are removed. A symlink is followed (the link stays); a target that is not
+/// a regular file (a folder, FIFO, device) is refused before anything is written.
 pub fn write_all_atomic(dir: &Path, files: &[(String, Vec<u8>)]) -> Result<()> {
     ensure_dir(dir)?;
-    let tmp_of = |name: &str| dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let cleanup = |upto: usize| {
-        for (name, _) in &files[..upto] {
-            let _ = std::fs::remove_file(tmp_of(name));
-        }
-    };
-    for (k, (name, bytes)) in files.iter().enumerate() {
-        let tmp = tmp_of(name);
-        if let Err(e) = std::fs::write(&tmp, bytes) {
-            cleanup(k + 1);
-            return Err(e).with_context(|| format!("cannot write {}", tmp.display()));
-        }
-    }
+    let mut targets = Vec::with_capacity(files.len());
     for (name, _) in files {
         let path = dir.join(name);
-        if let Err(e) = std::fs::rename(tmp_of(name), &path) {
+        let target = match std::fs::symlink_metadata(&path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => path,
+            Err(e) => return Err(e).with_context(|| format!("cannot inspect {}", path.display())),
+            Ok(m) if m.file_type().is_file() => path,
+            Ok(m) if m.file_type().is_symlink() => {
+                let t = std::fs::canonicalize(&path).with_context(|| {
+                    format!(
+                        "cannot write {}: a symlink to a missing file",
+                        path.display()
+                    )
+                })?;
+                if !t.is_file() {
+                    bail!("cannot write {}: it links to something that is not a regular file; refusing to replace it", path.display());
+                }
+                t
+            }
+            Ok(_) => bail!(
+                "cannot write {}: it is not a regular file; refusing to replace it",
+                path.display()
+            ),
+        };
+        targets.push(target);
+    }
+    let tmp_of = |target: &Path| {
+        let name = target
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        target.with_file_name(format!(".{name}.tmp-{}-0", std::process::id()))
+    };
+    let cleanup = |upto: usize| {
+        for t in &targets[..upto] {
+            let _ = std::fs::remove_file(tmp_of(t));
+        }
+    };
+    for (k, ((_, bytes), target)) in files.iter().zip(&targets).enumerate() {
+        let tmp = tmp_of(target);
+        let written = std::fs::File::create(&tmp).and_then(|mut f| {
+            std::io::Write::write_all(&mut f, bytes)?;
+            f.sync_all()
+        });
+        if let Err(e) = written {
+            cleanup(k + 1);
+            return Err(e).with_context(|| format!("cannot write {}", target.display()));
+        }
+    }
+    for target in &targets {
+        if let Err(e) = std::fs::rename(tmp_of(target), target) {
             cleanup(files.len());
-            return Err(e).with_context(|| format!("cannot write {}", path.display()));
+            return Err(e).with_context(|| format!("cannot write {}", target.display()));
+        }
+    }
+    for target in &targets {
+        if let Some(d) = target.parent() {
+            cppo_nets::atomic::sync_folder(d)
+                .with_context(|| format!("cannot flush the folder of {}", target.display()))?;
         }
     }
     Ok(())

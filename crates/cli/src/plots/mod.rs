@@ -231,6 +231,7 @@ pub(crate) mod test_support {
             goal: [0.0, 0.0, 1.0],
             goal_radius: 0.1,
             bounds: ([-2.0, -2.0, 0.0], [2.0, 2.0, 2.0]),
+            bounds_label: "arena".into(),
         }
     }
 

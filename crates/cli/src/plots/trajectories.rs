@@ -30,8 +30,11 @@ pub struct TrajWorld {
     pub goal: [f64; 3],
     /// Radius of the goal region.
     pub goal_radius: f64,
-    /// Arena bounds `(min corner, max corner)`; the views show at least this box.
+    /// Box drawn as a grey outline, `(min corner, max corner)`; the views show at least this
+    /// box.
     pub bounds: ([f64; 3], [f64; 3]),
+    /// Legend entry of the grey outline, saying what the box is (empty: no entry).
+    pub bounds_label: String,
 }
 
 impl TrajWorld {
@@ -377,6 +380,18 @@ fn draw_markers<'a, 'b: 'a>(
             + Circle::new((0, 0), 7, GOAL.mix(0.9).stroke_width(1))
             + Cross::new((0, 0), 4, GOAL.stroke_width(2))
     });
+    if !world.bounds_label.is_empty() {
+        chart
+            .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
+            .map_err(plot_err)?
+            .label(world.bounds_label.clone())
+            .legend(|(x, y)| {
+                Rectangle::new(
+                    [(x + 4, y - 6), (x + 18, y + 6)],
+                    BLACK.mix(0.35).stroke_width(1),
+                )
+            });
+    }
     if world.obstacles.is_empty() {
         return Ok(());
     }
@@ -569,6 +584,7 @@ mod tests {
             goal: [0.0; 3],
             goal_radius: 0.0,
             bounds: ([0.0; 3], [0.0; 3]),
+            bounds_label: String::new(),
         };
         assert!(is_svg(&trajectories_svg_string("", &empty, &[]).unwrap()));
         let broken = TrajWorld {
@@ -581,6 +597,7 @@ mod tests {
             goal: [f64::INFINITY; 3],
             goal_radius: f64::NAN,
             bounds: ([f64::NAN; 3], [f64::NAN; 3]),
+            bounds_label: String::new(),
         };
         let trajs = vec![vec![], vec![[f64::NAN; 3]], vec![[1e3, -1e3, 5.0]]];
         assert!(is_svg(
