@@ -25,7 +25,8 @@ run_compare() { # name config
     sed -i "s#^base = \"\\(.*\\)\"#base = \"$(pwd)/configs/\\1\"#" "$file"
   fi
   local start=$SECONDS
-  "$bin" compare --config "$file" --out "$out/$name" --quiet > "$out/$name.stdout"
+  # --force: regenerating replaces the older comparison in the folder (compare refuses otherwise).
+  "$bin" compare --config "$file" --out "$out/$name" --force --quiet > "$out/$name.stdout"
   grep -v "^$name:" "$out/timings.txt" > "$out/timings.tmp" || true
   echo "$name: $((SECONDS - start)) s" >> "$out/timings.tmp"
   mv "$out/timings.tmp" "$out/timings.txt"

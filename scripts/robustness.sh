@@ -24,7 +24,7 @@ start=$SECONDS
   for s in $seeds; do echo "nominal configs/cppo.toml $s"; done
   for s in $robust_seeds; do echo "robust configs/cppo-robust.toml $s"; done
 } | xargs -P "$jobs" -L 1 bash -c \
-  '"$0" train --config "$2" --seed "$3" --out "'"$out"'/runs/$1/seed$3" --quiet > "'"$out"'/runs/$1-seed$3.stdout"' "$bin"
+  '"$0" train --force --config "$2" --seed "$3" --out "'"$out"'/runs/$1/seed$3" --quiet > "'"$out"'/runs/$1-seed$3.stdout"' "$bin"
 echo "training: $((SECONDS - start)) s"
 for name in nominal robust; do
   ckpts=()
