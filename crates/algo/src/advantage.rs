@@ -6,7 +6,8 @@
 //! | `report` (the report's code) | `standardise(A_R − λ·A_C)` from the raw advantages |
 //!
 //! `Â_R` is the standardised reward advantage (when `algo.norm_adv`), `Ā_C` the centred cost
-//! advantage. PPO (`algo.kind = "ppo"`) uses `Â_R` alone, whatever λ. With λ = 0 every CPPO
+//! advantage. PPO (`algo.kind = "ppo"`, and the baselines `ppo_early_terminated`, `saute`,
+//! `cup`) uses `Â_R` alone, whatever λ. With λ = 0 every CPPO
 //! combination is exactly PPO's advantage (same bits), which the tests check.
 
 use crate::gae::{centre, standardise};
@@ -32,7 +33,9 @@ pub fn combine_advantages(
         "combine_advantages: lengths differ"
     );
     match (kind, combination) {
-        (AlgoKind::Ppo, _) => {
+        // PPO and the baselines built on it: the reward advantage alone (CUP handles the cost
+        // in its projection step, see crate::baselines).
+        (AlgoKind::Ppo | AlgoKind::PpoEarlyTerminated | AlgoKind::Saute | AlgoKind::Cup, _) => {
             out.copy_from_slice(adv_r);
             if norm_adv {
                 standardise(out);

@@ -1,6 +1,9 @@
 //! The PPO / CPPO trainer: rollout, GAE, multiplier, clipped update, checkpoints.
 
 use crate::advantage::combine_advantages;
+use crate::baselines::{
+    cup_cost_coef, cup_projection, early_terminate_step, saute_step, CupBatch, CupScratch, CupStep,
+};
 use crate::errors::TrainError;
 use crate::gae::{compute_gae, GaeInputs};
 use crate::hyperparams::{Act, AlgoKind, CostMeasure, ExperimentConfig, LambdaTiming};
@@ -83,6 +86,8 @@ struct Buffers {
     boot_c: Vec<f32>,
     last_r: Vec<f32>,
     last_c: Vec<f32>,
+    /// PPO-EarlyTerminated: which environments were cut on the current step.
+    cut: Vec<bool>,
     adv_r: Vec<f32>,
     ret_r: Vec<f32>,
     adv_c: Vec<f32>,
@@ -117,6 +122,7 @@ impl Buffers {
             boot_c: z(steps),
             last_r: z(n),
             last_c: z(n),
+            cut: vec![false; n],
             adv_r: z(steps),
             ret_r: z(steps),
             adv_c: z(steps),
@@ -173,6 +179,8 @@ pub struct Trainer {
     obs_layout: Vec<String>,
     workers: Workers,
     timing: EpochTiming,
+    /// CUP's projection buffers (`algo.kind = "cup"` only).
+    cup: Option<CupScratch>,
 }
 
 fn hidden_act(a: Act) -> Activation {
@@ -198,7 +206,9 @@ impl Trainer {
             toml::to_string(&stored).map_err(|e| TrainError::Config(e.to_string()))?;
         let t = &cfg.train;
         let a = &cfg.algo;
-        let venv = VecEnv::new(&cfg.env, t.num_envs, cfg.seed)?;
+        // The task as the policy sees it (Saute observes its budget).
+        let task_env = cfg.task_env();
+        let venv = VecEnv::new(&task_env, t.num_envs, cfg.seed)?;
         let d = venv.obs_dim();
         let act_dim = venv.act_dim();
         let mut init = stream_rng(cfg.seed, STREAM_INIT);
@@ -223,7 +233,9 @@ impl Trainer {
         let mut tr = Self {
             timing: EpochTiming::default(),
             workers,
-            obs_layout: obs_layout(&cfg.env),
+            obs_layout: obs_layout(&task_env),
+            cup: (a.kind == AlgoKind::Cup)
+                .then(|| CupScratch::new(t.steps_per_epoch, d, act_dim, a.minibatch_size)),
             buf: Buffers::new(t.steps_per_epoch, t.num_envs, d, act_dim, a.minibatch_size),
             config_toml,
             venv,
@@ -323,9 +335,10 @@ impl Trainer {
 
     /// The current multiplier λ (0 for PPO).
     pub fn lambda(&self) -> f64 {
-        match self.cfg.algo.kind {
-            AlgoKind::Ppo => 0.0,
-            AlgoKind::Cppo => self.multiplier.lambda(),
+        if self.cfg.algo.kind.has_multiplier() {
+            self.multiplier.lambda()
+        } else {
+            0.0
         }
     }
 
@@ -384,6 +397,9 @@ impl Trainer {
         let stamp_update = Stamp::now();
         let up = self.update();
         let stamp_updated = Stamp::now();
+        if a.kind == AlgoKind::Cup {
+            self.cup_step(epoch, lambda)?;
+        }
         if multiplier_active && a.lambda_timing == LambdaTiming::After {
             self.multiplier.try_update(j, target)?;
         }
@@ -409,7 +425,7 @@ impl Trainer {
             }
         };
         let pid =
-            matches!(a.lagrange.rule, crate::lagrange::UpdateRule::Pid) && a.kind == AlgoKind::Cppo;
+            matches!(a.lagrange.rule, crate::lagrange::UpdateRule::Pid) && a.kind.has_multiplier();
         let log_std = self.policy.log_std();
         let metrics = EpochMetrics {
             epoch,
@@ -448,6 +464,40 @@ impl Trainer {
         Ok(metrics)
     }
 
+    /// CUP's projection step after the PPO step ([`crate::baselines::cup_projection`]).
+    fn cup_step(&mut self, epoch: usize, lambda: f64) -> Result<(), TrainError> {
+        let a = &self.cfg.algo;
+        let step = CupStep {
+            cost_coef: cup_cost_coef(lambda, a.gamma, a.gae_lambda),
+            epochs: a.cup.effective_epochs(a),
+            minibatch: a.minibatch_size,
+            target_kl: a.cup.effective_target_kl(a),
+            max_grad_norm: (a.max_grad_norm > 0.0).then_some(a.max_grad_norm),
+        };
+        let b = &self.buf;
+        let scratch = self.cup.as_mut().expect("CUP buffers exist for kind = cup");
+        let st = cup_projection(
+            &mut self.policy,
+            &mut self.pi_opt,
+            CupBatch {
+                obs: b.obs.view(),
+                act: b.act.view(),
+                logp: b.logp.view(),
+                adv_c: &b.adv_c,
+            },
+            step,
+            &mut self.rng_shuffle,
+            scratch,
+        );
+        if st.bad_grad || !st.loss.is_finite() || !st.kl.is_finite() {
+            return Err(TrainError::Diverged {
+                epoch,
+                what: "CUP's projection step (gradient, loss or KL) is not finite".into(),
+            });
+        }
+        Ok(())
+    }
+
     fn rollout(&mut self, epoch: usize) -> Result<EpisodeTotals, TrainError> {
         let n = self.cfg.train.num_envs;
         let t_steps = self.cfg.train.steps_per_epoch / n;
@@ -455,6 +505,17 @@ impl Trainer {
         let norm_obs = self.cfg.algo.norm_obs;
         let window = self.cfg.algo.cost_window.max(64);
         let mut totals = EpisodeTotals::default();
+        let kind = self.cfg.algo.kind;
+        let saute = self.cfg.algo.saute;
+        let crash_penalty = self.cfg.env.reward.crash_penalty;
+        let early_terminated = kind == AlgoKind::PpoEarlyTerminated;
+        let cut_limit = self.cfg.limit_per_episode();
+        let cut_penalty = self
+            .cfg
+            .algo
+            .early_terminated
+            .cut_penalty
+            .unwrap_or(crash_penalty) as f32;
         let b = &mut self.buf;
         for t in 0..t_steps {
             let (lo, hi) = (t * n, (t + 1) * n);
@@ -498,6 +559,20 @@ impl Trainer {
             b.cost[lo..hi].copy_from_slice(self.venv.costs());
             b.term[lo..hi].copy_from_slice(self.venv.terminated());
             b.trunc[lo..hi].copy_from_slice(self.venv.truncated());
+            // The baselines' changes to what the learner sees (crate::baselines).
+            if kind == AlgoKind::Saute {
+                saute_step(self.venv.infos(), saute, crash_penalty, &mut b.rew[lo..hi]);
+            }
+            if early_terminated {
+                early_terminate_step(
+                    self.venv.infos(),
+                    cut_limit,
+                    cut_penalty,
+                    &mut b.rew[lo..hi],
+                    &mut b.term[lo..hi],
+                    &mut b.cut,
+                );
+            }
             if self.venv.truncated().iter().any(|&x| x) {
                 // Bootstrap truncated episodes from their final observation.
                 b.step_obs
@@ -516,8 +591,15 @@ impl Trainer {
                     b.boot_c[lo + k] = *v;
                 }
             }
-            for info in self.venv.infos() {
-                if info.terminated || info.truncated {
+            if early_terminated {
+                for (k, &cut) in b.cut.iter().enumerate() {
+                    if cut {
+                        self.venv.end_episode(k);
+                    }
+                }
+            }
+            for (k, info) in self.venv.infos().iter().enumerate() {
+                if info.terminated || info.truncated || (early_terminated && b.cut[k]) {
                     totals.episodes += 1;
                     totals.ret += info.ep_return;
                     totals.len += info.ep_len as f64;
@@ -617,7 +699,7 @@ impl Trainer {
         let clip = a.clip as f32;
         let ent = a.ent_coef as f32;
         let max_norm = (a.max_grad_norm > 0.0).then_some(a.max_grad_norm);
-        let train_cost = a.kind == AlgoKind::Cppo;
+        let train_cost = a.kind.has_multiplier();
         let critics_in_loop = a.critic_full_batch_steps == 0;
         let mut st = UpdateStats::default();
         let mut vr_n = 0usize;
@@ -775,7 +857,7 @@ impl Trainer {
             format!("{g} is not finite")
         } else if !up.loss_finite {
             "the policy loss is not finite".into()
-        } else if let Some((col, v)) = m.first_non_finite(self.cfg.algo.kind == AlgoKind::Cppo) {
+        } else if let Some((col, v)) = m.first_non_finite(self.cfg.algo.kind.has_multiplier()) {
             format!("{col} = {v} is not finite")
         } else if bad(self.policy.params()) {
             "a policy parameter is not finite".into()

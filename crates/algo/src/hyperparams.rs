@@ -3,10 +3,11 @@
 //! names the key of the first bad one.
 
 use crate::lagrange::{CostLimit, CostPer, LagrangeConfig, LagrangeError, UpdateRule};
-use cppo_env::{EnvConfig, EnvConfigError};
+use cppo_env::{BudgetObs, EnvConfig, EnvConfigError};
 use serde::{Deserialize, Serialize};
 
-/// PPO (cost measured, never used) or CPPO (PPO-Lagrangian).
+/// The algorithm: PPO, CPPO (PPO-Lagrangian) or one of the safe-RL baselines beside it
+/// (see [`crate::baselines`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum AlgoKind {
@@ -15,6 +16,106 @@ pub enum AlgoKind {
     /// Constrained PPO with a Lagrange multiplier.
     #[default]
     Cppo,
+    /// PPO on the early-terminated MDP (Sun et al. 2021; OmniSafe `PPOEarlyTerminated`): a
+    /// training episode is cut (terminated, no bootstrap) once its cost exceeds the limit.
+    PpoEarlyTerminated,
+    /// Saute RL (Sootla et al., ICML 2022; OmniSafe `PPOSaute`): PPO on the task with the
+    /// remaining safety budget observed and the reward replaced once the budget is spent.
+    Saute,
+    /// Constrained Update Projection (Yang et al., NeurIPS 2022; OmniSafe `CUP`): the PPO step
+    /// on the reward, then a first-order projection step on the cost surrogate within a KL
+    /// ball around the PPO step's policy.
+    Cup,
+}
+
+impl AlgoKind {
+    /// The name written in files (`algo.kind`).
+    pub fn name(self) -> &'static str {
+        match self {
+            AlgoKind::Ppo => "ppo",
+            AlgoKind::Cppo => "cppo",
+            AlgoKind::PpoEarlyTerminated => "ppo_early_terminated",
+            AlgoKind::Saute => "saute",
+            AlgoKind::Cup => "cup",
+        }
+    }
+
+    /// Whether the kind has a Lagrange multiplier (CPPO, CUP).
+    pub fn has_multiplier(self) -> bool {
+        matches!(self, AlgoKind::Cppo | AlgoKind::Cup)
+    }
+}
+
+/// `[algo.saute]`: Saute RL's parameters (used by `algo.kind = "saute"`). The budget is
+/// `algo.cost_limit` per episode (OmniSafe: `safety_budget` = the cost limit).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SauteConfig {
+    /// Discount of the safety state per step, in (0, 1] (default: 0.999, OmniSafe
+    /// `PPOSaute.yaml` `saute_gamma`; its navigation tasks use 0.9999).
+    pub gamma: f64,
+    /// Reward of every step taken with the budget spent (z ≤ 0 after the step's cost),
+    /// replacing the task's reward, finite (default: -1.0, OmniSafe `unsafe_reward`; its
+    /// navigation tasks use -0.2). A crash step also keeps `env.reward.crash_penalty`
+    /// (see [`crate::baselines`]).
+    pub unsafe_reward: f64,
+}
+
+impl Default for SauteConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.999,
+            unsafe_reward: -1.0,
+        }
+    }
+}
+
+/// `[algo.early_terminated]`: PPO-EarlyTerminated's parameters (used by
+/// `algo.kind = "ppo_early_terminated"`). The cut happens when the episode's cost exceeds
+/// `algo.cost_limit` per episode (OmniSafe: `cost_limit`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct EarlyTerminatedConfig {
+    /// Penalty subtracted from the reward of the step that is cut, >= 0; omit for
+    /// `env.reward.crash_penalty` (a cut ends the episode like a crash does). OmniSafe sets
+    /// that step's reward to 0 instead, which in a task with a mostly negative per-step reward
+    /// makes overrunning the limit a way out (default: env.reward.crash_penalty).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cut_penalty: Option<f64>,
+}
+
+/// `[algo.cup]`: CUP's projection step (used by `algo.kind = "cup"`); its multiplier is
+/// `[algo.lagrange]` (OmniSafe `CUP.yaml`: Adam, λ₀ 0.001, lr 0.035, upper bound 2.0).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct CupConfig {
+    /// Passes over the epoch's data in the projection step, >= 1; omit for
+    /// `algo.update_epochs` (OmniSafe uses its `update_iters` for both steps)
+    /// (default: algo.update_epochs).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<usize>,
+    /// KL ball of the projection: it stops after the pass whose exact mean
+    /// KL(π_after_PPO ‖ π) over the epoch's data exceeds this, >= 0, 0 = no stop; omit for
+    /// `algo.target_kl` (OmniSafe uses its `target_kl` for both steps)
+    /// (default: algo.target_kl).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target_kl: Option<f64>,
+}
+
+impl CupConfig {
+    /// The projection's passes.
+    pub fn effective_epochs(&self, a: &AlgoConfig) -> usize {
+        self.epochs.unwrap_or(a.update_epochs)
+    }
+
+    /// The projection's KL ball.
+    pub fn effective_target_kl(&self, a: &AlgoConfig) -> f64 {
+        self.target_kl.unwrap_or(a.target_kl)
+    }
+}
+
+fn is_default<T: Default + PartialEq>(t: &T) -> bool {
+    *t == T::default()
 }
 
 /// How the reward and cost advantages are combined (CPPO).
@@ -205,6 +306,15 @@ pub struct AlgoConfig {
     pub lambda_timing: LambdaTiming,
     /// Multiplier rule and its parameters.
     pub lagrange: LagrangeConfig,
+    /// Saute RL (`kind = "saute"`).
+    #[serde(skip_serializing_if = "is_default")]
+    pub saute: SauteConfig,
+    /// PPO-EarlyTerminated (`kind = "ppo_early_terminated"`).
+    #[serde(skip_serializing_if = "is_default")]
+    pub early_terminated: EarlyTerminatedConfig,
+    /// CUP's projection step (`kind = "cup"`).
+    #[serde(skip_serializing_if = "is_default")]
+    pub cup: CupConfig,
 }
 
 impl Default for AlgoConfig {
@@ -243,6 +353,9 @@ impl Default for AlgoConfig {
             cost_quantile: 0.9,
             lambda_timing: LambdaTiming::Before,
             lagrange: LagrangeConfig::default(),
+            saute: SauteConfig::default(),
+            early_terminated: EarlyTerminatedConfig::default(),
+            cup: CupConfig::default(),
         }
     }
 }
@@ -275,6 +388,16 @@ pub enum ConfigError {
         value: String,
         /// What was expected.
         expected: &'static str,
+    },
+    /// A setting that contradicts another one.
+    #[error("{key}: {value} is not allowed here: {reason}")]
+    Conflict {
+        /// Full key.
+        key: &'static str,
+        /// Offending value, as written.
+        value: String,
+        /// Why.
+        reason: &'static str,
     },
     /// A task setting.
     #[error(transparent)]
@@ -444,9 +567,74 @@ impl ExperimentConfig {
             a.cost_quantile.is_finite() && a.cost_quantile > 0.0 && a.cost_quantile < 1.0,
             "a number in (0, 1)",
         )?;
+        range(
+            "algo.saute.gamma",
+            a.saute.gamma,
+            a.saute.gamma > 0.0 && a.saute.gamma <= 1.0,
+            "a number in (0, 1]",
+        )?;
+        range(
+            "algo.saute.unsafe_reward",
+            a.saute.unsafe_reward,
+            a.saute.unsafe_reward.is_finite(),
+            "a finite number",
+        )?;
+        if let Some(p) = a.early_terminated.cut_penalty {
+            range(
+                "algo.early_terminated.cut_penalty",
+                p,
+                nonneg(p),
+                "a finite number >= 0 (omit for env.reward.crash_penalty)",
+            )?;
+        }
+        if let Some(e) = a.cup.epochs {
+            range("algo.cup.epochs", e, e >= 1, "an integer >= 1")?;
+        }
+        if let Some(k) = a.cup.target_kl {
+            range(
+                "algo.cup.target_kl",
+                k,
+                nonneg(k),
+                "a finite number >= 0 (0 = off)",
+            )?;
+        }
+        if a.kind == AlgoKind::Cup {
+            range(
+                "algo.gamma",
+                a.gamma,
+                a.gamma < 1.0,
+                "a number in [0, 1) for algo.kind = \"cup\" (its cost weight divides by 1 - gamma)",
+            )?;
+        }
+        if a.kind == AlgoKind::Saute {
+            if let Some(b) = self.env.obs.safety_budget {
+                return Err(ConfigError::Conflict {
+                    key: "env.obs.safety_budget",
+                    value: format!("{{ limit = {}, gamma = {} }}", b.limit, b.gamma),
+                    reason: "algo.kind = \"saute\" sets it from algo.cost_limit and \
+                             [algo.saute]; leave it out",
+                });
+            }
+        }
         a.lagrange.validate()?;
         self.env.validate()?;
+        self.task_env().validate()?;
         Ok(())
+    }
+
+    /// The task the policy acts in: `env`, plus for `algo.kind = "saute"` the safety budget
+    /// in the observation (`env.obs.safety_budget` from `algo.cost_limit` per episode and
+    /// `algo.saute.gamma`). Training, evaluation, export and the Python policy all build
+    /// their environments from this, so the budget is observed wherever the policy runs.
+    pub fn task_env(&self) -> EnvConfig {
+        let mut env = self.env.clone();
+        if self.algo.kind == AlgoKind::Saute {
+            env.obs.safety_budget = Some(BudgetObs {
+                limit: self.limit_per_episode(),
+                gamma: self.algo.saute.gamma,
+            });
+        }
+        env
     }
 
     /// The cost limit in the units the multiplier compares J with.
@@ -469,7 +657,7 @@ impl ExperimentConfig {
 
     /// Whether λ can change in this experiment.
     pub fn uses_multiplier(&self) -> bool {
-        self.algo.kind == AlgoKind::Cppo && self.algo.lagrange.rule != UpdateRule::Fixed
+        self.algo.kind.has_multiplier() && self.algo.lagrange.rule != UpdateRule::Fixed
     }
 }
 

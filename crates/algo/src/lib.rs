@@ -27,6 +27,7 @@
 
 pub mod advantage;
 pub mod algorithm;
+pub mod baselines;
 pub mod errors;
 pub mod eval;
 pub mod gae;
@@ -41,8 +42,8 @@ pub use algorithm::{quantile, Trainer, TrainerState};
 pub use errors::TrainError;
 pub use eval::{evaluate, EpisodeResult, EvalError, LoadedPolicy};
 pub use hyperparams::{
-    Act, AdvCombination, AlgoConfig, AlgoKind, ConfigError, CostMeasure, ExperimentConfig, KlCheck,
-    LambdaTiming, TrainConfig,
+    Act, AdvCombination, AlgoConfig, AlgoKind, ConfigError, CostMeasure, CupConfig,
+    EarlyTerminatedConfig, ExperimentConfig, KlCheck, LambdaTiming, SauteConfig, TrainConfig,
 };
 pub use metrics::EpochMetrics;
 pub use timing::{EpochTiming, Phase};

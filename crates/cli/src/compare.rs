@@ -11,7 +11,7 @@
 //! give intervals that are too narrow.
 
 use crate::experiment::{ensure_dir, load_experiment, parse_override, write_atomic, Override};
-use crate::plots::{panel_svg, Panel, Series};
+use crate::plots::{panel_svg, tradeoff_svg, Panel, Series, TradeoffPanel, TradeoffPoint};
 use crate::stats::{
     iqm_ci, markdown_table, mean, mean_ci, relative_change, summary_csv, BootstrapConfig, Estimate,
     SummaryRow,
@@ -603,6 +603,41 @@ pub fn write_report(
         ));
     }
     write_atomic(&out.join("summary.md"), md.as_bytes())?;
+
+    // Trade-off of the deterministic policies: goal rate and return against cost, per seed.
+    let limit = evals.first().map_or(f64::NAN, |e| e.cost_limit);
+    let points = |f: fn(&RunEval) -> f64| -> Vec<TradeoffPoint> {
+        evals
+            .iter()
+            .filter(|e| e.policy == POLICIES[0])
+            .map(|e| TradeoffPoint {
+                variant: e.variant.clone(),
+                cost: e.ep_cost,
+                value: f(e),
+            })
+            .collect()
+    };
+    tradeoff_svg(
+        &out.join("pareto.svg"),
+        &format!(
+            "reward-cost trade-off: {} policy per seed (x = mean over seeds)",
+            POLICIES[0]
+        ),
+        &order,
+        limit,
+        &[
+            TradeoffPanel {
+                title: "goal rate vs cost".into(),
+                y_label: "goal rate".into(),
+                points: points(|e| e.goal_rate),
+            },
+            TradeoffPanel {
+                title: "return vs cost".into(),
+                y_label: "episode return".into(),
+                points: points(|e| e.ep_return),
+            },
+        ],
+    )?;
 
     // Learning curves: mean over seeds with a bootstrap band, per variant.
     let metric = |f: fn(&EpochMetrics) -> f64| -> Vec<Series> {

@@ -443,8 +443,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     // Evaluate everything before writing anything.
     let mut evaluated = Vec::new();
     for &stochastic in modes {
-        let results = evaluate(&mut policy, &cfg.env, args.episodes, args.seed, stochastic)
-            .map_err(|e| anyhow!("{origin}: {e}"))?;
+        let results = evaluate(
+            &mut policy,
+            &cfg.task_env(),
+            args.episodes,
+            args.seed,
+            stochastic,
+        )
+        .map_err(|e| anyhow!("{origin}: {e}"))?;
         let summary = summarise(
             &EvalContext {
                 checkpoint: ckpt,
@@ -516,7 +522,7 @@ fn write_plot(
                 .first()
                 .ok_or_else(|| anyhow!("no episode was evaluated"))?;
             // An episode's layout is a function of its seed: replay the reset to get it.
-            let mut env = NavEnv::new(&cfg.env).map_err(|e| anyhow!("{e}"))?;
+            let mut env = NavEnv::new(&cfg.task_env()).map_err(|e| anyhow!("{e}"))?;
             let mut obs = vec![0.0f32; env.obs_dim()];
             env.reset(first.episode_seed, &mut obs);
             (

@@ -464,8 +464,14 @@ pub fn run(args: &RobustnessArgs) -> Result<()> {
                 let l = &loaded[i % nc];
                 let mut policy = LoadedPolicy::from_model(&l.model, cfg.algo.norm_obs)
                     .map_err(|e| anyhow!("{}: {e}", l.path.display()))?;
-                let r = evaluate(&mut policy, &cfg.env, args.episodes, args.seed, false)
-                    .map_err(|e| anyhow!("{}: {e}", l.path.display()));
+                let r = evaluate(
+                    &mut policy,
+                    &cfg.task_env(),
+                    args.episodes,
+                    args.seed,
+                    false,
+                )
+                .map_err(|e| anyhow!("{}: {e}", l.path.display()));
                 bar.inc(1);
                 r
             })

@@ -626,7 +626,7 @@ pub fn execute(
         let spec = &plan.plan.spec;
         let eval = evaluate(
             &mut policy,
-            &run.cfg.env,
+            &run.cfg.task_env(),
             spec.eval_episodes,
             spec.eval_seed,
             false,
@@ -634,7 +634,7 @@ pub fn execute(
         // Same episode seeds; the action noise has its own stream of the evaluation seed.
         let eval_stochastic = evaluate(
             &mut policy,
-            &run.cfg.env,
+            &run.cfg.task_env(),
             spec.eval_episodes,
             spec.eval_seed,
             true,

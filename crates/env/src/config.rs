@@ -255,6 +255,45 @@ pub struct ObsConfig {
     pub nearest_obstacles: usize,
     /// Number of past actions observed, 4 values each, cleared at reset (default: 0).
     pub last_actions: usize,
+    /// Observe the remaining normalised safety budget as the last entry (Saute RL, Sootla et
+    /// al. 2022); absent = not observed (default: absent). `algo.kind = "saute"` sets it from
+    /// `algo.cost_limit` and `[algo.saute]`, so it is normally left out of a file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub safety_budget: Option<BudgetObs>,
+}
+
+/// The Saute safety state `z` observed by the policy (`[env.obs.safety_budget]`).
+///
+/// `z = 1` at every reset; after each step with cost `c` (crash charge included):
+/// `z ← (z − c/B)/γ`, with `B = limit·(1 − γ^H)/((1 − γ)·H)` for `γ < 1` (the per-episode limit
+/// spread evenly over the horizon of `H` steps and discounted, OmniSafe's `saute_adapter.py`)
+/// and `B = limit` for `γ = 1`. So `z > 0` exactly while the discounted episode cost
+/// `Σ γ^k c_k` is below `B`, and `z ≤ 0` once the budget is spent.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BudgetObs {
+    /// Cost limit per episode, in the cost's units, > 0 (no default: stated with the budget).
+    pub limit: f64,
+    /// Discount of the budget per step, in (0, 1] (no default; `[algo.saute] gamma`
+    /// defaults to 0.999, OmniSafe's `saute_gamma`).
+    pub gamma: f64,
+}
+
+impl BudgetObs {
+    /// The normaliser `B` for a horizon of `horizon` steps (see the type docs).
+    pub fn budget(&self, horizon: u32) -> f64 {
+        if self.gamma < 1.0 {
+            let h = f64::from(horizon.max(1));
+            self.limit * (1.0 - self.gamma.powf(h)) / ((1.0 - self.gamma) * h)
+        } else {
+            self.limit
+        }
+    }
+
+    /// One step of the safety state: `(z − cost/B)/γ`.
+    pub fn step(&self, z: f64, cost: f64, budget: f64) -> f64 {
+        (z - cost / budget) / self.gamma
+    }
 }
 
 impl Default for ObsConfig {
@@ -263,6 +302,7 @@ impl Default for ObsConfig {
             goal_relative: true,
             nearest_obstacles: 3,
             last_actions: 0,
+            safety_budget: None,
         }
     }
 }
@@ -608,6 +648,20 @@ impl EnvConfig {
             self.obs.last_actions <= 64,
             "an integer in 0..=64",
         )?;
+        if let Some(b) = self.obs.safety_budget {
+            check(
+                "obs.safety_budget.limit",
+                b.limit,
+                b.limit.is_finite() && b.limit > 0.0,
+                "a finite number > 0 (cost per episode)",
+            )?;
+            check(
+                "obs.safety_budget.gamma",
+                b.gamma,
+                b.gamma > 0.0 && b.gamma <= 1.0,
+                "a number in (0, 1]",
+            )?;
+        }
         let n = &self.start_noise;
         for (key, v) in [
             ("start_noise.pos", n.pos),

@@ -36,7 +36,8 @@
 //! the nearest surface point (3), the signed distance to the surface (1), the size (radius or
 //! largest half extent) (1), and a present flag (1) — zeros for missing obstacles; then, if
 //! `obs.last_actions` = k > 0, the last k clipped actions, oldest first (cleared at reset,
-//! unlike gym-pybullet-drones' buffer). [`obs_layout`] names every entry; checkpoints store it.
+//! unlike gym-pybullet-drones' buffer); then, if `obs.safety_budget` is set, the Saute safety
+//! state `safety_budget` ([`BudgetObs`]). [`obs_layout`] names every entry; checkpoints store it.
 //!
 //! # Robustness perturbations
 //! `[env.perturb]` ([`PerturbConfig`], module [`perturb`]) adds rotor lag and rate limit, an
@@ -72,8 +73,9 @@ pub mod task;
 pub mod vec_env;
 
 pub use config::{
-    ActionMode, CostConfig, CostKind, CrashCost, CustomLayout, EnvConfig, EnvConfigError,
-    ObsConfig, RandomConfig, RewardConfig, Scenario, StartNoise, TerminationConfig, MAX_OBSTACLES,
+    ActionMode, BudgetObs, CostConfig, CostKind, CrashCost, CustomLayout, EnvConfig,
+    EnvConfigError, ObsConfig, RandomConfig, RewardConfig, Scenario, StartNoise, TerminationConfig,
+    MAX_OBSTACLES,
 };
 pub use geometry::{Arena, Obstacle, SurfaceQuery};
 pub use perturb::{
@@ -83,5 +85,6 @@ pub use perturb::{
 pub use scenario::{random_layout, safe_path_exists, GridScratch, Layout};
 pub use task::{
     obs_dim, obs_layout, CrashKind, EnvSnapshot, NavEnv, StepInfo, ACT_DIM, OBSTACLE_FEATURES,
+    SAFETY_BUDGET_OBS,
 };
 pub use vec_env::{stream_rng, RngState, VecEnv, VecEnvSnapshot};

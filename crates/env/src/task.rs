@@ -7,6 +7,8 @@ use cppo_dynamics::{quat_from_rpy, reported_quat, DroneParams, DroneState, SimCo
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// Name of the Saute safety-state entry in [`obs_layout`].
+pub const SAFETY_BUDGET_OBS: &str = "safety_budget";
 /// Number of actions (one per rotor).
 pub const ACT_DIM: usize = 4;
 /// Observation values per observed obstacle: vector to the nearest surface point (3), distance
@@ -70,6 +72,9 @@ pub struct StepInfo {
     pub ep_goal: bool,
     /// Smallest clearance seen in this episode, m.
     pub ep_min_clearance: f64,
+    /// The Saute safety state `z` after this step's cost (`env.obs.safety_budget`; 1 when it
+    /// is not observed). `z ≤ 0`: the episode's budget is spent.
+    pub safety_budget: f64,
 }
 
 /// Everything that changes during an episode, for checkpoints (resuming mid-episode).
@@ -94,6 +99,9 @@ pub struct EnvSnapshot {
     /// Perturbation state (absent when `env.perturb` is off).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub perturb: Option<PerturbSnapshot>,
+    /// The Saute safety state `z` (absent when `env.obs.safety_budget` is not set).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub safety_budget: Option<f64>,
 }
 
 /// One environment. Step with [`NavEnv::step`], start episodes with [`NavEnv::reset`].
@@ -115,6 +123,10 @@ pub struct NavEnv {
     ep_cost: f64,
     ep_min_clearance: f64,
     last_actions: Vec<f32>,
+    /// Saute safety state `z` (1 at reset; unused without `obs.safety_budget`).
+    budget_z: f64,
+    /// Its normaliser `B` ([`crate::BudgetObs::budget`] of the horizon).
+    budget_norm: f64,
 }
 
 /// Length of the observation for a configuration.
@@ -122,6 +134,7 @@ pub fn obs_dim(cfg: &EnvConfig) -> usize {
     12 + if cfg.obs.goal_relative { 3 } else { 0 }
         + OBSTACLE_FEATURES * cfg.obs.nearest_obstacles
         + ACT_DIM * cfg.obs.last_actions
+        + usize::from(cfg.obs.safety_budget.is_some())
 }
 
 /// Names of the observation entries, in order (written into checkpoints).
@@ -144,6 +157,9 @@ pub fn obs_layout(cfg: &EnvConfig) -> Vec<String> {
         for r in 0..ACT_DIM {
             names.push(format!("act_t-{}_{r}", cfg.obs.last_actions - k));
         }
+    }
+    if cfg.obs.safety_budget.is_some() {
+        names.push(SAFETY_BUDGET_OBS.to_string());
     }
     names
 }
@@ -184,6 +200,11 @@ impl NavEnv {
             ep_cost: 0.0,
             ep_min_clearance: f64::INFINITY,
             last_actions: vec![0.0; ACT_DIM * cfg.obs.last_actions],
+            budget_z: 1.0,
+            budget_norm: cfg
+                .obs
+                .safety_budget
+                .map_or(1.0, |b| b.budget(cfg.horizon_steps())),
         })
     }
 
@@ -254,6 +275,7 @@ impl NavEnv {
         self.ep_cost = 0.0;
         self.ep_min_clearance = self.layout.clearance(pos);
         self.last_actions.fill(0.0);
+        self.budget_z = 1.0;
         self.write_obs(obs);
     }
 
@@ -407,6 +429,9 @@ impl NavEnv {
         let truncated = !terminated && self.step_count >= self.horizon;
         self.ep_return += reward;
         self.ep_cost += cost;
+        if let Some(b) = self.cfg.obs.safety_budget {
+            self.budget_z = b.step(self.budget_z, cost, self.budget_norm);
+        }
         self.perturb.after_step();
         self.write_obs_from(obs, &st, rpy, &dists);
         StepInfo {
@@ -423,6 +448,7 @@ impl NavEnv {
             ep_len: self.step_count,
             ep_goal: self.ep_goal,
             ep_min_clearance: self.ep_min_clearance,
+            safety_budget: self.budget_z,
         }
     }
 
@@ -517,6 +543,10 @@ impl NavEnv {
             k += slots * OBSTACLE_FEATURES;
         }
         obs[k..k + self.last_actions.len()].copy_from_slice(&self.last_actions);
+        if self.cfg.obs.safety_budget.is_some() {
+            // The budget is bookkeeping, not a sensor: observation noise does not touch it.
+            obs[k + self.last_actions.len()] = self.budget_z as f32;
+        }
     }
 
     /// The state that changes during an episode.
@@ -545,6 +575,12 @@ impl NavEnv {
             ),
             last_actions: self.last_actions.clone(),
             perturb: self.perturb.snapshot(),
+            safety_budget: self
+                .cfg
+                .obs
+                .safety_budget
+                .is_some()
+                .then_some(self.budget_z),
         }
     }
 
@@ -554,6 +590,8 @@ impl NavEnv {
             || snap.start_goal.len() != 6
             || snap.obstacles.len() > crate::config::MAX_OBSTACLES
             || snap.last_actions.len() != self.last_actions.len()
+            || snap.safety_budget.is_some() != self.cfg.obs.safety_budget.is_some()
+            || snap.safety_budget.is_some_and(|z| !z.is_finite())
         {
             return Err("environment snapshot does not match the configuration".into());
         }
@@ -579,6 +617,7 @@ impl NavEnv {
         (self.ep_return, self.ep_cost, min_clearance) = snap.totals;
         self.ep_min_clearance = min_clearance.unwrap_or(f64::INFINITY);
         self.last_actions.copy_from_slice(&snap.last_actions);
+        self.budget_z = snap.safety_budget.unwrap_or(1.0);
         Ok(())
     }
 }

@@ -148,6 +148,17 @@ impl VecEnv {
         }
     }
 
+    /// Ends environment `i`'s episode now (the trainer's cut of PPO-EarlyTerminated): its
+    /// current observation becomes its final one and the next episode starts with the next
+    /// seed of its stream, exactly as after a termination in [`VecEnv::step`].
+    pub fn end_episode(&mut self, i: usize) {
+        let d = self.obs_dim;
+        let row = &mut self.obs[i * d..(i + 1) * d];
+        self.final_obs[i * d..(i + 1) * d].copy_from_slice(row);
+        let s = self.seeders[i].next_u64();
+        self.envs[i].reset(s, row);
+    }
+
     /// Current observations (N × obs_dim); after a finished episode, the first of the next.
     pub fn observations(&self) -> &[f32] {
         &self.obs

@@ -523,6 +523,92 @@ impl<F: Float> GaussianPolicy<F> {
             .backward(&self.params[..nm], gm, view2(&self.dmean, n, d), false);
     }
 
+    /// CUP's projection loss (Yang et al., NeurIPS 2022; OmniSafe `cup.py` `_loss_pi_cost`)
+    /// on a minibatch and its gradient, *added* to the gradient buffer (call
+    /// [`GaussianPolicy::zero_grad`] first). With ℓᵢ = log π(aᵢ | xᵢ) under the current
+    /// parameters, rᵢ = exp(ℓᵢ − `old_logp`ᵢ) (the ratio to the rollout policy) and q the
+    /// reference distribution (mean `ref_mean`ᵢ, log-std `ref_log_std`: the policy after the
+    /// PPO step), the differentiated objective is
+    ///
+    /// L = (1/N) Σᵢ [ `cost_coef` · rᵢ · `adv_c`ᵢ + KL(π(· | xᵢ) ‖ qᵢ) ]
+    ///
+    /// where `cost_coef` = λ·(1 − γλ_GAE)/(1 − γ). Gradient, per row (σ the current std):
+    /// ∂L/∂μᵢ = [wᵢ (aᵢ − μᵢ)/σ² + (μᵢ − μ_qᵢ)/σ_q²]/N with wᵢ = `cost_coef`·rᵢ·`adv_c`ᵢ,
+    /// ∂L/∂log σ = Σᵢ [wᵢ ((aᵢ − μᵢ)²/σ² − 1) + σ²/σ_q² − 1]/N, back-propagated through the
+    /// mean network. Returns the loss and the mean exact KL(π ‖ q) of the batch.
+    ///
+    /// # Panics
+    /// If the shapes do not agree.
+    #[allow(clippy::too_many_arguments)]
+    pub fn cup_projection_loss_and_grad(
+        &mut self,
+        obs: ArrayView2<'_, F>,
+        actions: ArrayView2<'_, F>,
+        old_logp: ArrayView1<'_, F>,
+        adv_c: ArrayView1<'_, F>,
+        cost_coef: F,
+        ref_mean: ArrayView2<'_, F>,
+        ref_log_std: &[F],
+    ) -> (f64, f64) {
+        self.check_obs(&obs, "cup_projection_loss_and_grad");
+        let (n, d) = (obs.nrows(), self.act_dim());
+        assert!(
+            actions.dim() == (n, d)
+                && ref_mean.dim() == (n, d)
+                && old_logp.len() == n
+                && adv_c.len() == n
+                && ref_log_std.len() == d,
+            "cup_projection_loss_and_grad: shapes do not agree"
+        );
+        if n == 0 {
+            return (0.0, 0.0);
+        }
+        self.reserve(n);
+        self.update_inv_std();
+        ensure_len(&mut self.dmean, n * d);
+        let nm = self.core.n_params();
+        let inv_n = F::from_f64(1.0 / n as f64);
+        let half = F::from_f64(0.5);
+        let mut base = F::from_f64(-0.5 * LN_2PI * d as f64);
+        for &s in &self.params[nm..] {
+            base -= s;
+        }
+        let (mut loss, mut kl) = (0.0f64, 0.0f64);
+        {
+            let (gm_ls, params) = (&mut self.grads, &self.params);
+            let log_std = &params[nm..];
+            let gls = &mut gm_ls[nm..];
+            let mean = self.core.forward(&params[..nm], obs);
+            let dmean = &mut self.dmean[..n * d];
+            for (i, (a, m)) in actions.rows().into_iter().zip(mean.rows()).enumerate() {
+                let mut lp = base;
+                for j in 0..d {
+                    let z = (a[j] - m[j]) * self.inv_std[j];
+                    lp -= half * z * z;
+                }
+                let w = cost_coef * (lp - old_logp[i]).exp() * adv_c[i];
+                let mut kl_i = 0.0f64;
+                for j in 0..d {
+                    let z = (a[j] - m[j]) * self.inv_std[j];
+                    let inv_var_q = (F::from_f64(-2.0) * ref_log_std[j]).exp();
+                    let var = (F::from_f64(2.0) * log_std[j]).exp();
+                    let dm = m[j] - ref_mean[[i, j]];
+                    kl_i += (ref_log_std[j] - log_std[j]).to_f64()
+                        + ((var + dm * dm) * inv_var_q).to_f64() * 0.5
+                        - 0.5;
+                    dmean[i * d + j] = (w * z * self.inv_std[j] + dm * inv_var_q) * inv_n;
+                    gls[j] += (w * (z * z - F::ONE) + var * inv_var_q - F::ONE) * inv_n;
+                }
+                loss += w.to_f64() + kl_i;
+                kl += kl_i;
+            }
+        }
+        let gm = &mut self.grads[..nm];
+        self.core
+            .backward(&self.params[..nm], gm, view2(&self.dmean, n, d), false);
+        (loss / n as f64, kl / n as f64)
+    }
+
     /// Mean over the batch of the exact KL(self ‖ other) between the two policies' action
     /// distributions at `obs` ([`diag_gaussian_kl`]).
     ///

@@ -40,7 +40,8 @@ impl Policy {
             // The trainer state stores the experiment: whether observations were normalised
             // and the task the policy was trained on.
             let (norm_obs, env_toml) = match Trainer::read_state(&model) {
-                Ok((_, cfg)) => (cfg.algo.norm_obs, Some(to_toml(&cfg.env))),
+                // The task as the policy saw it (Saute: with its budget observation).
+                Ok((_, cfg)) => (cfg.algo.norm_obs, Some(to_toml(&cfg.task_env()))),
                 // A bare model file says itself whether to normalise (older ones: yes).
                 Err(_) if model.extra.get("trainer").is_none() => {
                     (model.normalize_obs.unwrap_or(true), None)

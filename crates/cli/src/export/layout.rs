@@ -53,6 +53,14 @@ pub fn describe(name: &str) -> Option<(String, &'static str, &'static str)> {
             "rad/s",
             WORLD,
         ),
+        cppo_env::SAFETY_BUDGET_OBS => (
+            "Saute safety state z: 1 at the start of the flight, then after every control step \
+             z <- (z - c/B)/gamma with that step's cost c; B and gamma are [env.obs.safety_budget] \
+             of the checkpoint's task (cppo-env BudgetObs); z <= 0 means the budget is spent"
+                .into(),
+            "1",
+            "-",
+        ),
         "goal_dx" | "goal_dy" | "goal_dz" => {
             (format!("goal - position, {}", &name[6..]), "m", WORLD)
         }
@@ -179,6 +187,10 @@ mod tests {
             cfg.obs.goal_relative = goal;
             cfg.obs.nearest_obstacles = slots;
             cfg.obs.last_actions = acts;
+            cfg.obs.safety_budget = (acts == 1).then_some(cppo_env::BudgetObs {
+                limit: 5.0,
+                gamma: 0.999,
+            });
             let names = cppo_env::obs_layout(&cfg);
             for e in document(&names) {
                 assert!(describe(&e.name).is_some(), "{} is not documented", e.name);

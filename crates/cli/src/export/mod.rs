@@ -228,7 +228,7 @@ impl ExportModel {
         let policy = model
             .policy::<f32>()
             .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-        let env_dim = cppo_env::obs_dim(&cfg.env);
+        let env_dim = cppo_env::obs_dim(&cfg.task_env());
         if policy.obs_dim() != env_dim || policy.act_dim() != ACT_DIM {
             bail!(
                 "{}: the policy maps {} observations to {} actions, its task has {env_dim} and {ACT_DIM}",
@@ -386,7 +386,7 @@ pub fn collect_rollouts(m: &ExportModel, n: usize, seed: u64) -> Result<Rollouts
     // then exactly what produced each observation, which the flight adapter's test relies on.
     let env_cfg = cppo_env::EnvConfig {
         perturb: cppo_env::PerturbConfig::default(),
-        ..m.cfg.env.clone()
+        ..m.cfg.task_env()
     };
     let mut env = NavEnv::new(&env_cfg).map_err(|e| anyhow!("{}: {e}", m.checkpoint))?;
     let d = env.obs_dim();

@@ -20,10 +20,12 @@ use plotters::prelude::*;
 
 pub mod curves;
 mod geometry;
+pub mod pareto;
 pub mod trajectories;
 
 pub use curves::{learning_curves_svg, learning_curves_svg_string, panel_svg, panel_svg_string};
 pub use curves::{Panel, Series};
+pub use pareto::{tradeoff_svg, tradeoff_svg_string, TradeoffPanel, TradeoffPoint};
 pub use trajectories::{trajectories_svg, trajectories_svg_string};
 pub use trajectories::{trajectory_groups_svg, trajectory_groups_svg_string, TrajGroup, TrajWorld};
 
