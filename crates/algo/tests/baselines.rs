@@ -151,7 +151,7 @@ fn early_termination_cuts_and_does_not_bootstrap() {
     ];
     let mut rew = [1.0f32, 1.0, 1.0, 1.0];
     let mut term = [false; 4];
-    let mut trunc = [false, false, false, true];
+    let trunc = [false, false, false, true];
     let mut cut = [false; 2];
     let mut cuts = Vec::new();
     for (t, infos) in steps.iter().enumerate() {
@@ -203,7 +203,6 @@ fn early_termination_cuts_and_does_not_bootstrap() {
     assert_eq!(adv[0], 1.5 - 5.5);
     // The truncated step still bootstraps from its final observation's value 8.
     assert_eq!(adv[3], 1.0 + 0.5 * 8.0 - 2.0);
-    trunc[3] = false;
 }
 
 fn tiny(kind: AlgoKind, seed: u64, epochs: usize) -> ExperimentConfig {
@@ -472,7 +471,13 @@ fn baselines_are_deterministic_and_resume_exactly() {
         cfg.algo.update_epochs = 2;
         let (full, rows_full) = train(cfg.clone());
         let (again, rows_again) = train(cfg.clone());
-        assert_eq!(rows_full, rows_again, "{kind:?}: curve differs");
+        // Debug text: value_loss_cost is NaN without a cost critic, and NaN != NaN.
+        let text = |rows: &[EpochMetrics]| format!("{rows:?}");
+        assert_eq!(
+            text(&rows_full),
+            text(&rows_again),
+            "{kind:?}: curve differs"
+        );
         let json_full = full.to_model_file().unwrap().to_json().unwrap();
         assert!(
             again.to_model_file().unwrap().to_json().unwrap() == json_full,
@@ -487,7 +492,11 @@ fn baselines_are_deterministic_and_resume_exactly() {
         while !resumed.done() {
             rows.push(resumed.run_epoch().unwrap());
         }
-        assert_eq!(rows, rows_full, "{kind:?}: resumed curve differs");
+        assert_eq!(
+            text(&rows),
+            text(&rows_full),
+            "{kind:?}: resumed curve differs"
+        );
         assert!(
             resumed.to_model_file().unwrap().to_json().unwrap() == json_full,
             "{kind:?}: resumed checkpoint differs"
