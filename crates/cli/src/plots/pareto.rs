@@ -136,6 +136,17 @@ pub fn tradeoff_svg(
 mod tests {
     use super::*;
 
+    /// The trimmed contents of every `<text>` element, in document order.
+    fn text_elements(svg: &str) -> Vec<String> {
+        svg.split("<text")
+            .skip(1)
+            .filter_map(|element| {
+                let body = &element[element.find('>')? + 1..];
+                Some(body[..body.find("</text>")?].trim().to_string())
+            })
+            .collect()
+    }
+
     #[test]
     fn tradeoff_has_a_point_per_seed_and_the_limit() {
         let p = |variant: &str, cost: f64, value: f64| TradeoffPoint {
@@ -156,8 +167,17 @@ mod tests {
         let variants = vec!["ppo".to_string(), "cppo".to_string()];
         let svg = tradeoff_svg_string("t", &variants, 5.0, &[panel]).unwrap();
         assert!(svg.starts_with("<svg") || svg.contains("<svg"));
-        assert!(svg.contains("limit 5"));
-        assert!(svg.contains(">ppo<") && svg.contains(">cppo<"));
+        // The legend entries are whole <text> elements, in legend order (limit, then the
+        // variants as given). plotters-svg writes an element's text on its own line
+        // (`<text …>\nppo\n</text>`), so compare the trimmed contents, not `>ppo<`.
+        let texts = text_elements(&svg);
+        let at = |label: &str| texts.iter().position(|t| t == label);
+        let (limit, ppo, cppo) = (at("limit 5"), at("ppo"), at("cppo"));
+        assert!(
+            limit.is_some() && ppo.is_some() && cppo.is_some(),
+            "legend labels missing: {texts:?}"
+        );
+        assert!(limit < ppo && ppo < cppo, "legend order: {texts:?}");
         // 3 finite seeds + 2 legend markers.
         assert_eq!(svg.matches("<circle").count(), 5, "{svg}");
     }
