@@ -388,7 +388,18 @@ fn reference_config_names_every_key() {
     key_paths(&reference, "", &mut have);
     let missing: Vec<&String> = want.iter().filter(|k| !have.contains(k)).collect();
     assert!(missing.is_empty(), "undocumented keys: {missing:?}");
-    let extra: Vec<&String> = have.iter().filter(|k| !want.contains(k)).collect();
+    // The baselines' sections are written only when they differ from their defaults (so that
+    // older configs and run ids stay as they were); the reference documents them anyway.
+    let only_when_set = ["algo.cup", "algo.early_terminated", "algo.saute"];
+    let extra: Vec<&String> = have
+        .iter()
+        .filter(|k| !want.contains(k))
+        .filter(|k| {
+            !only_when_set
+                .iter()
+                .any(|s| k.as_str() == *s || k.starts_with(&format!("{s}.")))
+        })
+        .collect();
     assert!(
         extra.is_empty(),
         "keys the default does not have: {extra:?}"
