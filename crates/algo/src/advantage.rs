@@ -4,10 +4,15 @@
 //! | --- | --- |
 //! | `normalized` (OmniSafe, SafePO, safety-starter-agents; default) | `(Â_R − λ·Ā_C) / (1 + λ)` |
 //! | `report` (the report's code) | `standardise(A_R − λ·A_C)` from the raw advantages |
+//! | `standardized` | `(Â_R − λ·Â_C) / (1 + λ)`, both standardised |
 //!
 //! `Â_R` is the standardised reward advantage (when `algo.norm_adv`), `Ā_C` the centred cost
-//! advantage. PPO (`algo.kind = "ppo"`, and the baselines `ppo_early_terminated`, `saute`,
-//! `cup`) uses `Â_R` alone, whatever λ. With λ = 0 every CPPO
+//! advantage, `Â_C` the standardised cost advantage. `standardized` makes λ a weight in units
+//! of each advantage's spread: with a crash charged the rest of the horizon, the centred cost
+//! advantage is tens to hundreds of times the standardised reward advantage, so under
+//! `normalized` any λ above a few hundredths lets the cost alone steer the policy. PPO
+//! (`algo.kind = "ppo"`, and the baselines `ppo_early_terminated`, `saute`, `cup`) uses `Â_R`
+//! alone, whatever λ. With λ = 0 every CPPO
 //! combination is exactly PPO's advantage (same bits), which the tests check.
 
 use crate::gae::{centre, standardise};
@@ -46,6 +51,16 @@ pub fn combine_advantages(
                 standardise(adv_r);
             }
             centre(adv_c);
+            let l = lambda as f32;
+            for ((o, &r), &c) in out.iter_mut().zip(adv_r.iter()).zip(adv_c.iter()) {
+                *o = (r - l * c) / (1.0 + l);
+            }
+        }
+        (AlgoKind::Cppo, AdvCombination::Standardized) => {
+            if norm_adv {
+                standardise(adv_r);
+            }
+            standardise(adv_c);
             let l = lambda as f32;
             for ((o, &r), &c) in out.iter_mut().zip(adv_r.iter()).zip(adv_c.iter()) {
                 *o = (r - l * c) / (1.0 + l);
@@ -91,7 +106,11 @@ mod tests {
     #[test]
     fn ppo_ignores_lambda_and_cost() {
         let want = standardised(&[1.0, 3.0, -2.0, 6.0]);
-        for comb in [AdvCombination::Normalized, AdvCombination::Report] {
+        for comb in [
+            AdvCombination::Normalized,
+            AdvCombination::Report,
+            AdvCombination::Standardized,
+        ] {
             close(&run(AlgoKind::Ppo, comb, 5.0, true), &want);
         }
         assert_eq!(
@@ -102,7 +121,11 @@ mod tests {
 
     #[test]
     fn zero_lambda_is_ppo_bit_for_bit() {
-        for comb in [AdvCombination::Normalized, AdvCombination::Report] {
+        for comb in [
+            AdvCombination::Normalized,
+            AdvCombination::Report,
+            AdvCombination::Standardized,
+        ] {
             for norm in [true, false] {
                 assert_eq!(
                     run(AlgoKind::Cppo, comb, 0.0, norm),
@@ -134,6 +157,32 @@ mod tests {
             &run(AlgoKind::Cppo, AdvCombination::Normalized, 2.0, false),
             &want,
         );
+    }
+
+    #[test]
+    fn standardized_combination_by_hand() {
+        // Both standardised; λ = 3: (Â_R − 3·Â_C) / 4. Scaling the costs by 100 (a crash
+        // charge in place of an indicator) changes nothing.
+        let r = standardised(&[1.0, 3.0, -2.0, 6.0]);
+        let c = standardised(&[0.0, 4.0, 0.0, 8.0]);
+        let want: Vec<f64> = r.iter().zip(&c).map(|(r, c)| (r - 3.0 * c) / 4.0).collect();
+        close(
+            &run(AlgoKind::Cppo, AdvCombination::Standardized, 3.0, true),
+            &want,
+        );
+        let mut r = vec![1.0, 3.0, -2.0, 6.0];
+        let mut c = vec![0.0, 400.0, 0.0, 800.0];
+        let mut out = vec![0.0; 4];
+        combine_advantages(
+            AlgoKind::Cppo,
+            AdvCombination::Standardized,
+            3.0,
+            true,
+            &mut r,
+            &mut c,
+            &mut out,
+        );
+        close(&out, &want);
     }
 
     #[test]

@@ -128,6 +128,9 @@ pub enum AdvCombination {
     Normalized,
     /// Standardise(A_R − λ·A_C) from the raw advantages (the report's code).
     Report,
+    /// (Â_R − λ·Â_C) / (1 + λ) with both advantages standardised: λ weighs the two in units
+    /// of their spread, whatever the size of the cost (a crash charge, an indicator).
+    Standardized,
 }
 
 /// What J (the measured cost fed to the multiplier) is.
