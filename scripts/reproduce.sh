@@ -40,7 +40,8 @@ touch "$out/timings.txt"
 # `ONLY=tuning` reruns just these; skipped by --quick.
 if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; then
   mkdir -p "$out/tuning"
-  for t in crossing-kl crossing-multiplier crossing-quantile random random-bound; do
+  for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target \
+      random random-bound random-warmup random-standardized random-bound2; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
 fi
