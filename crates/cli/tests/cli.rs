@@ -212,6 +212,36 @@ fn same_seed_same_bytes_other_seed_other_curve() {
     );
 }
 
+/// `cppo train --threads N` writes the same bytes for every N: 16 environments (two rollout
+/// shards of 8) and minibatches of 64 rows (two gradient chunks of 32).
+#[test]
+fn thread_count_changes_no_byte_of_the_outputs() {
+    let (dir, cfg) = tiny_dir();
+    let set = [
+        "--set",
+        "train.num_envs=16",
+        "--set",
+        "train.steps_per_epoch=512",
+    ];
+    let run = |threads: &str| {
+        let out = dir.path().join(format!("threads-{threads}"));
+        let mut extra = vec!["--threads", threads];
+        extra.extend_from_slice(&set);
+        train_ok(&cfg, &out, &extra);
+        out
+    };
+    let one = run("1");
+    for threads in ["2", "3"] {
+        let other = run(threads);
+        for file in ["curve.csv", "checkpoint.json", "summary.json"] {
+            assert!(
+                read(&one.join(file)) == read(&other.join(file)),
+                "{file}: 1 and {threads} threads wrote different bytes"
+            );
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // 4. Resume.
 
