@@ -40,7 +40,7 @@ touch "$out/timings.txt"
 # `ONLY=tuning` reruns just these; skipped by --quick.
 if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; then
   mkdir -p "$out/tuning"
-  for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target \
+  for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget \
       random random-bound random-warmup random-standardized random-bound2; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
@@ -49,6 +49,8 @@ fi
 run_compare crossing configs/compare-crossing.toml
 run_compare report-fixed configs/compare-report-fixed.toml
 run_compare random configs/compare-random.toml
+run_compare baselines configs/compare-baselines.toml
+run_compare baselines-random configs/compare-baselines-random.toml
 run_compare ablations configs/compare-ablations.toml
 run_compare report-as-it-was configs/compare-report.toml
 

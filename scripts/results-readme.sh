@@ -33,6 +33,13 @@ section() { # name title command
   echo "![ppo paths](crossing/eval-ppo-seed0/trajectories.svg)"
   echo
   section random "Random layouts (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random.toml"
+  # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
+  section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
+  echo "![cost against goal rate, per seed](baselines/pareto.svg)"
+  echo
+  section baselines-random "Safe-RL baselines on random layouts (2 seeds, 2.46 M steps)" "cppo compare --config configs/compare-baselines-random.toml"
+  echo "![cost against goal rate, per seed](baselines-random/pareto.svg)"
+  echo
   # Robustness (issue 14): written by scripts/robustness.sh.
   if [[ -f "$out/robustness/README.md" ]]; then
     sed -e 's#](nominal/#](robustness/nominal/#; s#](robust/#](robustness/robust/#' "$out/robustness/README.md"
@@ -45,6 +52,12 @@ section() { # name title command
   section tuning/crossing-quantile "Tuning: the cost quantile as J (crossing)" "cppo compare --config configs/tuning/crossing-quantile.toml"
   section tuning/random "Tuning: the multiplier's warm-up (random layouts)" "cppo compare --config configs/tuning/random.toml"
   section tuning/random-bound "Tuning: warm-up with a bound on λ (random layouts)" "cppo compare --config configs/tuning/random-bound.toml"
+  section tuning/crossing-standardized "Tuning: standardised cost advantage (crossing)" "cppo compare --config configs/tuning/crossing-standardized.toml"
+  section tuning/crossing-target "Tuning: the chance constraint aimed below the limit (crossing)" "cppo compare --config configs/tuning/crossing-target.toml"
+  section tuning/crossing-budget "Tuning: 150 against 240 epochs (crossing)" "cppo compare --config configs/tuning/crossing-budget.toml"
+  section tuning/random-warmup "Tuning: a 400-epoch warm-up at the full budget (random layouts)" "cppo compare --config configs/tuning/random-warmup.toml"
+  section tuning/random-standardized "Tuning: PPO and the standardised cost advantage at the full budget (random layouts)" "cppo compare --config configs/tuning/random-standardized.toml"
+  section tuning/random-bound2 "Tuning: standardised cost advantage with λ ≤ 2 and ≤ 4 (random layouts)" "cppo compare --config configs/tuning/random-bound2.toml"
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
