@@ -46,21 +46,15 @@ pub fn combine_advantages(
                 standardise(out);
             }
         }
-        (AlgoKind::Cppo, AdvCombination::Normalized) => {
+        (AlgoKind::Cppo, comb @ (AdvCombination::Normalized | AdvCombination::Standardized)) => {
             if norm_adv {
                 standardise(adv_r);
             }
-            centre(adv_c);
-            let l = lambda as f32;
-            for ((o, &r), &c) in out.iter_mut().zip(adv_r.iter()).zip(adv_c.iter()) {
-                *o = (r - l * c) / (1.0 + l);
+            if comb == AdvCombination::Standardized {
+                standardise(adv_c);
+            } else {
+                centre(adv_c);
             }
-        }
-        (AlgoKind::Cppo, AdvCombination::Standardized) => {
-            if norm_adv {
-                standardise(adv_r);
-            }
-            standardise(adv_c);
             let l = lambda as f32;
             for ((o, &r), &c) in out.iter_mut().zip(adv_r.iter()).zip(adv_c.iter()) {
                 *o = (r - l * c) / (1.0 + l);
