@@ -47,9 +47,14 @@
 //!
 //! # Checkpoints
 //!
-//! [`Multiplier`] (configuration and full state: λ, Adam moments, PID terms and the history
-//! of the cost EMA) serialises with serde; `f64` values round-trip exactly through
-//! `serde_json` (`float_roundtrip`), so a resumed run continues bit-identically.
+//! In memory each rule keeps only its own parameters and state (one enum variant per rule:
+//! none for `fixed` and `gd`, the moments and step count for `adam`, P, I, D, the cost EMA and
+//! its history for `pid`). [`Multiplier`] (configuration and full state) serialises with serde
+//! as one flat record, `adam_m`, `adam_v`, `pid_p` (P), `pid_i` (I), `pid_d` (D), `cost_ema`,
+//! `cost_history`, where the fields of the rules not configured hold their initial values: the
+//! format checkpoints have always had. Reading one checks that the state fits the rule. `f64`
+//! values round-trip exactly through `serde_json` (`float_roundtrip`), so a resumed run
+//! continues bit-identically.
 //!
 //! ```
 //! use cppo_algo::lagrange::{CostLimit, LagrangeConfig, Multiplier};
@@ -72,7 +77,7 @@
 //! let mut pid = Multiplier::new(LagrangeConfig::omnisafe_cppo_pid());
 //! assert!((pid.update(35.0, 25.0) - 0.1685).abs() < 1e-12);
 //! let t = pid.terms();
-//! assert!((t.p - 0.05).abs() < 1e-12 && (t.i - 0.101).abs() < 1e-12);
+//! assert!((t.proportional - 0.05).abs() < 1e-12 && (t.integral - 0.101).abs() < 1e-12);
 //!
 //! // Limits per step or per episode: 0.05 per step over a 240-step episode is 12 per episode.
 //! let d = CostLimit::per_step_limit(0.05);
@@ -81,7 +86,7 @@
 
 use std::collections::VecDeque;
 
-use serde::{Deserialize, Deserializer, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// Configuration key of [`LagrangeConfig`], used in error messages.
 pub const CONFIG_KEY: &str = "algo.lagrange";
@@ -121,8 +126,11 @@ pub enum ErrorScale {
     Relative,
 }
 
-/// Parameters of the multiplier (`[algo.lagrange]`). Every field has a default; unknown keys
-/// are rejected. Fields a rule does not use are ignored by it.
+/// Parameters of the multiplier (`[algo.lagrange]`), as written in the file: every field has a
+/// default, unknown keys are rejected, fields a rule does not use are ignored by it (but still
+/// validated). The table stays flat, one namespace for every rule, so that stored configs and
+/// the run ids hashed from them do not change; [`Multiplier::try_new`] turns it into the rule's
+/// own checked parameters and state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LagrangeConfig {
@@ -247,64 +255,129 @@ impl LagrangeConfig {
         })
     }
 
-    /// Checks every field; the error names the first invalid key and its value.
+    /// Checks every field, also those the rule ignores (a value refused for one rule is
+    /// refused for all); the error names the first invalid key and its value.
     pub fn validate(&self) -> Result<(), LagrangeError> {
+        self.checked_rule().map(|_| ())
+    }
+
+    /// The configured rule with its checked parameters and a fresh state, or the first
+    /// invalid key.
+    fn checked_rule(&self) -> Result<RuleState, LagrangeError> {
+        const NONNEG: &str = ">= 0 and finite";
+        const POS: &str = "> 0 and finite";
+        const UNIT: &str = "in [0, 1)";
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
         let pos = |v: f64| v.is_finite() && v > 0.0;
         let unit = |v: f64| (0.0..1.0).contains(&v);
-        if !nonneg(self.lambda_init) {
-            return Err(LagrangeError::LambdaInit(self.lambda_init));
-        }
+        let init = self.lambda_init;
+        require(nonneg(init), "algo.lagrange.lambda_init", init, NONNEG)?;
         if let Some(m) = self.lambda_max {
-            if !nonneg(m) {
-                return Err(LagrangeError::LambdaMax(m));
-            }
+            let expected = ">= 0 and finite (omit it for the rule's default)";
+            require(nonneg(m), "algo.lagrange.lambda_max", m, expected)?;
         }
         let max = self.effective_lambda_max();
-        if self.lambda_init > max {
-            return Err(LagrangeError::LambdaInitAboveMax {
-                init: self.lambda_init,
-                max,
-            });
+        if init > max {
+            let expected = format!("<= algo.lagrange.lambda_max ({max})");
+            require(false, "algo.lagrange.lambda_init", init, &expected)?;
         }
         if let Some(lr) = self.lr {
-            if !pos(lr) {
-                return Err(LagrangeError::Lr(lr));
-            }
+            require(pos(lr), "algo.lagrange.lr", lr, POS)?;
         }
         if let Some(c) = self.error_clip {
-            if !pos(c) {
-                return Err(LagrangeError::ErrorClip(c));
+            require(
+                pos(c),
+                "algo.lagrange.error_clip",
+                c,
+                "> 0 and finite (omit it for no bound)",
+            )?;
+        }
+        require(
+            unit(self.adam_beta1),
+            "algo.lagrange.adam_beta1",
+            self.adam_beta1,
+            UNIT,
+        )?;
+        require(
+            unit(self.adam_beta2),
+            "algo.lagrange.adam_beta2",
+            self.adam_beta2,
+            UNIT,
+        )?;
+        require(
+            pos(self.adam_eps),
+            "algo.lagrange.adam_eps",
+            self.adam_eps,
+            POS,
+        )?;
+        require(nonneg(self.kp), "algo.lagrange.kp", self.kp, NONNEG)?;
+        require(nonneg(self.ki), "algo.lagrange.ki", self.ki, NONNEG)?;
+        require(nonneg(self.kd), "algo.lagrange.kd", self.kd, NONNEG)?;
+        require(
+            unit(self.ema_alpha_p),
+            "algo.lagrange.ema_alpha_p",
+            self.ema_alpha_p,
+            UNIT,
+        )?;
+        require(
+            unit(self.ema_alpha_d),
+            "algo.lagrange.ema_alpha_d",
+            self.ema_alpha_d,
+            UNIT,
+        )?;
+        // d_delay is an integer; as f64 it prints the same ("0").
+        require(
+            self.d_delay >= 1,
+            "algo.lagrange.d_delay",
+            self.d_delay as f64,
+            ">= 1",
+        )?;
+        Ok(match self.rule {
+            UpdateRule::Fixed => RuleState::Fixed,
+            UpdateRule::Gd => RuleState::Gd {
+                lr: self.effective_lr(),
+            },
+            UpdateRule::Adam => RuleState::Adam(AdamRule {
+                lr: self.effective_lr(),
+                beta1: self.adam_beta1,
+                beta2: self.adam_beta2,
+                eps: self.adam_eps,
+                m: 0.0,
+                v: 0.0,
+                steps: 0,
+            }),
+            UpdateRule::Pid => {
+                // One slot more than the history ever holds: the update pushes before it pops.
+                let mut cost_ema_history = VecDeque::with_capacity(self.d_delay + 1);
+                cost_ema_history.push_back(0.0);
+                RuleState::Pid(PidRule {
+                    kp: self.kp,
+                    ki: self.ki,
+                    kd: self.kd,
+                    ema_alpha_p: self.ema_alpha_p,
+                    ema_alpha_d: self.ema_alpha_d,
+                    d_delay: self.d_delay,
+                    error_ema: 0.0,
+                    integral: init,
+                    cost_rise: 0.0,
+                    cost_ema: 0.0,
+                    cost_ema_history,
+                })
             }
-        }
-        if !unit(self.adam_beta1) {
-            return Err(LagrangeError::AdamBeta1(self.adam_beta1));
-        }
-        if !unit(self.adam_beta2) {
-            return Err(LagrangeError::AdamBeta2(self.adam_beta2));
-        }
-        if !pos(self.adam_eps) {
-            return Err(LagrangeError::AdamEps(self.adam_eps));
-        }
-        if !nonneg(self.kp) {
-            return Err(LagrangeError::Kp(self.kp));
-        }
-        if !nonneg(self.ki) {
-            return Err(LagrangeError::Ki(self.ki));
-        }
-        if !nonneg(self.kd) {
-            return Err(LagrangeError::Kd(self.kd));
-        }
-        if !unit(self.ema_alpha_p) {
-            return Err(LagrangeError::EmaAlphaP(self.ema_alpha_p));
-        }
-        if !unit(self.ema_alpha_d) {
-            return Err(LagrangeError::EmaAlphaD(self.ema_alpha_d));
-        }
-        if self.d_delay == 0 {
-            return Err(LagrangeError::DDelay(self.d_delay));
-        }
+        })
+    }
+}
+
+/// `Ok` if `ok`, else the error for `key` and its value.
+fn require(ok: bool, key: &'static str, value: f64, expected: &str) -> Result<(), LagrangeError> {
+    if ok {
         Ok(())
+    } else {
+        Err(LagrangeError::Invalid {
+            key,
+            value,
+            expected: expected.to_owned(),
+        })
     }
 }
 
@@ -312,55 +385,16 @@ impl LagrangeConfig {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum LagrangeError {
-    /// `lambda_init` is negative or not finite.
-    #[error("algo.lagrange.lambda_init must be >= 0 and finite, got {0}")]
-    LambdaInit(f64),
-    /// `lambda_max` is negative or not finite.
-    #[error(
-        "algo.lagrange.lambda_max must be >= 0 and finite (omit it for the rule's default), got {0}"
-    )]
-    LambdaMax(f64),
-    /// `lambda_init` exceeds the (effective) `lambda_max`.
-    #[error("algo.lagrange.lambda_init must be <= algo.lagrange.lambda_max ({max}), got {init}")]
-    LambdaInitAboveMax {
-        /// The configured `lambda_init`.
-        init: f64,
-        /// The effective upper bound.
-        max: f64,
+    /// A setting of `[algo.lagrange]` is out of its range.
+    #[error("{key} must be {expected}, got {value}")]
+    Invalid {
+        /// The dotted configuration key, e.g. `algo.lagrange.kp`.
+        key: &'static str,
+        /// The offending value (integer settings as `f64`).
+        value: f64,
+        /// What the key accepts, e.g. `>= 0 and finite`.
+        expected: String,
     },
-    /// `lr` is not positive and finite.
-    #[error("algo.lagrange.lr must be > 0 and finite, got {0}")]
-    Lr(f64),
-    /// `error_clip` is not positive and finite.
-    #[error("algo.lagrange.error_clip must be > 0 and finite (omit it for no bound), got {0}")]
-    ErrorClip(f64),
-    /// `adam_beta1` is outside [0, 1).
-    #[error("algo.lagrange.adam_beta1 must be in [0, 1), got {0}")]
-    AdamBeta1(f64),
-    /// `adam_beta2` is outside [0, 1).
-    #[error("algo.lagrange.adam_beta2 must be in [0, 1), got {0}")]
-    AdamBeta2(f64),
-    /// `adam_eps` is not positive and finite.
-    #[error("algo.lagrange.adam_eps must be > 0 and finite, got {0}")]
-    AdamEps(f64),
-    /// `kp` is negative or not finite.
-    #[error("algo.lagrange.kp must be >= 0 and finite, got {0}")]
-    Kp(f64),
-    /// `ki` is negative or not finite.
-    #[error("algo.lagrange.ki must be >= 0 and finite, got {0}")]
-    Ki(f64),
-    /// `kd` is negative or not finite.
-    #[error("algo.lagrange.kd must be >= 0 and finite, got {0}")]
-    Kd(f64),
-    /// `ema_alpha_p` is outside [0, 1).
-    #[error("algo.lagrange.ema_alpha_p must be in [0, 1), got {0}")]
-    EmaAlphaP(f64),
-    /// `ema_alpha_d` is outside [0, 1).
-    #[error("algo.lagrange.ema_alpha_d must be in [0, 1), got {0}")]
-    EmaAlphaD(f64),
-    /// `d_delay` is 0.
-    #[error("algo.lagrange.d_delay must be >= 1, got {0}")]
-    DDelay(usize),
     /// A cost limit's value is negative or not finite (`key` names the limit's table).
     #[error("{key}.value must be >= 0 and finite, got {value}")]
     CostLimitValue {
@@ -386,24 +420,12 @@ pub enum LagrangeError {
 impl LagrangeError {
     /// The configuration key the error is about, if it is about one.
     pub fn key(&self) -> Option<&str> {
-        Some(match self {
-            Self::LambdaInit(_) | Self::LambdaInitAboveMax { .. } => "algo.lagrange.lambda_init",
-            Self::LambdaMax(_) => "algo.lagrange.lambda_max",
-            Self::Lr(_) => "algo.lagrange.lr",
-            Self::ErrorClip(_) => "algo.lagrange.error_clip",
-            Self::AdamBeta1(_) => "algo.lagrange.adam_beta1",
-            Self::AdamBeta2(_) => "algo.lagrange.adam_beta2",
-            Self::AdamEps(_) => "algo.lagrange.adam_eps",
-            Self::Kp(_) => "algo.lagrange.kp",
-            Self::Ki(_) => "algo.lagrange.ki",
-            Self::Kd(_) => "algo.lagrange.kd",
-            Self::EmaAlphaP(_) => "algo.lagrange.ema_alpha_p",
-            Self::EmaAlphaD(_) => "algo.lagrange.ema_alpha_d",
-            Self::DDelay(_) => "algo.lagrange.d_delay",
-            Self::RelativeNeedsPositiveLimit(_) => "algo.lagrange.error_scale",
-            Self::CostLimitValue { key, .. } => key.as_str(),
-            Self::State(_) | Self::NonFiniteCost(_) | Self::NonFiniteLimit(_) => return None,
-        })
+        match self {
+            Self::Invalid { key, .. } => Some(key),
+            Self::RelativeNeedsPositiveLimit(_) => Some("algo.lagrange.error_scale"),
+            Self::CostLimitValue { key, .. } => Some(key.as_str()),
+            Self::State(_) | Self::NonFiniteCost(_) | Self::NonFiniteLimit(_) => None,
+        }
     }
 }
 
@@ -509,72 +531,285 @@ impl CostLimit {
     }
 }
 
-/// The PID contributions to λ after the last update: `λ = clamp(p + i + d, 0, λ_max)`.
-/// All zero for the other rules.
+/// The PID rule's contributions to λ after the last update, each in units of λ:
+/// `λ = clamp(proportional + integral + derivative, 0, λ_max)`. All zero for the other
+/// rules. (The curve's columns `pid_p`, `pid_i` and `pid_d` are these three.)
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct PidTerms {
-    /// Proportional contribution `Kp·P` (P = EMA of the error), may be negative.
-    pub p: f64,
-    /// Integral term `I` (≥ 0, includes `Ki` and the seed `lambda_init`).
-    pub i: f64,
-    /// Derivative contribution `Kd·D` (≥ 0).
-    pub d: f64,
+    /// `Kp·P`: the proportional gain times P, the EMA of the error; may be negative.
+    pub proportional: f64,
+    /// `I`: the sum of `Ki·e` over the updates, seeded with `lambda_init` and floored at 0 (the
+    /// gain is inside the sum, so this is already λ's share); ≥ 0.
+    pub integral: f64,
+    /// `Kd·D`: the derivative gain times D, the rise of the cost EMA over `d_delay` epochs; ≥ 0.
+    pub derivative: f64,
 }
 
 /// The multiplier λ with its configuration and the state of its update rule.
 ///
-/// Serialises (serde) with all its state; deserialisation checks the configuration and the
-/// state's consistency.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// Each rule keeps its checked parameters and its own state in one variant of a private enum,
+/// so a multiplier cannot hold, say, Adam moments under the PID rule. Serialises (serde) as
+/// one flat record, the format checkpoints have always had (`adam_m`, `adam_v`, `pid_p`,
+/// `pid_i`, `pid_d`, `cost_ema`, `cost_history`, the fields of the other rules at their
+/// initial values); deserialisation checks the configuration and that the state fits the rule.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Multiplier {
+    /// The configuration as given, whole (with the fields its rule ignores): checkpoints store
+    /// it and resume compares it with the run's.
+    config: LagrangeConfig,
+    /// The effective upper bound of λ (`lambda_max` or the rule's default).
+    lambda_max: f64,
+    /// The current λ, in `[0, lambda_max]`.
+    lambda: f64,
+    /// Updates applied (epochs), warm-up epochs included.
+    updates: u64,
+    /// The (scaled, clipped) error of the last update; 0 before the first.
+    last_error: f64,
+    /// The rule's parameters and state.
+    rule: RuleState,
+}
+
+/// An update rule with its checked parameters and its state.
+#[derive(Debug, Clone, PartialEq)]
+enum RuleState {
+    /// λ never moves: no state.
+    Fixed,
+    /// Projected gradient step: no state.
+    Gd {
+        /// λ per unit of error per epoch.
+        lr: f64,
+    },
+    /// Adam on the loss `−λ·e`.
+    Adam(AdamRule),
+    /// Positional PID on the error.
+    Pid(PidRule),
+}
+
+/// torch.optim.Adam (no weight decay, no amsgrad) on the single parameter λ and the loss
+/// `−λ·e`, whose gradient is `−e`.
+#[derive(Debug, Clone, PartialEq)]
+struct AdamRule {
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    /// First moment of the gradient.
+    m: f64,
+    /// Second moment of the gradient, ≥ 0.
+    v: f64,
+    /// Adam steps taken: the bias-correction step count (warm-up epochs do not count).
+    steps: u64,
+}
+
+impl AdamRule {
+    /// One step from `lambda` with the error `e`; returns λ before the bounds.
+    fn step(&mut self, lambda: f64, e: f64) -> f64 {
+        let g = -e;
+        let (b1, b2) = (self.beta1, self.beta2);
+        self.m = b1 * self.m + (1.0 - b1) * g;
+        self.v = b2 * self.v + (1.0 - b2) * g * g;
+        self.steps = self.steps.saturating_add(1);
+        let t = i32::try_from(self.steps).unwrap_or(i32::MAX);
+        let bias_correction1 = 1.0 - b1.powi(t);
+        let bias_correction2 = 1.0 - b2.powi(t);
+        let step_size = self.lr / bias_correction1;
+        let denom = self.v.sqrt() / bias_correction2.sqrt() + self.eps;
+        lambda - step_size * (self.m / denom)
+    }
+}
+
+/// The PID rule of the [module docs](self): its gains, EMA factors and delay, and its state.
+#[derive(Debug, Clone, PartialEq)]
+struct PidRule {
+    kp: f64,
+    ki: f64,
+    kd: f64,
+    ema_alpha_p: f64,
+    ema_alpha_d: f64,
+    /// Epochs between the cost EMAs the derivative compares, ≥ 1.
+    d_delay: usize,
+    /// P, the EMA of the error (starts at 0).
+    error_ema: f64,
+    /// I, the sum of `Ki·e` seeded with `lambda_init`, ≥ 0.
+    integral: f64,
+    /// D, the rise of the cost EMA over `d_delay` epochs, ≥ 0 (starts at 0).
+    cost_rise: f64,
+    /// Jd, the EMA of the cost (starts at 0).
+    cost_ema: f64,
+    /// The last values of `cost_ema`, oldest first: 1 to `d_delay` of them (starts as `[0]`).
+    cost_ema_history: VecDeque<f64>,
+}
+
+impl PidRule {
+    /// One update with the error `e` and the cost `cost` (scaled like `e`); returns λ before
+    /// the bounds.
+    fn step(&mut self, e: f64, cost: f64) -> f64 {
+        let (ap, ad) = (self.ema_alpha_p, self.ema_alpha_d);
+        self.integral = (self.integral + self.ki * e).max(0.0);
+        self.error_ema = ap * self.error_ema + (1.0 - ap) * e;
+        self.cost_ema = ad * self.cost_ema + (1.0 - ad) * cost;
+        let delayed = self.cost_ema_history.front().copied().unwrap_or(0.0);
+        self.cost_rise = (self.cost_ema - delayed).max(0.0);
+        self.cost_ema_history.push_back(self.cost_ema);
+        while self.cost_ema_history.len() > self.d_delay {
+            self.cost_ema_history.pop_front();
+        }
+        self.kp * self.error_ema + self.integral + self.kd * self.cost_rise
+    }
+
+    fn terms(&self) -> PidTerms {
+        PidTerms {
+            proportional: self.kp * self.error_ema,
+            integral: self.integral,
+            derivative: self.kd * self.cost_rise,
+        }
+    }
+}
+
+/// The serialised form of [`Multiplier`]: one flat record with every rule's state fields, in
+/// the order and under the names checkpoints have always used. The fields of the rules not
+/// configured hold their initial values (`pid_i = lambda_init`, `cost_history = [0]`, the
+/// others 0).
+#[derive(Serialize, Deserialize)]
+#[serde(rename = "Multiplier", deny_unknown_fields)]
+struct MultiplierRecord {
     config: LagrangeConfig,
     lambda: f64,
     updates: u64,
     last_error: f64,
+    /// Adam's first moment.
     adam_m: f64,
+    /// Adam's second moment.
     adam_v: f64,
+    /// PID: P, the EMA of the error (not times Kp).
     pid_p: f64,
+    /// PID: I, the integral.
     pid_i: f64,
+    /// PID: D, the rise of the cost EMA (not times Kd).
     pid_d: f64,
+    /// PID: the cost EMA.
     cost_ema: f64,
+    /// PID: the last cost EMAs, oldest first.
     cost_history: VecDeque<f64>,
 }
 
-/// The serialised fields of [`Multiplier`], checked before use.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct MultiplierState {
-    config: LagrangeConfig,
-    lambda: f64,
-    updates: u64,
-    last_error: f64,
-    adam_m: f64,
-    adam_v: f64,
-    pid_p: f64,
-    pid_i: f64,
-    pid_d: f64,
-    cost_ema: f64,
-    cost_history: VecDeque<f64>,
+impl From<&Multiplier> for MultiplierRecord {
+    fn from(m: &Multiplier) -> Self {
+        let (adam_m, adam_v) = match &m.rule {
+            RuleState::Adam(a) => (a.m, a.v),
+            _ => (0.0, 0.0),
+        };
+        let (pid_p, pid_i, pid_d, cost_ema, cost_history) = match &m.rule {
+            RuleState::Pid(p) => (
+                p.error_ema,
+                p.integral,
+                p.cost_rise,
+                p.cost_ema,
+                p.cost_ema_history.clone(),
+            ),
+            _ => (0.0, m.config.lambda_init, 0.0, 0.0, VecDeque::from([0.0])),
+        };
+        Self {
+            config: m.config.clone(),
+            lambda: m.lambda,
+            updates: m.updates,
+            last_error: m.last_error,
+            adam_m,
+            adam_v,
+            pid_p,
+            pid_i,
+            pid_d,
+            cost_ema,
+            cost_history,
+        }
+    }
+}
+
+impl TryFrom<MultiplierRecord> for Multiplier {
+    type Error = LagrangeError;
+
+    fn try_from(r: MultiplierRecord) -> Result<Self, LagrangeError> {
+        let bad = |what: &str| Err(LagrangeError::State(what.to_owned()));
+        let mut m = Multiplier::try_new(r.config)?;
+        let scalars = [
+            r.lambda,
+            r.last_error,
+            r.adam_m,
+            r.adam_v,
+            r.pid_p,
+            r.pid_i,
+            r.pid_d,
+            r.cost_ema,
+        ];
+        if scalars.iter().any(|v| !v.is_finite()) || r.cost_history.iter().any(|v| !v.is_finite()) {
+            return bad("non-finite value");
+        }
+        if r.lambda < 0.0 || r.lambda > m.lambda_max {
+            return bad("lambda outside [0, lambda_max]");
+        }
+        let adam_initial = r.adam_m == 0.0 && r.adam_v == 0.0;
+        let pid_initial = r.pid_p == 0.0
+            && r.pid_i == m.config.lambda_init
+            && r.pid_d == 0.0
+            && r.cost_ema == 0.0
+            && r.cost_history == [0.0];
+        let warmup_epochs = m.config.warmup_epochs;
+        match &mut m.rule {
+            RuleState::Fixed | RuleState::Gd { .. } => {
+                if !adam_initial || !pid_initial {
+                    return bad("the rule keeps no state, but the adam_* or pid_*/cost_* fields are not at their initial values");
+                }
+            }
+            RuleState::Adam(adam) => {
+                if !pid_initial {
+                    return bad(
+                        "rule adam, but the pid_*/cost_* fields are not at their initial values",
+                    );
+                }
+                if r.adam_v < 0.0 {
+                    return bad("negative Adam second moment");
+                }
+                adam.m = r.adam_m;
+                adam.v = r.adam_v;
+                adam.steps = r.updates.saturating_sub(warmup_epochs);
+            }
+            RuleState::Pid(pid) => {
+                if !adam_initial {
+                    return bad("rule pid, but adam_m or adam_v is not 0");
+                }
+                if r.pid_i < 0.0 || r.pid_d < 0.0 {
+                    return bad("negative PID integral or PID derivative");
+                }
+                let n = r.cost_history.len();
+                if n == 0 || n > pid.d_delay {
+                    return bad("cost history length must be in 1..=d_delay");
+                }
+                pid.error_ema = r.pid_p;
+                pid.integral = r.pid_i;
+                pid.cost_rise = r.pid_d;
+                pid.cost_ema = r.cost_ema;
+                pid.cost_ema_history = r.cost_history;
+                // Room for the update's push before its pop: no allocation in the epoch loop.
+                pid.cost_ema_history.reserve(pid.d_delay + 1 - n);
+            }
+        }
+        m.lambda = r.lambda;
+        m.updates = r.updates;
+        m.last_error = r.last_error;
+        Ok(m)
+    }
+}
+
+impl Serialize for Multiplier {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        MultiplierRecord::from(self).serialize(serializer)
+    }
 }
 
 impl<'de> Deserialize<'de> for Multiplier {
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let s = MultiplierState::deserialize(deserializer)?;
-        let m = Multiplier {
-            config: s.config,
-            lambda: s.lambda,
-            updates: s.updates,
-            last_error: s.last_error,
-            adam_m: s.adam_m,
-            adam_v: s.adam_v,
-            pid_p: s.pid_p,
-            pid_i: s.pid_i,
-            pid_d: s.pid_d,
-            cost_ema: s.cost_ema,
-            cost_history: s.cost_history,
-        };
-        m.check_state().map_err(serde::de::Error::custom)?;
-        Ok(m)
+        let record = MultiplierRecord::deserialize(deserializer)?;
+        Multiplier::try_from(record).map_err(serde::de::Error::custom)
     }
 }
 
@@ -590,21 +825,13 @@ impl Multiplier {
 
     /// A multiplier at `lambda_init`, or the configuration's first error.
     pub fn try_new(config: LagrangeConfig) -> Result<Self, LagrangeError> {
-        config.validate()?;
-        let lambda = config.lambda_init;
-        let mut cost_history = VecDeque::with_capacity(config.d_delay + 1);
-        cost_history.push_back(0.0);
+        let rule = config.checked_rule()?;
         Ok(Self {
-            lambda,
+            lambda_max: config.effective_lambda_max(),
+            lambda: config.lambda_init,
             updates: 0,
             last_error: 0.0,
-            adam_m: 0.0,
-            adam_v: 0.0,
-            pid_p: 0.0,
-            pid_i: lambda,
-            pid_d: 0.0,
-            cost_ema: 0.0,
-            cost_history,
+            rule,
             config,
         })
     }
@@ -629,15 +856,11 @@ impl Multiplier {
         self.last_error
     }
 
-    /// The PID contributions after the last update (initially `i = lambda_init`); all zero for
-    /// the other rules.
+    /// The PID contributions after the last update (initially `integral = lambda_init`); all
+    /// zero for the other rules.
     pub fn terms(&self) -> PidTerms {
-        match self.config.rule {
-            UpdateRule::Pid => PidTerms {
-                p: self.config.kp * self.pid_p,
-                i: self.pid_i,
-                d: self.config.kd * self.pid_d,
-            },
+        match &self.rule {
+            RuleState::Pid(pid) => pid.terms(),
             _ => PidTerms::default(),
         }
     }
@@ -661,6 +884,7 @@ impl Multiplier {
         if !d.is_finite() {
             return Err(LagrangeError::NonFiniteLimit(d));
         }
+        // The error e, and the cost in the same scale (for the PID derivative).
         let (mut e, mut cost, base) = match self.config.error_scale {
             ErrorScale::None => (j - d, j, d),
             ErrorScale::Relative => {
@@ -674,81 +898,170 @@ impl Multiplier {
             e = e.clamp(-c, c);
             cost = e + base;
         }
-        let c = &self.config;
-        let max = c.effective_lambda_max();
-        let warming_up = self.updates < c.warmup_epochs;
+        let warming_up = self.updates < self.config.warmup_epochs;
         self.updates = self.updates.saturating_add(1);
         self.last_error = e;
         if warming_up {
             return Ok(self.lambda);
         }
-        match c.rule {
-            UpdateRule::Fixed => {}
-            UpdateRule::Gd => {
-                self.lambda = (self.lambda + c.effective_lr() * e).max(0.0).min(max);
-            }
-            UpdateRule::Adam => {
-                // torch.optim.Adam (no weight decay, no amsgrad) on the loss −λ·e.
-                let g = -e;
-                let (b1, b2) = (c.adam_beta1, c.adam_beta2);
-                self.adam_m = b1 * self.adam_m + (1.0 - b1) * g;
-                self.adam_v = b2 * self.adam_v + (1.0 - b2) * g * g;
-                // Steps of the rule itself: the warm-up epochs do not count.
-                let t = i32::try_from(self.updates - c.warmup_epochs).unwrap_or(i32::MAX);
-                let bc1 = 1.0 - b1.powi(t);
-                let bc2 = 1.0 - b2.powi(t);
-                let step_size = c.effective_lr() / bc1;
-                let denom = self.adam_v.sqrt() / bc2.sqrt() + c.adam_eps;
-                self.lambda = (self.lambda - step_size * (self.adam_m / denom))
-                    .max(0.0)
-                    .min(max);
-            }
-            UpdateRule::Pid => {
-                let (ap, ad) = (c.ema_alpha_p, c.ema_alpha_d);
-                self.pid_i = (self.pid_i + c.ki * e).max(0.0);
-                self.pid_p = ap * self.pid_p + (1.0 - ap) * e;
-                self.cost_ema = ad * self.cost_ema + (1.0 - ad) * cost;
-                let old = self.cost_history.front().copied().unwrap_or(0.0);
-                self.pid_d = (self.cost_ema - old).max(0.0);
-                let out = c.kp * self.pid_p + self.pid_i + c.kd * self.pid_d;
-                self.lambda = out.max(0.0).min(max);
-                self.cost_history.push_back(self.cost_ema);
-                while self.cost_history.len() > c.d_delay {
-                    self.cost_history.pop_front();
-                }
-            }
-        }
+        let unbounded = match &mut self.rule {
+            RuleState::Fixed => return Ok(self.lambda),
+            RuleState::Gd { lr } => self.lambda + *lr * e,
+            RuleState::Adam(adam) => adam.step(self.lambda, e),
+            RuleState::Pid(pid) => pid.step(e, cost),
+        };
+        self.lambda = unbounded.max(0.0).min(self.lambda_max);
         Ok(self.lambda)
     }
+}
 
-    /// Consistency of a deserialised state.
-    fn check_state(&self) -> Result<(), LagrangeError> {
-        self.config.validate()?;
-        let bad = |what: &str| Err(LagrangeError::State(what.to_owned()));
-        let finite = [
-            self.lambda,
-            self.last_error,
-            self.adam_m,
-            self.adam_v,
-            self.pid_p,
-            self.pid_i,
-            self.pid_d,
-            self.cost_ema,
-        ];
-        if finite.iter().any(|v| !v.is_finite()) || self.cost_history.iter().any(|v| !v.is_finite())
-        {
-            return bad("non-finite value");
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_rule(rule: UpdateRule) -> LagrangeConfig {
+        LagrangeConfig {
+            rule,
+            ..LagrangeConfig::default()
         }
-        if self.lambda < 0.0 || self.lambda > self.config.effective_lambda_max() {
-            return bad("lambda outside [0, lambda_max]");
+    }
+
+    #[test]
+    fn fixed_and_gd_keep_no_state_and_write_the_other_rules_fields_initial() {
+        for rule in [UpdateRule::Fixed, UpdateRule::Gd] {
+            let mut m = Multiplier::new(with_rule(rule));
+            m.update(30.0, 25.0);
+            assert!(
+                matches!(m.rule, RuleState::Fixed | RuleState::Gd { .. }),
+                "{:?}",
+                m.rule
+            );
+            let r = MultiplierRecord::from(&m);
+            let fields = (r.adam_m, r.adam_v, r.pid_p, r.pid_i, r.pid_d, r.cost_ema);
+            assert_eq!(fields, (0.0, 0.0, 0.0, 0.001, 0.0, 0.0), "{rule:?}");
+            assert_eq!(r.cost_history, [0.0]);
+            assert_eq!((r.updates, r.last_error), (1, 5.0));
         }
-        if self.adam_v < 0.0 || self.pid_i < 0.0 || self.pid_d < 0.0 {
-            return bad("negative Adam second moment, PID integral or PID derivative");
+    }
+
+    #[test]
+    fn adam_moves_its_moments_and_counts_steps_without_the_warmup() {
+        // e = 5, gradient −5: m = 0.1·(−5), v = 0.001·25, one step.
+        let mut m = Multiplier::new(LagrangeConfig::omnisafe_ppo_lag());
+        m.update(30.0, 25.0);
+        let RuleState::Adam(a) = &m.rule else {
+            panic!("{:?}", m.rule)
+        };
+        assert!(
+            (a.m + 0.5).abs() < 1e-15 && (a.v - 0.025).abs() < 1e-15,
+            "{a:?}"
+        );
+        assert_eq!(a.steps, 1);
+        // Two warm-up epochs then three steps; the record has no step count, reading it back
+        // derives it from `updates − warmup_epochs`.
+        let mut warm = Multiplier::new(LagrangeConfig {
+            warmup_epochs: 2,
+            ..LagrangeConfig::omnisafe_ppo_lag()
+        });
+        for j in [30.0, 40.0, 30.0, 20.0, 31.0] {
+            warm.update(j, 25.0);
         }
-        let n = self.cost_history.len();
-        if n == 0 || n > self.config.d_delay {
-            return bad("cost history length must be in 1..=d_delay");
+        let RuleState::Adam(a) = &warm.rule else {
+            panic!("{:?}", warm.rule)
+        };
+        assert_eq!(a.steps, 3);
+        let json = serde_json::to_string(&warm).unwrap();
+        let back: Multiplier = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, warm);
+    }
+
+    #[test]
+    fn pid_state_follows_the_formula_and_the_record_holds_p_not_kp_p() {
+        // J = 35, d = 25 (e = 10): I = 0.001 + 0.01·10, P = 0.05·10, Jd = 0.05·35 = D.
+        let mut m = Multiplier::new(LagrangeConfig::omnisafe_cppo_pid());
+        m.update(35.0, 25.0);
+        let RuleState::Pid(p) = &m.rule else {
+            panic!("{:?}", m.rule)
+        };
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(p.integral, 0.101) && close(p.error_ema, 0.5), "{p:?}");
+        assert!(close(p.cost_ema, 1.75) && close(p.cost_rise, 1.75), "{p:?}");
+        assert_eq!(p.cost_ema_history.len(), 2);
+        let t = m.terms();
+        assert!(
+            close(t.proportional, 0.05) && close(t.derivative, 0.0175),
+            "{t:?}"
+        );
+        let r = MultiplierRecord::from(&m);
+        assert!(close(r.pid_p, 0.5) && close(r.pid_d, 1.75) && close(r.pid_i, 0.101));
+        assert_eq!((r.adam_m, r.adam_v), (0.0, 0.0));
+        // The history never exceeds d_delay entries (and never reallocates).
+        for _ in 0..30 {
+            m.update(35.0, 25.0);
         }
-        Ok(())
+        let RuleState::Pid(p) = &m.rule else {
+            panic!("{:?}", m.rule)
+        };
+        assert_eq!(p.cost_ema_history.len(), 10);
+        assert!(p.cost_ema_history.capacity() >= 11);
+    }
+
+    #[test]
+    fn a_record_whose_state_does_not_fit_the_rule_is_refused() {
+        let record = |c: LagrangeConfig| {
+            let mut m = Multiplier::new(c);
+            m.update(30.0, 25.0);
+            MultiplierRecord::from(&m)
+        };
+        let refused = |r: MultiplierRecord| match Multiplier::try_from(r) {
+            Err(LagrangeError::State(what)) => what,
+            other => panic!("accepted or other error: {other:?}"),
+        };
+        // Every rule's own record loads.
+        for rule in [
+            UpdateRule::Fixed,
+            UpdateRule::Gd,
+            UpdateRule::Adam,
+            UpdateRule::Pid,
+        ] {
+            Multiplier::try_from(record(with_rule(rule))).unwrap();
+        }
+        let mut r = record(with_rule(UpdateRule::Adam));
+        r.pid_i = 0.5;
+        assert!(refused(r).contains("rule adam"));
+        let mut r = record(with_rule(UpdateRule::Pid));
+        r.adam_m = 1.0;
+        assert!(refused(r).contains("rule pid"));
+        let mut r = record(with_rule(UpdateRule::Gd));
+        r.adam_v = 1.0;
+        assert!(refused(r).contains("keeps no state"));
+        let mut r = record(with_rule(UpdateRule::Fixed));
+        r.cost_history.push_back(0.0);
+        assert!(refused(r).contains("keeps no state"));
+        let mut r = record(with_rule(UpdateRule::Pid));
+        r.cost_history = vec![0.0; 11].into();
+        assert!(refused(r).contains("1..=d_delay"));
+        let mut r = record(with_rule(UpdateRule::Pid));
+        r.pid_i = -1.0;
+        assert!(refused(r).contains("negative PID integral"));
+        let mut r = record(with_rule(UpdateRule::Adam));
+        r.adam_v = -1.0;
+        assert!(refused(r).contains("negative Adam"));
+    }
+
+    /// The checkpoint format is the flat record checkpoints have always had: a fresh default
+    /// multiplier, field by field.
+    #[test]
+    fn the_record_format_is_unchanged() {
+        let json = serde_json::to_string(&Multiplier::new(LagrangeConfig::default())).unwrap();
+        let want = concat!(
+            r#"{"config":{"rule":"adam","lambda_init":0.001,"error_scale":"none","#,
+            r#""warmup_epochs":0,"adam_beta1":0.9,"adam_beta2":0.999,"adam_eps":1e-8,"#,
+            r#""kp":0.1,"ki":0.01,"kd":0.01,"ema_alpha_p":0.95,"ema_alpha_d":0.95,"#,
+            r#""d_delay":10},"lambda":0.001,"updates":0,"last_error":0.0,"adam_m":0.0,"#,
+            r#""adam_v":0.0,"pid_p":0.0,"pid_i":0.001,"pid_d":0.0,"cost_ema":0.0,"#,
+            r#""cost_history":[0.0]}"#
+        );
+        assert_eq!(json, want);
     }
 }

@@ -44,11 +44,11 @@ pub struct EpochMetrics {
     pub cost_target: f64,
     /// λ used in this epoch's policy update (0 for PPO).
     pub lambda: f64,
-    /// PID proportional term (0 unless `pid`).
+    /// PID proportional contribution to λ, `Kp·P` (0 unless `pid`).
     pub pid_p: f64,
-    /// PID integral term.
+    /// PID integral contribution to λ, `I` (the sum of `Ki·e`; 0 unless `pid`).
     pub pid_i: f64,
-    /// PID derivative term.
+    /// PID derivative contribution to λ, `Kd·D` (0 unless `pid`).
     pub pid_d: f64,
     /// Mean approximate KL of the policy updates (k3 estimator).
     pub kl: f64,

@@ -235,7 +235,7 @@ mod gae_and_lagrange {
         };
         let mut m = Multiplier::new(c.clone());
         assert_eq!(m.lambda(), 0.25);
-        assert_eq!(m.terms().i, 0.25);
+        assert_eq!(m.terms().integral, 0.25);
         // (J, P, I, D, λ), computed by hand; history of Jd = [Jd0 = 0, Jd1, ...].
         // 1: e=4:  I=0.25+2=2.25  P=0+2=2       Jd1=7      D=7−Jd0=7        λ=2+2.25+14=18.25
         // 2: e=8:  I=2.25+4=6.25  P=1+4=5       Jd2=12.5   D=12.5−Jd0=12.5  λ=5+6.25+25=36.25
@@ -251,9 +251,24 @@ mod gae_and_lagrange {
             let got = m.update(j, 10.0);
             let t = m.terms();
             assert!(close(got, lam, 1e-12), "epoch {}: λ {got} vs {lam}", k + 1);
-            assert!(close(t.p, 1.0 * p, 1e-12), "epoch {}: p {}", k + 1, t.p);
-            assert!(close(t.i, i, 1e-12), "epoch {}: i {}", k + 1, t.i);
-            assert!(close(t.d, 2.0 * d, 1e-12), "epoch {}: d {}", k + 1, t.d);
+            assert!(
+                close(t.proportional, 1.0 * p, 1e-12),
+                "epoch {}: p {}",
+                k + 1,
+                t.proportional
+            );
+            assert!(
+                close(t.integral, i, 1e-12),
+                "epoch {}: i {}",
+                k + 1,
+                t.integral
+            );
+            assert!(
+                close(t.derivative, 2.0 * d, 1e-12),
+                "epoch {}: d {}",
+                k + 1,
+                t.derivative
+            );
         }
         // The same run bounded at 20: epochs 1–2 clamp, the terms do not.
         let mut b = Multiplier::new(LagrangeConfig {
@@ -262,7 +277,7 @@ mod gae_and_lagrange {
         });
         assert_eq!(b.update(14.0, 10.0), 18.25);
         assert_eq!(b.update(18.0, 10.0), 20.0);
-        assert!(close(b.terms().i, 6.25, 1e-12));
+        assert!(close(b.terms().integral, 6.25, 1e-12));
         assert_eq!(b.update(12.0, 10.0), 20.0);
         assert_eq!(b.update(6.0, 10.0), 5.0);
     }
@@ -339,24 +354,33 @@ mod gae_and_lagrange {
         let mut pid = Multiplier::new(pid_cfg.clone());
         pid.update(205.0, 5.0);
         let t = pid.terms();
-        assert!(close(t.i, 0.01, 1e-15), "{t:?}");
-        assert!(close(t.p, 0.1 * 0.05, 1e-15), "{t:?}");
-        assert!(close(t.d, 0.01 * 0.05 * 2.0, 1e-15), "{t:?}");
+        assert!(close(t.integral, 0.01, 1e-15), "{t:?}");
+        assert!(close(t.proportional, 0.1 * 0.05, 1e-15), "{t:?}");
+        assert!(close(t.derivative, 0.01 * 0.05 * 2.0, 1e-15), "{t:?}");
         // Unclipped, the same epoch winds the integral up 40 times as far.
         let mut raw = Multiplier::new(LagrangeConfig {
             error_clip: None,
             ..pid_cfg
         });
         raw.update(205.0, 5.0);
-        assert!(close(raw.terms().i, 0.4, 1e-12));
+        assert!(close(raw.terms().integral, 0.4, 1e-12));
         let bad = LagrangeConfig {
             error_clip: Some(0.0),
             ..LagrangeConfig::default()
         };
-        assert_eq!(bad.validate(), Err(LagrangeError::ErrorClip(0.0)));
+        let e = bad.validate().unwrap_err();
         assert_eq!(
-            LagrangeError::ErrorClip(0.0).key(),
-            Some("algo.lagrange.error_clip")
+            e,
+            LagrangeError::Invalid {
+                key: "algo.lagrange.error_clip",
+                value: 0.0,
+                expected: "> 0 and finite (omit it for no bound)".into(),
+            }
+        );
+        assert_eq!(e.key(), Some("algo.lagrange.error_clip"));
+        assert_eq!(
+            e.to_string(),
+            "algo.lagrange.error_clip must be > 0 and finite (omit it for no bound), got 0"
         );
     }
 
