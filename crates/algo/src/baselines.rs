@@ -32,7 +32,7 @@ use crate::hyperparams::SauteConfig;
 use cppo_env::StepInfo;
 use cppo_nets::{Adam, GaussianPolicy};
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis, Slice};
-use rand::Rng;
+use crate::update::{gather, gather_rows, PassOrder};
 use rand_chacha::ChaCha8Rng;
 
 /// Saute's training reward of one step: the task's `reward` while the safety state after the
@@ -126,7 +126,7 @@ pub struct CupStats {
 pub struct CupScratch {
     ref_mean: Array2<f32>,
     adv_c: Array1<f32>,
-    perm: Vec<usize>,
+    order: PassOrder,
     mb_obs: Array2<f32>,
     mb_act: Array2<f32>,
     mb_logp: Array1<f32>,
@@ -143,7 +143,7 @@ impl CupScratch {
         Self {
             ref_mean: Array2::zeros((steps, act_dim)),
             adv_c: Array1::zeros(steps),
-            perm: (0..steps).collect(),
+            order: PassOrder::new(steps),
             mb_obs: Array2::zeros((mb, obs_dim)),
             mb_act: Array2::zeros((mb, act_dim)),
             mb_logp: Array1::zeros(mb),
@@ -210,27 +210,18 @@ pub fn cup_projection(
     for (o, &c) in s.adv_c.iter_mut().zip(data.adv_c) {
         *o = (c as f64 - mean_c) as f32;
     }
-    for (i, p) in s.perm.iter_mut().enumerate() {
-        *p = i;
-    }
+    s.order.restart();
     let coef = step.cost_coef as f32;
     let mb = step.minibatch.min(total).max(1);
     for _ in 0..step.epochs {
-        for i in (1..total).rev() {
-            let j = rng.random_range(0..=i);
-            s.perm.swap(i, j);
-        }
-        let mut start = 0;
-        while start < total {
-            let end = (start + mb).min(total);
-            let m = end - start;
-            for (r, &idx) in s.perm[start..end].iter().enumerate() {
-                s.mb_obs.row_mut(r).assign(&data.obs.row(idx));
-                s.mb_act.row_mut(r).assign(&data.act.row(idx));
-                s.mb_logp[r] = data.logp[idx];
-                s.mb_adv[r] = s.adv_c[idx];
-                s.mb_ref.row_mut(r).assign(&s.ref_mean.row(idx));
-            }
+        s.order.shuffle(rng);
+        for idx in s.order.minibatches(mb) {
+            let m = idx.len();
+            gather_rows(&mut s.mb_obs, data.obs, idx);
+            gather_rows(&mut s.mb_act, data.act, idx);
+            gather(&mut s.mb_logp, data.logp, idx);
+            gather(&mut s.mb_adv, s.adv_c.view(), idx);
+            gather_rows(&mut s.mb_ref, s.ref_mean.view(), idx);
             policy.zero_grad();
             let (loss, _kl) = policy.cup_projection_loss_and_grad(
                 s.mb_obs.slice_axis(Axis(0), Slice::from(0..m)),
@@ -245,7 +236,6 @@ pub fn cup_projection(
             st.bad_grad |= !norm.is_finite();
             st.loss += loss;
             st.steps += 1;
-            start = end;
         }
         st.passes += 1;
         // KL(π_PPO ‖ π) over the whole batch (OmniSafe: kl_divergence(old, new)).

@@ -19,9 +19,10 @@
 //! | nothing, `t = T − 1` (epoch cut-off) | `last_values[n]`, the value of the current observation | 1 |
 //!
 //! A step flagged both terminated and truncated counts as terminated (Gymnasium convention).
-//! This is what Stable-Baselines3, CleanRL and OmniSafe do; the report's code instead treated
-//! truncation as termination. Returns (critic targets) are `A_t + V(s_t)`. The same function
-//! serves rewards and costs.
+//! This is what Stable-Baselines3 and OmniSafe do. CleanRL's `ppo_continuous_action.py` does
+//! not: it folds `truncations` into `dones` (`np.logical_or`), so a time limit ends the chain
+//! with no bootstrap, as the report's code did (`algo.bootstrap_truncation = false` here).
+//! Returns (critic targets) are `A_t + V(s_t)`. The same function serves rewards and costs.
 //!
 //! ```
 //! use cppo_algo::gae::{compute_gae, GaeInputs};

@@ -3,10 +3,12 @@
 //! - [`hyperparams`]: the experiment file (`seed`, `[train]`, `[algo]`, `[algo.lagrange]`,
 //!   `[env]`), its defaults and validation.
 //! - [`algorithm`]: the [`Trainer`]. Per epoch: a rollout of `train.steps_per_epoch` steps on
-//!   `train.num_envs` vectorised environments with batched policy inference; GAE for reward
-//!   and cost ([`gae`]); the multiplier update ([`lagrange`]: `gd`, `adam`, `pid`, `fixed`);
-//!   the clipped-surrogate update on the combined advantage with KL early stop; the critics'
-//!   regression on their returns.
+//!   `train.num_envs` vectorised environments with batched policy inference into the rollout
+//!   buffer (`rollout.rs`); GAE for reward and cost ([`gae`]) and the combined advantage
+//!   ([`advantage`]); the multiplier update ([`lagrange`]: `gd`, `adam`, `pid`, `fixed`);
+//!   the clipped-surrogate update with KL early stop ([`kl_stop`]) and the critics'
+//!   regression on their returns (`update.rs`); the baselines' changes ([`baselines`]).
+//! - [`checkpoint`]: the trainer state in a model file, and the checks before a resume.
 //! - [`eval`]: deterministic evaluation of a saved policy on held-out episode seeds.
 //! - [`parallel`]: `train.threads` (fixed chunks, bit-identical for any thread count);
 //!   [`timing`]: where an epoch's time goes.
@@ -28,6 +30,7 @@
 pub mod advantage;
 pub mod algorithm;
 pub mod baselines;
+pub mod checkpoint;
 pub mod errors;
 pub mod eval;
 pub mod gae;
@@ -36,7 +39,9 @@ pub mod kl_stop;
 pub mod lagrange;
 pub mod metrics;
 pub mod parallel;
+pub(crate) mod rollout;
 pub mod timing;
+pub(crate) mod update;
 
 pub use algorithm::{quantile, Trainer, TrainerState};
 pub use errors::TrainError;

@@ -1,0 +1,306 @@
+//! The PPO update of one epoch: passes over the shuffled rollout in minibatches, the clipped
+//! surrogate step of the policy (with the KL stop of [`crate::kl_stop`]) and the critics'
+//! regression on their returns, either in the same minibatches or as full-batch steps
+//! afterwards (`algo.critic_full_batch_steps`).
+//!
+//! [`ppo_update`] borrows what it changes ([`UpdateParts`]) and reads the rollout; it knows
+//! nothing of environments, multipliers or checkpoints.
+
+use crate::hyperparams::AlgoConfig;
+use crate::kl_stop::KlStop;
+use crate::parallel::{Minibatch, Train, Workers};
+use crate::rollout::RolloutBuffer;
+use cppo_nets::{approx_kl, Adam, GaussianPolicy, ValueNet};
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis, Slice};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// The row order of an update's passes: a permutation reset to the identity when an update
+/// starts and shuffled (Fisher–Yates with the shuffle stream) at the start of every pass, so
+/// that the order depends only on the stream (a resumed run shuffles like an uninterrupted
+/// one). Shared by the PPO step and CUP's projection step.
+#[derive(Debug, Clone)]
+pub(crate) struct PassOrder {
+    perm: Vec<usize>,
+}
+
+impl PassOrder {
+    /// The identity order of `rows` rows.
+    pub fn new(rows: usize) -> Self {
+        Self {
+            perm: (0..rows).collect(),
+        }
+    }
+
+    /// Back to the identity (the start of an update).
+    pub fn restart(&mut self) {
+        for (i, p) in self.perm.iter_mut().enumerate() {
+            *p = i;
+        }
+    }
+
+    /// Shuffles the current order in place (the start of a pass).
+    pub fn shuffle(&mut self, rng: &mut ChaCha8Rng) {
+        for i in (1..self.perm.len()).rev() {
+            let swap_with = rng.random_range(0..=i);
+            self.perm.swap(i, swap_with);
+        }
+    }
+
+    /// The pass's minibatches: consecutive runs of `size` row indices (the last one shorter
+    /// when `size` does not divide the rows).
+    pub fn minibatches(&self, size: usize) -> std::slice::Chunks<'_, usize> {
+        self.perm.chunks(size.max(1))
+    }
+}
+
+/// Copies rows `idx` of `src` into the first `idx.len()` rows of `dst`.
+pub(crate) fn gather_rows(dst: &mut Array2<f32>, src: ArrayView2<'_, f32>, idx: &[usize]) {
+    for (row, &i) in idx.iter().enumerate() {
+        dst.row_mut(row).assign(&src.row(i));
+    }
+}
+
+/// Copies entries `idx` of `src` into the first `idx.len()` entries of `dst`.
+pub(crate) fn gather(dst: &mut Array1<f32>, src: ArrayView1<'_, f32>, idx: &[usize]) {
+    for (row, &i) in idx.iter().enumerate() {
+        dst[row] = src[i];
+    }
+}
+
+/// Preallocated minibatch rows and the pass order.
+#[derive(Debug)]
+pub(crate) struct MinibatchBuffer {
+    order: PassOrder,
+    obs: Array2<f32>,
+    act: Array2<f32>,
+    logp: Array1<f32>,
+    adv: Array1<f32>,
+    ret_r: Array1<f32>,
+    ret_c: Array1<f32>,
+}
+
+impl MinibatchBuffer {
+    /// Buffers for minibatches of `mb` rows out of `steps`.
+    pub fn new(steps: usize, obs_dim: usize, act_dim: usize, mb: usize) -> Self {
+        Self {
+            order: PassOrder::new(steps),
+            obs: Array2::zeros((mb, obs_dim)),
+            act: Array2::zeros((mb, act_dim)),
+            logp: Array1::zeros(mb),
+            adv: Array1::zeros(mb),
+            ret_r: Array1::zeros(mb),
+            ret_c: Array1::zeros(mb),
+        }
+    }
+}
+
+/// What the update changes: the networks, their optimisers, the shuffle stream, the workers.
+#[derive(Debug)]
+pub(crate) struct UpdateParts<'a> {
+    pub policy: &'a mut GaussianPolicy<f32>,
+    pub vf_r: &'a mut ValueNet<f32>,
+    pub vf_c: &'a mut ValueNet<f32>,
+    pub pi_opt: &'a mut Adam<f32>,
+    pub vr_opt: &'a mut Adam<f32>,
+    pub vc_opt: &'a mut Adam<f32>,
+    pub rng_shuffle: &'a mut ChaCha8Rng,
+    pub workers: &'a mut Workers,
+    pub mb: &'a mut MinibatchBuffer,
+}
+
+/// Aggregates of one update.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct UpdateStats {
+    /// Policy steps applied.
+    pub iters: usize,
+    pub kl: f64,
+    pub clip_frac: f64,
+    pub entropy: f64,
+    pub policy_loss: f64,
+    pub value_loss_r: f64,
+    pub value_loss_c: f64,
+    /// The whole batch's approximate KL after the last pass (`kl_check = "after_pass"`).
+    pub batch_kl: f64,
+    pub loss_finite: bool,
+    /// The first gradient whose norm was not finite (Adam skipped that step).
+    pub bad_grad: Option<&'static str>,
+}
+
+impl UpdateStats {
+    fn note_grad_norm(&mut self, norm: f64, what: &'static str) {
+        if !norm.is_finite() && self.bad_grad.is_none() {
+            self.bad_grad = Some(what);
+        }
+    }
+}
+
+impl Default for UpdateStats {
+    fn default() -> Self {
+        Self {
+            iters: 0,
+            kl: 0.0,
+            clip_frac: 0.0,
+            entropy: 0.0,
+            policy_loss: 0.0,
+            value_loss_r: 0.0,
+            value_loss_c: 0.0,
+            batch_kl: f64::NAN,
+            loss_finite: true,
+            bad_grad: None,
+        }
+    }
+}
+
+fn rows(a: &Array2<f32>, lo: usize, hi: usize) -> ArrayView2<'_, f32> {
+    a.slice_axis(Axis(0), Slice::from(lo..hi))
+}
+
+/// One epoch's update of the policy (on `rollout.adv`) and the critics (on `rollout.ret_r`,
+/// `rollout.ret_c`; the cost critic only for CPPO).
+pub(crate) fn ppo_update(
+    parts: UpdateParts<'_>,
+    rollout: &RolloutBuffer,
+    algo: &AlgoConfig,
+) -> UpdateStats {
+    let UpdateParts {
+        policy,
+        vf_r,
+        vf_c,
+        pi_opt,
+        vr_opt,
+        vc_opt,
+        rng_shuffle,
+        workers,
+        mb: batch,
+    } = parts;
+    let total = rollout.obs.nrows();
+    let mb_size = algo.minibatch_size;
+    let clip = algo.clip as f32;
+    let ent = algo.ent_coef as f32;
+    let max_norm = (algo.max_grad_norm > 0.0).then_some(algo.max_grad_norm);
+    let train_cost = algo.kind.has_multiplier();
+    let critics_in_loop = algo.critic_full_batch_steps == 0;
+    let mut stats = UpdateStats::default();
+    let mut critic_steps_r = 0usize;
+    let mut critic_steps_c = 0usize;
+    let mut policy_stopped = false;
+    let kl_stop = KlStop {
+        check: algo.kl_check,
+        target_kl: algo.target_kl,
+    };
+    batch.order.restart();
+    'epochs: for _ in 0..algo.update_epochs {
+        batch.order.shuffle(rng_shuffle);
+        for idx in batch.order.minibatches(mb_size) {
+            let m = idx.len();
+            gather_rows(&mut batch.obs, rollout.obs.view(), idx);
+            gather_rows(&mut batch.act, rollout.act.view(), idx);
+            gather(&mut batch.logp, rollout.logp.view(), idx);
+            gather(&mut batch.adv, rollout.adv.view(), idx);
+            gather(&mut batch.ret_r, rollout.ret_r.view(), idx);
+            gather(&mut batch.ret_c, rollout.ret_c.view(), idx);
+            let minibatch = Minibatch {
+                obs: rows(&batch.obs, 0, m),
+                act: rows(&batch.act, 0, m),
+                logp: batch.logp.slice_axis(Axis(0), Slice::from(0..m)),
+                adv: batch.adv.slice_axis(Axis(0), Slice::from(0..m)),
+                ret_r: batch.ret_r.slice_axis(Axis(0), Slice::from(0..m)),
+                ret_c: batch.ret_c.slice_axis(Axis(0), Slice::from(0..m)),
+            };
+            let train = Train {
+                policy: !policy_stopped,
+                reward: critics_in_loop,
+                cost: critics_in_loop && train_cost,
+            };
+            let losses = workers.minibatch(policy, vf_r, vf_c, minibatch, train, clip, ent);
+            if let Some(s) = losses.ppo {
+                if kl_stop.skip_step(s.approx_kl) {
+                    policy_stopped = true;
+                } else {
+                    let norm = pi_opt.step_model_clipped(policy, max_norm);
+                    stats.note_grad_norm(norm, "the policy gradient norm");
+                    stats.iters += 1;
+                    stats.kl += s.approx_kl;
+                    stats.clip_frac += s.clip_frac;
+                    stats.entropy += s.entropy;
+                    stats.policy_loss += s.policy_loss;
+                    stats.loss_finite &= s.loss.is_finite();
+                    policy_stopped = kl_stop.stop_after_step(s.approx_kl);
+                }
+            }
+            if let Some(l) = losses.mse_r {
+                stats.value_loss_r += l;
+                let norm = vr_opt.step_model_clipped(vf_r, max_norm);
+                stats.note_grad_norm(norm, "the reward-critic gradient norm");
+                critic_steps_r += 1;
+            }
+            if let Some(l) = losses.mse_c {
+                stats.value_loss_c += l;
+                let norm = vc_opt.step_model_clipped(vf_c, max_norm);
+                stats.note_grad_norm(norm, "the cost-critic gradient norm");
+                critic_steps_c += 1;
+            }
+            if policy_stopped && !(critics_in_loop && algo.critic_ignores_kl_stop) {
+                break 'epochs;
+            }
+        }
+        if !policy_stopped && kl_stop.checks_passes() {
+            // The whole batch's KL after this pass, in minibatch-sized chunks.
+            let mut kl_sum = 0.0;
+            let mut lo = 0;
+            while lo < total {
+                let hi = (lo + mb_size).min(total);
+                let m = hi - lo;
+                policy.log_prob(
+                    rows(&rollout.obs, lo, hi),
+                    rows(&rollout.act, lo, hi),
+                    batch.logp.slice_axis_mut(Axis(0), Slice::from(0..m)),
+                );
+                kl_sum += m as f64
+                    * approx_kl(
+                        rollout.logp.slice_axis(Axis(0), Slice::from(lo..hi)),
+                        batch.logp.slice_axis(Axis(0), Slice::from(0..m)),
+                    );
+                lo = hi;
+            }
+            stats.batch_kl = kl_sum / total as f64;
+            if kl_stop.stop_after_pass(stats.batch_kl) {
+                policy_stopped = true;
+                if !(critics_in_loop && algo.critic_ignores_kl_stop) {
+                    break;
+                }
+            }
+        }
+    }
+    if !critics_in_loop {
+        for _ in 0..algo.critic_full_batch_steps {
+            vf_r.zero_grad();
+            stats.value_loss_r +=
+                vf_r.value_loss_and_grad(rollout.obs.view(), rollout.ret_r.view(), 1.0);
+            let norm = vr_opt.step_model_clipped(vf_r, max_norm);
+            stats.note_grad_norm(norm, "the reward-critic gradient norm");
+            critic_steps_r += 1;
+            if train_cost {
+                vf_c.zero_grad();
+                stats.value_loss_c +=
+                    vf_c.value_loss_and_grad(rollout.obs.view(), rollout.ret_c.view(), 1.0);
+                let norm = vc_opt.step_model_clipped(vf_c, max_norm);
+                stats.note_grad_norm(norm, "the cost-critic gradient norm");
+                critic_steps_c += 1;
+            }
+        }
+    }
+    let k = stats.iters.max(1) as f64;
+    stats.kl /= k;
+    stats.clip_frac /= k;
+    stats.entropy /= k;
+    stats.policy_loss /= k;
+    stats.value_loss_r /= critic_steps_r.max(1) as f64;
+    stats.value_loss_c = if critic_steps_c > 0 {
+        stats.value_loss_c / critic_steps_c as f64
+    } else {
+        f64::NAN
+    };
+    stats
+}
