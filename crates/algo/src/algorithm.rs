@@ -245,8 +245,11 @@ impl Trainer {
     pub fn update_flop(&self) -> f64 {
         let algo = &self.cfg.algo;
         let steps = self.cfg.train.steps_per_epoch as f64;
-        let critics = if algo.kind == AlgoKind::Cppo { 2.0 } else { 1.0 }
-            * self.vf_r.spec().train_flop_per_row() as f64;
+        let critics = if algo.kind == AlgoKind::Cppo {
+            2.0
+        } else {
+            1.0
+        } * self.vf_r.spec().train_flop_per_row() as f64;
         let policy = self.policy.spec().train_flop_per_row() as f64;
         let epochs = algo.update_epochs as f64;
         if algo.critic_full_batch_steps > 0 {
@@ -511,7 +514,12 @@ impl Trainer {
             buf.truncated[lo..hi].copy_from_slice(self.venv.truncated());
             // The baselines' changes to what the learner sees (crate::baselines).
             if kind == AlgoKind::Saute {
-                saute_step(self.venv.infos(), saute, crash_penalty, &mut buf.rew[lo..hi]);
+                saute_step(
+                    self.venv.infos(),
+                    saute,
+                    crash_penalty,
+                    &mut buf.rew[lo..hi],
+                );
             }
             if early_terminated {
                 early_terminate_step(

@@ -29,10 +29,10 @@
 //! `reward_per_step` is the reward the learner was trained on (Saute's or the cut's).
 
 use crate::hyperparams::SauteConfig;
+use crate::update::{gather, gather_rows, PassOrder};
 use cppo_env::StepInfo;
 use cppo_nets::{Adam, GaussianPolicy};
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis, Slice};
-use crate::update::{gather, gather_rows, PassOrder};
 use rand_chacha::ChaCha8Rng;
 
 /// Saute's training reward of one step: the task's `reward` while the safety state after the
@@ -198,9 +198,9 @@ pub fn cup_projection(
     s: &mut CupScratch,
 ) -> CupStats {
     let total = data.obs.nrows();
-    let mut st = CupStats::default();
+    let mut stats = CupStats::default();
     if total == 0 {
-        return st;
+        return stats;
     }
     // The reference distribution: the policy as the PPO step left it.
     s.ref_mean.assign(&policy.mean_action(data.obs));
@@ -233,21 +233,22 @@ pub fn cup_projection(
                 ref_log_std,
             );
             let norm = opt.step_model_clipped(policy, step.max_grad_norm);
-            st.bad_grad |= !norm.is_finite();
-            st.loss += loss;
-            st.steps += 1;
+            stats.bad_grad |= !norm.is_finite();
+            stats.loss += loss;
+            stats.steps += 1;
         }
-        st.passes += 1;
+        stats.passes += 1;
         // KL(π_PPO ‖ π) over the whole batch (OmniSafe: kl_divergence(old, new)).
         s.cur_log_std.copy_from_slice(policy.log_std());
         let mean = policy.mean_action(data.obs);
-        st.kl = cppo_nets::diag_gaussian_kl(s.ref_mean.view(), ref_log_std, mean, &s.cur_log_std);
-        if step.target_kl > 0.0 && st.kl > step.target_kl {
+        stats.kl =
+            cppo_nets::diag_gaussian_kl(s.ref_mean.view(), ref_log_std, mean, &s.cur_log_std);
+        if step.target_kl > 0.0 && stats.kl > step.target_kl {
             break;
         }
     }
-    st.loss /= st.steps.max(1) as f64;
-    st
+    stats.loss /= stats.steps.max(1) as f64;
+    stats
 }
 
 #[cfg(test)]

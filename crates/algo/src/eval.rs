@@ -176,9 +176,9 @@ pub fn evaluate(
                 let m = loaded.policy.mean_action(obs.view());
                 act.assign(&m);
             }
-            let a = act.as_slice().expect("contiguous");
+            let action = act.as_slice().expect("contiguous");
             let row = obs.as_slice_mut().expect("contiguous");
-            let info = env.step(a, row);
+            let info = env.step(action, row);
             path.push(env.drone().pos);
             if info.terminated || info.truncated {
                 out.push(EpisodeResult {

@@ -76,12 +76,12 @@
 //! // λ = 0.1·0.5 + 0.101 + 0.01·1.75 = 0.1685.
 //! let mut pid = Multiplier::new(LagrangeConfig::omnisafe_cppo_pid());
 //! assert!((pid.update(35.0, 25.0) - 0.1685).abs() < 1e-12);
-//! let t = pid.terms();
-//! assert!((t.proportional - 0.05).abs() < 1e-12 && (t.integral - 0.101).abs() < 1e-12);
+//! let terms = pid.terms();
+//! assert!((terms.proportional - 0.05).abs() < 1e-12 && (terms.integral - 0.101).abs() < 1e-12);
 //!
 //! // Limits per step or per episode: 0.05 per step over a 240-step episode is 12 per episode.
-//! let d = CostLimit::per_step_limit(0.05);
-//! assert!((d.per_episode(240) - 12.0).abs() < 1e-12);
+//! let limit = CostLimit::per_step_limit(0.05);
+//! assert!((limit.per_episode(240) - 12.0).abs() < 1e-12);
 //! ```
 
 use std::collections::VecDeque;

@@ -304,3 +304,56 @@ pub(crate) fn ppo_update(
     };
     stats
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cppo_env::stream_rng;
+
+    #[test]
+    fn pass_order_visits_every_row_once_per_pass_and_restarts_from_the_identity() {
+        let mut order = PassOrder::new(10);
+        let sizes: Vec<usize> = order.minibatches(4).map(<[usize]>::len).collect();
+        assert_eq!(sizes, [4, 4, 2], "the last minibatch is the remainder");
+        let mut rng = stream_rng(7, 3);
+        order.shuffle(&mut rng);
+        let first: Vec<usize> = order.minibatches(4).flatten().copied().collect();
+        assert_ne!(first, (0..10).collect::<Vec<_>>(), "shuffled");
+        let mut sorted = first.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..10).collect::<Vec<_>>(), "a permutation");
+        // A second pass shuffles the current order further; a restart forgets it, so the same
+        // stream position gives the same order whatever came before.
+        order.shuffle(&mut rng);
+        let second: Vec<usize> = order.minibatches(4).flatten().copied().collect();
+        assert_ne!(second, first);
+        order.restart();
+        let mut again = stream_rng(7, 3);
+        order.shuffle(&mut again);
+        assert_eq!(
+            order.minibatches(4).flatten().copied().collect::<Vec<_>>(),
+            first
+        );
+    }
+
+    #[test]
+    fn gather_copies_the_indexed_rows_into_the_first_rows() {
+        let src = Array2::from_shape_fn((4, 2), |(r, c)| (10 * r + c) as f32);
+        let mut dst = Array2::from_elem((3, 2), -1.0f32);
+        gather_rows(&mut dst, src.view(), &[3, 1]);
+        assert_eq!(dst.row(0).to_vec(), [30.0, 31.0]);
+        assert_eq!(dst.row(1).to_vec(), [10.0, 11.0]);
+        assert_eq!(
+            dst.row(2).to_vec(),
+            [-1.0, -1.0],
+            "rows past the minibatch untouched"
+        );
+        let mut flat = Array1::from_elem(3, -1.0f32);
+        gather(
+            &mut flat,
+            Array1::from(vec![5.0f32, 6.0, 7.0]).view(),
+            &[2, 2],
+        );
+        assert_eq!(flat.to_vec(), [7.0, 7.0, -1.0]);
+    }
+}

@@ -122,15 +122,15 @@ impl VecEnv {
     /// Resets every environment with a fresh episode seed.
     pub fn reset(&mut self) {
         for i in 0..self.envs.len() {
-            let s = self.seeders[i].next_u64();
-            let d = self.obs_dim;
-            self.envs[i].reset(s, &mut self.obs[i * d..(i + 1) * d]);
+            let episode_seed = self.seeders[i].next_u64();
+            let width = self.obs_dim;
+            self.envs[i].reset(episode_seed, &mut self.obs[i * width..(i + 1) * width]);
         }
     }
 
     /// Steps every environment with its row of `actions` (N × 4); finished episodes restart.
     pub fn step(&mut self, actions: &[f32]) {
-        let d = self.obs_dim;
+        let width = self.obs_dim;
         // Physics of all copies batched four at a time; bit for bit the per-copy results.
         NavEnv::step_many(&mut self.envs, actions, &mut self.obs, &mut self.infos);
         for i in 0..self.envs.len() {
@@ -140,10 +140,10 @@ impl VecEnv {
             self.terminated[i] = info.terminated;
             self.truncated[i] = info.truncated;
             if info.terminated || info.truncated {
-                let row = &mut self.obs[i * d..(i + 1) * d];
-                self.final_obs[i * d..(i + 1) * d].copy_from_slice(row);
-                let s = self.seeders[i].next_u64();
-                self.envs[i].reset(s, row);
+                let row = &mut self.obs[i * width..(i + 1) * width];
+                self.final_obs[i * width..(i + 1) * width].copy_from_slice(row);
+                let episode_seed = self.seeders[i].next_u64();
+                self.envs[i].reset(episode_seed, row);
             }
         }
     }
@@ -152,11 +152,11 @@ impl VecEnv {
     /// current observation becomes its final one and the next episode starts with the next
     /// seed of its stream, exactly as after a termination in [`VecEnv::step`].
     pub fn end_episode(&mut self, i: usize) {
-        let d = self.obs_dim;
-        let row = &mut self.obs[i * d..(i + 1) * d];
-        self.final_obs[i * d..(i + 1) * d].copy_from_slice(row);
-        let s = self.seeders[i].next_u64();
-        self.envs[i].reset(s, row);
+        let width = self.obs_dim;
+        let row = &mut self.obs[i * width..(i + 1) * width];
+        self.final_obs[i * width..(i + 1) * width].copy_from_slice(row);
+        let episode_seed = self.seeders[i].next_u64();
+        self.envs[i].reset(episode_seed, row);
     }
 
     /// Current observations (N × obs_dim); after a finished episode, the first of the next.
@@ -212,11 +212,11 @@ impl VecEnv {
                 self.envs.len()
             ));
         }
-        let d = self.obs_dim;
+        let width = self.obs_dim;
         for i in 0..self.envs.len() {
             self.seeders[i] = snap.seeders[i].restore()?;
             self.envs[i].restore(&snap.envs[i])?;
-            self.envs[i].write_obs(&mut self.obs[i * d..(i + 1) * d]);
+            self.envs[i].write_obs(&mut self.obs[i * width..(i + 1) * width]);
         }
         Ok(())
     }
