@@ -60,7 +60,7 @@ pub fn combine_advantages(
                 *o = (r - l * c) / (1.0 + l);
             }
         }
-        (AlgoKind::Cppo, AdvCombination::Report) => {
+        (AlgoKind::Cppo, AdvCombination::StandardizedDifference) => {
             let l = lambda as f32;
             for ((o, &r), &c) in out.iter_mut().zip(adv_r.iter()).zip(adv_c.iter()) {
                 *o = r - l * c;
@@ -102,7 +102,7 @@ mod tests {
         let want = standardised(&[1.0, 3.0, -2.0, 6.0]);
         for comb in [
             AdvCombination::Normalized,
-            AdvCombination::Report,
+            AdvCombination::StandardizedDifference,
             AdvCombination::Standardized,
         ] {
             close(&run(AlgoKind::Ppo, comb, 5.0, true), &want);
@@ -117,7 +117,7 @@ mod tests {
     fn zero_lambda_is_ppo_bit_for_bit() {
         for comb in [
             AdvCombination::Normalized,
-            AdvCombination::Report,
+            AdvCombination::StandardizedDifference,
             AdvCombination::Standardized,
         ] {
             for norm in [true, false] {
@@ -188,11 +188,11 @@ mod tests {
             .map(|(r, c)| r - 0.5 * c)
             .collect();
         close(
-            &run(AlgoKind::Cppo, AdvCombination::Report, 0.5, true),
+            &run(AlgoKind::Cppo, AdvCombination::StandardizedDifference, 0.5, true),
             &standardised(&raw),
         );
         close(
-            &run(AlgoKind::Cppo, AdvCombination::Report, 0.5, false),
+            &run(AlgoKind::Cppo, AdvCombination::StandardizedDifference, 0.5, false),
             &raw,
         );
     }

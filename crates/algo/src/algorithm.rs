@@ -6,7 +6,9 @@ use crate::baselines::{
     cup_cost_coef, cup_projection, early_terminate_step, saute_step, CupBatch, CupScratch, CupStep,
 };
 use crate::errors::TrainError;
-use crate::hyperparams::{Act, AlgoConfig, AlgoKind, CostMeasure, ExperimentConfig, LambdaTiming};
+use crate::hyperparams::{
+    AlgoConfig, AlgoKind, CheckedExperiment, CostMeasure, ExperimentConfig, LambdaTiming,
+};
 use crate::lagrange::Multiplier;
 use crate::metrics::EpochMetrics;
 use crate::parallel::Workers;
@@ -65,13 +67,6 @@ pub struct Trainer {
     pub(crate) cup: Option<CupScratch>,
 }
 
-fn hidden_act(a: Act) -> Activation {
-    match a {
-        Act::Tanh => Activation::Tanh,
-        Act::Relu => Activation::Relu,
-    }
-}
-
 /// The learning rates (policy, critics) of the epoch after `epochs_done` of `epochs`: with
 /// `algo.lr_decay`, linear from the configured rates at the first epoch towards 0 after the
 /// last; without, `None` (the optimisers keep their rates).
@@ -118,9 +113,14 @@ pub(crate) fn measured_cost(
 }
 
 impl Trainer {
-    /// A fresh run of a validated experiment.
+    /// A fresh run of `cfg`, validated first.
     pub fn new(cfg: ExperimentConfig) -> Result<Self, TrainError> {
-        cfg.validate()?;
+        Self::from_checked(cfg.checked()?)
+    }
+
+    /// A fresh run of an experiment already validated.
+    pub fn from_checked(cfg: CheckedExperiment) -> Result<Self, TrainError> {
+        let cfg = cfg.into_inner();
         // The stored experiment leaves out the thread count: it changes no number, and a
         // checkpoint must not depend on it.
         let mut stored = cfg.clone();
@@ -138,7 +138,7 @@ impl Trainer {
         let mut sizes = vec![obs_dim];
         sizes.extend(&algo.hidden);
         sizes.push(act_dim);
-        let act = hidden_act(algo.activation);
+        let act = Activation::from(algo.activation);
         let spec = MlpSpec::new(sizes, act, Activation::Identity);
         let policy = GaussianPolicy::new(spec, algo.log_std_init, &mut init)?;
         let vf_r = ValueNet::new(obs_dim, &algo.hidden, act, &mut init)?;

@@ -32,7 +32,7 @@ pub enum TrainError {
 
 impl From<EnvConfigError> for TrainError {
     fn from(e: EnvConfigError) -> Self {
-        TrainError::Invalid(ConfigError::Env(e))
+        TrainError::Invalid(ConfigError::Invalid(e))
     }
 }
 

@@ -3,7 +3,7 @@
 //! names the key of the first bad one.
 
 use crate::lagrange::{CostLimit, CostPer, LagrangeConfig, LagrangeError, UpdateRule};
-use cppo_env::{BudgetObs, EnvConfig, EnvConfigError};
+use cppo_env::{BudgetObs, EnvConfig, InvalidSetting};
 use serde::{Deserialize, Serialize};
 
 /// The algorithm: PPO, CPPO (PPO-Lagrangian) or one of the safe-RL baselines beside it
@@ -126,8 +126,10 @@ pub enum AdvCombination {
     /// (OmniSafe, SafePO, safety-starter-agents).
     #[default]
     Normalized,
-    /// Standardise(A_R − λ·A_C) from the raw advantages (the report's code).
-    Report,
+    /// Standardise(A_R − λ·A_C) from the raw advantages (the report's code). Written
+    /// `"report"` in experiment files (stored configs and run ids keep that value).
+    #[serde(rename = "report")]
+    StandardizedDifference,
     /// (Â_R − λ·Â_C) / (1 + λ) with both advantages standardised: λ weighs the two in units
     /// of their spread, whatever the size of the cost (a crash charge, an indicator).
     Standardized,
@@ -177,7 +179,8 @@ pub enum KlCheck {
     Minibatch,
 }
 
-/// Hidden activation of all networks.
+/// Hidden activation of all networks: the subset of [`cppo_nets::Activation`] an experiment
+/// may name (`identity` is the output layer's, not a hidden choice, so it is not accepted).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Act {
@@ -186,6 +189,15 @@ pub enum Act {
     Tanh,
     /// ReLU (the report's code).
     Relu,
+}
+
+impl From<Act> for cppo_nets::Activation {
+    fn from(act: Act) -> Self {
+        match act {
+            Act::Tanh => Self::Tanh,
+            Act::Relu => Self::Relu,
+        }
+    }
 }
 
 /// `[train]`: budget and parallelism.
@@ -379,35 +391,27 @@ pub struct ExperimentConfig {
     pub env: EnvConfig,
 }
 
-/// An invalid experiment setting.
+/// An invalid experiment setting: every key of the file is reported as an
+/// [`InvalidSetting`] (`key: got value, expected …`), the task's and the multiplier's included.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
-    /// A number outside its range.
-    #[error("{key}: {value} is out of range, expected {expected}")]
-    Range {
-        /// Full key, e.g. `algo.pi_lr`.
-        key: &'static str,
-        /// Offending value, as written.
-        value: String,
-        /// What was expected.
-        expected: &'static str,
-    },
-    /// A setting that contradicts another one.
-    #[error("{key}: {value} is not allowed here: {reason}")]
-    Conflict {
-        /// Full key.
-        key: &'static str,
-        /// Offending value, as written.
-        value: String,
-        /// Why.
-        reason: &'static str,
-    },
-    /// A task setting.
+    /// A setting outside its range, or contradicting another one (`key` is the full dotted
+    /// key, e.g. `algo.pi_lr`, `env.action_scale`).
     #[error(transparent)]
-    Env(#[from] EnvConfigError),
-    /// A multiplier setting.
+    Invalid(#[from] InvalidSetting),
+    /// A multiplier setting (`[algo.lagrange]`, `algo.cost_limit`).
     #[error(transparent)]
     Lagrange(#[from] LagrangeError),
+}
+
+impl ConfigError {
+    /// The dotted key the error names, if any.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            Self::Invalid(e) => Some(&e.key),
+            Self::Lagrange(e) => e.key(),
+        }
+    }
 }
 
 fn range<T: std::fmt::Display>(
@@ -416,15 +420,7 @@ fn range<T: std::fmt::Display>(
     ok: bool,
     expected: &'static str,
 ) -> Result<(), ConfigError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(ConfigError::Range {
-            key,
-            value: value.to_string(),
-            expected,
-        })
-    }
+    Ok(InvalidSetting::check(key, value, ok, expected)?)
 }
 
 fn pos(v: f64) -> bool {
@@ -439,150 +435,216 @@ fn unit(v: f64) -> bool {
     v.is_finite() && (0.0..=1.0).contains(&v)
 }
 
+/// An experiment that passed [`ExperimentConfig::validate`] (linfa's checked parameters):
+/// what [`crate::Trainer::from_checked`] takes, so a trainer never validates twice. Built only
+/// by [`ExperimentConfig::checked`]; reads like the experiment through `Deref`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckedExperiment(ExperimentConfig);
+
+impl CheckedExperiment {
+    /// The experiment.
+    pub fn into_inner(self) -> ExperimentConfig {
+        self.0
+    }
+}
+
+impl std::ops::Deref for CheckedExperiment {
+    type Target = ExperimentConfig;
+
+    fn deref(&self) -> &ExperimentConfig {
+        &self.0
+    }
+}
+
+impl TryFrom<ExperimentConfig> for CheckedExperiment {
+    type Error = ConfigError;
+
+    fn try_from(cfg: ExperimentConfig) -> Result<Self, ConfigError> {
+        cfg.checked()
+    }
+}
+
 impl ExperimentConfig {
-    /// Checks every field.
+    /// The experiment, validated ([`ExperimentConfig::validate`]).
+    ///
+    /// ```
+    /// use cppo_algo::ExperimentConfig;
+    /// let mut cfg = ExperimentConfig::default();
+    /// assert!(cfg.clone().checked().is_ok());
+    /// cfg.algo.pi_lr = -1.0;
+    /// let err = cfg.checked().unwrap_err();
+    /// assert_eq!(err.key(), Some("algo.pi_lr"));
+    /// assert_eq!(err.to_string(), "algo.pi_lr: got -1, expected a finite number > 0");
+    /// ```
+    pub fn checked(self) -> Result<CheckedExperiment, ConfigError> {
+        self.validate()?;
+        Ok(CheckedExperiment(self))
+    }
+
+    /// Checks every field: raw settings → this → [`CheckedExperiment`] (via
+    /// [`ExperimentConfig::checked`]); the first invalid key is the error.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let t = &self.train;
-        range("train.epochs", t.epochs, t.epochs >= 1, "an integer >= 1")?;
+        let train = &self.train;
+        range(
+            "train.epochs",
+            train.epochs,
+            train.epochs >= 1,
+            "an integer >= 1",
+        )?;
         range(
             "train.num_envs",
-            t.num_envs,
-            t.num_envs >= 1 && t.num_envs <= 4096,
+            train.num_envs,
+            train.num_envs >= 1 && train.num_envs <= 4096,
             "an integer in 1..=4096",
         )?;
         range(
             "train.threads",
-            t.threads,
-            t.threads <= 1024,
+            train.threads,
+            train.threads <= 1024,
             "an integer in 0..=1024 (0 = one per core)",
         )?;
         range(
             "train.steps_per_epoch",
-            t.steps_per_epoch,
-            t.steps_per_epoch >= t.num_envs && t.steps_per_epoch % t.num_envs == 0,
+            train.steps_per_epoch,
+            train.steps_per_epoch >= train.num_envs && train.steps_per_epoch % train.num_envs == 0,
             "a positive multiple of train.num_envs",
         )?;
-        let a = &self.algo;
-        range("algo.gamma", a.gamma, unit(a.gamma), "a number in [0, 1]")?;
+        let algo = &self.algo;
+        range(
+            "algo.gamma",
+            algo.gamma,
+            unit(algo.gamma),
+            "a number in [0, 1]",
+        )?;
         range(
             "algo.gae_lambda",
-            a.gae_lambda,
-            unit(a.gae_lambda),
+            algo.gae_lambda,
+            unit(algo.gae_lambda),
             "a number in [0, 1]",
         )?;
         range(
             "algo.cost_gamma",
-            a.cost_gamma,
-            unit(a.cost_gamma),
+            algo.cost_gamma,
+            unit(algo.cost_gamma),
             "a number in [0, 1]",
         )?;
         range(
             "algo.cost_gae_lambda",
-            a.cost_gae_lambda,
-            unit(a.cost_gae_lambda),
+            algo.cost_gae_lambda,
+            unit(algo.cost_gae_lambda),
             "a number in [0, 1]",
         )?;
         range(
             "algo.clip",
-            a.clip,
-            pos(a.clip) && a.clip < 1.0,
+            algo.clip,
+            pos(algo.clip) && algo.clip < 1.0,
             "a number in (0, 1)",
         )?;
         range(
             "algo.update_epochs",
-            a.update_epochs,
-            a.update_epochs >= 1,
+            algo.update_epochs,
+            algo.update_epochs >= 1,
             "an integer >= 1",
         )?;
         range(
             "algo.minibatch_size",
-            a.minibatch_size,
-            a.minibatch_size >= 1 && a.minibatch_size <= t.steps_per_epoch,
+            algo.minibatch_size,
+            algo.minibatch_size >= 1 && algo.minibatch_size <= train.steps_per_epoch,
             "an integer in 1..=train.steps_per_epoch",
         )?;
         range(
             "algo.ent_coef",
-            a.ent_coef,
-            nonneg(a.ent_coef),
+            algo.ent_coef,
+            nonneg(algo.ent_coef),
             "a finite number >= 0",
         )?;
         range(
             "algo.max_grad_norm",
-            a.max_grad_norm,
-            nonneg(a.max_grad_norm),
+            algo.max_grad_norm,
+            nonneg(algo.max_grad_norm),
             "a finite number >= 0 (0 = off)",
         )?;
         range(
             "algo.target_kl",
-            a.target_kl,
-            nonneg(a.target_kl),
+            algo.target_kl,
+            nonneg(algo.target_kl),
             "a finite number >= 0 (0 = off)",
         )?;
-        range("algo.pi_lr", a.pi_lr, pos(a.pi_lr), "a finite number > 0")?;
-        range("algo.vf_lr", a.vf_lr, pos(a.vf_lr), "a finite number > 0")?;
+        range(
+            "algo.pi_lr",
+            algo.pi_lr,
+            pos(algo.pi_lr),
+            "a finite number > 0",
+        )?;
+        range(
+            "algo.vf_lr",
+            algo.vf_lr,
+            pos(algo.vf_lr),
+            "a finite number > 0",
+        )?;
         range(
             "algo.adam_eps",
-            a.adam_eps,
-            pos(a.adam_eps),
+            algo.adam_eps,
+            pos(algo.adam_eps),
             "a finite number > 0",
         )?;
         range(
             "algo.obs_clip",
-            a.obs_clip,
-            pos(a.obs_clip),
+            algo.obs_clip,
+            pos(algo.obs_clip),
             "a finite number > 0",
         )?;
         range(
             "algo.hidden",
-            format!("{:?}", a.hidden),
-            !a.hidden.is_empty()
-                && a.hidden.len() <= 8
-                && a.hidden.iter().all(|&h| (1..=4096).contains(&h)),
+            format!("{:?}", algo.hidden),
+            !algo.hidden.is_empty()
+                && algo.hidden.len() <= 8
+                && algo.hidden.iter().all(|&h| (1..=4096).contains(&h)),
             "1 to 8 layer sizes in 1..=4096",
         )?;
         range(
             "algo.log_std_init",
-            a.log_std_init,
-            a.log_std_init.is_finite() && a.log_std_init.abs() <= 10.0,
+            algo.log_std_init,
+            algo.log_std_init.is_finite() && algo.log_std_init.abs() <= 10.0,
             "a finite number in [-10, 10]",
         )?;
         range(
             "algo.cost_limit.value",
-            a.cost_limit.value,
-            pos(a.cost_limit.value),
+            algo.cost_limit.value,
+            pos(algo.cost_limit.value),
             "a finite number > 0",
         )?;
         range(
             "algo.cost_margin",
-            a.cost_margin,
-            a.cost_margin.is_finite() && (0.0..1.0).contains(&a.cost_margin),
+            algo.cost_margin,
+            algo.cost_margin.is_finite() && (0.0..1.0).contains(&algo.cost_margin),
             "a number in [0, 1)",
         )?;
         range(
             "algo.cost_window",
-            a.cost_window,
-            a.cost_window >= 1,
+            algo.cost_window,
+            algo.cost_window >= 1,
             "an integer >= 1",
         )?;
         range(
             "algo.cost_quantile",
-            a.cost_quantile,
-            a.cost_quantile.is_finite() && a.cost_quantile > 0.0 && a.cost_quantile < 1.0,
+            algo.cost_quantile,
+            algo.cost_quantile.is_finite() && algo.cost_quantile > 0.0 && algo.cost_quantile < 1.0,
             "a number in (0, 1)",
         )?;
         range(
             "algo.saute.gamma",
-            a.saute.gamma,
-            a.saute.gamma > 0.0 && a.saute.gamma <= 1.0,
+            algo.saute.gamma,
+            algo.saute.gamma > 0.0 && algo.saute.gamma <= 1.0,
             "a number in (0, 1]",
         )?;
         range(
             "algo.saute.unsafe_reward",
-            a.saute.unsafe_reward,
-            a.saute.unsafe_reward.is_finite(),
+            algo.saute.unsafe_reward,
+            algo.saute.unsafe_reward.is_finite(),
             "a finite number",
         )?;
-        if let Some(p) = a.early_terminated.cut_penalty {
+        if let Some(p) = algo.early_terminated.cut_penalty {
             range(
                 "algo.early_terminated.cut_penalty",
                 p,
@@ -590,10 +652,10 @@ impl ExperimentConfig {
                 "a finite number >= 0 (omit for env.reward.crash_penalty)",
             )?;
         }
-        if let Some(e) = a.cup.epochs {
+        if let Some(e) = algo.cup.epochs {
             range("algo.cup.epochs", e, e >= 1, "an integer >= 1")?;
         }
-        if let Some(k) = a.cup.target_kl {
+        if let Some(k) = algo.cup.target_kl {
             range(
                 "algo.cup.target_kl",
                 k,
@@ -601,25 +663,26 @@ impl ExperimentConfig {
                 "a finite number >= 0 (0 = off)",
             )?;
         }
-        if a.kind == AlgoKind::Cup {
+        if algo.kind == AlgoKind::Cup {
             range(
                 "algo.gamma",
-                a.gamma,
-                a.gamma < 1.0,
+                algo.gamma,
+                algo.gamma < 1.0,
                 "a number in [0, 1) for algo.kind = \"cup\" (its cost weight divides by 1 - gamma)",
             )?;
         }
-        if a.kind == AlgoKind::Saute {
+        if algo.kind == AlgoKind::Saute {
             if let Some(b) = self.env.obs.safety_budget {
-                return Err(ConfigError::Conflict {
-                    key: "env.obs.safety_budget",
-                    value: format!("{{ limit = {}, gamma = {} }}", b.limit, b.gamma),
-                    reason: "algo.kind = \"saute\" sets it from algo.cost_limit and \
-                             [algo.saute]; leave it out",
-                });
+                return Err(InvalidSetting::new(
+                    "env.obs.safety_budget",
+                    format!("{{ limit = {}, gamma = {} }}", b.limit, b.gamma),
+                    "no value: algo.kind = \"saute\" sets it from algo.cost_limit and \
+                     [algo.saute]; leave it out",
+                )
+                .into());
             }
         }
-        a.lagrange.validate()?;
+        algo.lagrange.validate()?;
         self.env.validate()?;
         self.task_env().validate()?;
         Ok(())

@@ -86,6 +86,8 @@
 
 use std::collections::VecDeque;
 
+use cppo_env::InvalidSetting;
+
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// Configuration key of [`LagrangeConfig`], used in error messages.
@@ -373,11 +375,9 @@ fn require(ok: bool, key: &'static str, value: f64, expected: &str) -> Result<()
     if ok {
         Ok(())
     } else {
-        Err(LagrangeError::Invalid {
-            key,
-            value,
-            expected: expected.to_owned(),
-        })
+        Err(LagrangeError::Invalid(InvalidSetting::new(
+            key, value, expected,
+        )))
     }
 }
 
@@ -385,24 +385,10 @@ fn require(ok: bool, key: &'static str, value: f64, expected: &str) -> Result<()
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum LagrangeError {
-    /// A setting of `[algo.lagrange]` is out of its range.
-    #[error("{key} must be {expected}, got {value}")]
-    Invalid {
-        /// The dotted configuration key, e.g. `algo.lagrange.kp`.
-        key: &'static str,
-        /// The offending value (integer settings as `f64`).
-        value: f64,
-        /// What the key accepts, e.g. `>= 0 and finite`.
-        expected: String,
-    },
-    /// A cost limit's value is negative or not finite (`key` names the limit's table).
-    #[error("{key}.value must be >= 0 and finite, got {value}")]
-    CostLimitValue {
-        /// Configuration key of the limit, e.g. `algo.cost_limit`.
-        key: String,
-        /// The offending value.
-        value: f64,
-    },
+    /// A setting of `[algo.lagrange]` or a cost limit is out of its range (the key is
+    /// dotted, e.g. `algo.lagrange.kp`, `algo.cost_limit.value`).
+    #[error(transparent)]
+    Invalid(InvalidSetting),
     /// A deserialised [`Multiplier`] state is inconsistent.
     #[error("lagrange multiplier state: {0}")]
     State(String),
@@ -421,9 +407,8 @@ impl LagrangeError {
     /// The configuration key the error is about, if it is about one.
     pub fn key(&self) -> Option<&str> {
         match self {
-            Self::Invalid { key, .. } => Some(key),
+            Self::Invalid(e) => Some(&e.key),
             Self::RelativeNeedsPositiveLimit(_) => Some("algo.lagrange.error_scale"),
-            Self::CostLimitValue { key, .. } => Some(key.as_str()),
             Self::State(_) | Self::NonFiniteCost(_) | Self::NonFiniteLimit(_) => None,
         }
     }
@@ -523,10 +508,11 @@ impl CostLimit {
         if self.value.is_finite() && self.value >= 0.0 {
             Ok(())
         } else {
-            Err(LagrangeError::CostLimitValue {
-                key: key.to_owned(),
-                value: self.value,
-            })
+            Err(LagrangeError::Invalid(InvalidSetting::new(
+                format!("{key}.value"),
+                self.value,
+                ">= 0 and finite",
+            )))
         }
     }
 }

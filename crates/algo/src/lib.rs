@@ -47,8 +47,9 @@ pub use algorithm::{quantile, Trainer, TrainerState};
 pub use errors::TrainError;
 pub use eval::{evaluate, EpisodeResult, EvalError, LoadedPolicy};
 pub use hyperparams::{
-    Act, AdvCombination, AlgoConfig, AlgoKind, ConfigError, CostMeasure, CupConfig,
-    EarlyTerminatedConfig, ExperimentConfig, KlCheck, LambdaTiming, SauteConfig, TrainConfig,
+    Act, AdvCombination, AlgoConfig, AlgoKind, CheckedExperiment, ConfigError, CostMeasure,
+    CupConfig, EarlyTerminatedConfig, ExperimentConfig, KlCheck, LambdaTiming, SauteConfig,
+    TrainConfig,
 };
 pub use metrics::EpochMetrics;
 pub use timing::{EpochTiming, Phase};

@@ -5,6 +5,7 @@ mod gae_and_lagrange {
     use cppo_algo::lagrange::{
         CostLimit, CostPer, ErrorScale, LagrangeConfig, LagrangeError, Multiplier, UpdateRule,
     };
+    use cppo_env::InvalidSetting;
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
         (a - b).abs() <= tol
@@ -371,16 +372,16 @@ mod gae_and_lagrange {
         let e = bad.validate().unwrap_err();
         assert_eq!(
             e,
-            LagrangeError::Invalid {
-                key: "algo.lagrange.error_clip",
-                value: 0.0,
+            LagrangeError::Invalid(InvalidSetting {
+                key: "algo.lagrange.error_clip".into(),
+                value: "0".into(),
                 expected: "> 0 and finite (omit it for no bound)".into(),
-            }
+            })
         );
         assert_eq!(e.key(), Some("algo.lagrange.error_clip"));
         assert_eq!(
             e.to_string(),
-            "algo.lagrange.error_clip must be > 0 and finite (omit it for no bound), got 0"
+            "algo.lagrange.error_clip: got 0, expected > 0 and finite (omit it for no bound)"
         );
     }
 
@@ -413,7 +414,7 @@ mod gae_and_lagrange {
                 .validate("algo.cost_limit")
                 .unwrap_err()
                 .to_string(),
-            "algo.cost_limit.value must be >= 0 and finite, got -1"
+            "algo.cost_limit.value: got -1, expected >= 0 and finite"
         );
     }
 
@@ -442,7 +443,7 @@ mod gae_and_lagrange {
         });
         assert_eq!(
             e.to_string(),
-            "algo.lagrange.lr must be > 0 and finite, got -1"
+            "algo.lagrange.lr: got -1, expected > 0 and finite"
         );
         assert_eq!(e.key(), Some("algo.lagrange.lr"));
         let cases = [

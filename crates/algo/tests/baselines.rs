@@ -397,8 +397,8 @@ fn cup_projection_gradient_matches_finite_differences() {
 #[test]
 fn baseline_keys_are_validated_by_name() {
     let key_of = |cfg: &ExperimentConfig| match cfg.validate() {
-        Err(ConfigError::Range { key, .. }) | Err(ConfigError::Conflict { key, .. }) => key,
-        other => panic!("expected a range or conflict error, got {other:?}"),
+        Err(ConfigError::Invalid(e)) => e.key,
+        other => panic!("expected an invalid setting, got {other:?}"),
     };
     let mut c = tiny(AlgoKind::Saute, 0, 1);
     c.validate().unwrap();

@@ -81,7 +81,7 @@ impl FromStr for Physics {
             .find(|p| p.name() == s)
             .ok_or_else(|| {
                 let names: Vec<&str> = Physics::ALL.iter().map(|p| p.name()).collect();
-                SimConfigError::new(
+                InvalidSetting::new(
                     "physics",
                     format!("{s:?}"),
                     format!("one of {}", names.join(", ")),
@@ -90,39 +90,72 @@ impl FromStr for Physics {
     }
 }
 
-/// An invalid simulator setting: which one, the value given and what was expected.
+/// An invalid setting, in the one shape every crate of the workspace reports them (the
+/// simulator's here, the task's in `cppo-env`, the trainer's in `cppo-algo`): which setting,
+/// the value given and what was expected. Displayed as `key: got value, expected …`, like
+/// the parse errors that name a key.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SimConfigError {
-    /// The setting, as its field path from [`SimConfig`] (`pyb_hz`, `floor.erp`, `motor.tau`,
-    /// …; `physics` for a mode name).
-    pub key: &'static str,
+pub struct InvalidSetting {
+    /// The setting as a dotted path: from [`SimConfig`] here (`pyb_hz`, `floor.erp`,
+    /// `motor.tau`, …; `physics` for a mode name), from the experiment file's root in the
+    /// crates above (`env.action_scale`, `algo.lagrange.kp`).
+    pub key: String,
     /// The value given, as text.
     pub value: String,
     /// What was expected.
     pub expected: String,
 }
 
-impl SimConfigError {
-    fn new(key: &'static str, value: impl fmt::Display, expected: impl Into<String>) -> Self {
+impl InvalidSetting {
+    /// The error for `key` set to `value` where `expected` was.
+    pub fn new(
+        key: impl Into<String>,
+        value: impl fmt::Display,
+        expected: impl Into<String>,
+    ) -> Self {
         Self {
-            key,
+            key: key.into(),
             value: value.to_string(),
             expected: expected.into(),
         }
     }
+
+    /// `Ok` if `ok` holds, else the error for `key` set to `value`.
+    pub fn check(
+        key: impl Into<String>,
+        value: impl fmt::Display,
+        ok: bool,
+        expected: impl Into<String>,
+    ) -> Result<(), Self> {
+        if ok {
+            Ok(())
+        } else {
+            Err(Self::new(key, value, expected))
+        }
+    }
+
+    /// The same error with its key placed under the table `prefix` (`env` + `ctrl_hz` →
+    /// `env.ctrl_hz`).
+    pub fn under(mut self, prefix: &str) -> Self {
+        self.key = format!("{prefix}.{}", self.key);
+        self
+    }
 }
 
-impl fmt::Display for SimConfigError {
+impl fmt::Display for InvalidSetting {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} = {}: expected {}",
+            "{}: got {}, expected {}",
             self.key, self.value, self.expected
         )
     }
 }
 
-impl std::error::Error for SimConfigError {}
+impl std::error::Error for InvalidSetting {}
+
+/// The simulator's invalid settings ([`InvalidSetting`], keys relative to [`SimConfig`]).
+pub type SimConfigError = InvalidSetting;
 
 /// Number of sides of the polygonal collision cylinder (PyBullet's URDF importer makes a 32-gon
 /// prism, first vertex on +y); the floor model samples its 2 × 32 vertices.
@@ -172,7 +205,7 @@ impl FloorParams {
     pub fn validate(&self) -> Result<(), SimConfigError> {
         let check = |ok: bool, key: &'static str, value: f64, expected: &str| {
             ok.then_some(())
-                .ok_or_else(|| SimConfigError::new(key, value, expected))
+                .ok_or_else(|| InvalidSetting::new(key, value, expected))
         };
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
         let finite_nonneg = "a finite number >= 0";
@@ -201,7 +234,7 @@ impl FloorParams {
             "a number in (0, 1]",
         )?;
         if self.iterations == 0 {
-            return Err(SimConfigError::new(
+            return Err(InvalidSetting::new(
                 "floor.iterations",
                 self.iterations,
                 "an integer > 0",
@@ -240,14 +273,14 @@ impl MotorParams {
     /// Checks τ ≥ 0 finite and `rate_limit` > 0 (infinity allowed).
     pub fn validate(&self) -> Result<(), SimConfigError> {
         if !(self.tau.is_finite() && self.tau >= 0.0) {
-            return Err(SimConfigError::new(
+            return Err(InvalidSetting::new(
                 "motor.tau",
                 self.tau,
                 "a finite time constant >= 0 s",
             ));
         }
         if self.rate_limit.is_nan() || self.rate_limit <= 0.0 {
-            return Err(SimConfigError::new(
+            return Err(InvalidSetting::new(
                 "motor.rate_limit",
                 self.rate_limit,
                 "a rotor acceleration > 0 RPM/s, or infinity for no limit",
@@ -306,13 +339,13 @@ impl SimConfig {
     /// the floor parameters and the motor model.
     pub fn validate(&self) -> Result<(), SimConfigError> {
         if self.pyb_hz == 0 {
-            return Err(SimConfigError::new("pyb_hz", 0, "a physics rate > 0 Hz"));
+            return Err(InvalidSetting::new("pyb_hz", 0, "a physics rate > 0 Hz"));
         }
         if self.ctrl_hz == 0 {
-            return Err(SimConfigError::new("ctrl_hz", 0, "a control rate > 0 Hz"));
+            return Err(InvalidSetting::new("ctrl_hz", 0, "a control rate > 0 Hz"));
         }
         if self.pyb_hz % self.ctrl_hz != 0 {
-            return Err(SimConfigError::new(
+            return Err(InvalidSetting::new(
                 "pyb_hz",
                 self.pyb_hz,
                 format!("a multiple of control rate ctrl_hz = {} Hz", self.ctrl_hz),
@@ -347,10 +380,10 @@ mod tests {
         assert_eq!(key_of(SimConfig { pyb_hz: 0, ..base }), "pyb_hz");
         assert_eq!(key_of(SimConfig { ctrl_hz: 0, ..base }), "ctrl_hz");
         let e = SimConfig { ctrl_hz: 7, ..base }.validate().unwrap_err();
-        assert_eq!((e.key, e.value.as_str()), ("pyb_hz", "240"));
+        assert_eq!((e.key.as_str(), e.value.as_str()), ("pyb_hz", "240"));
         assert_eq!(
             e.to_string(),
-            "pyb_hz = 240: expected a multiple of control rate ctrl_hz = 7 Hz"
+            "pyb_hz: got 240, expected a multiple of control rate ctrl_hz = 7 Hz"
         );
         let floor = FloorParams::default();
         for (f, key) in [
@@ -410,10 +443,13 @@ mod tests {
             }
             .validate()
             .unwrap_err();
-            assert_eq!((e.key, e.value.as_str()), (key, value));
+            assert_eq!((e.key.as_str(), e.value.as_str()), (key, value));
         }
         let e = "pyb_fast".parse::<Physics>().unwrap_err();
-        assert_eq!((e.key, e.value.as_str()), ("physics", "\"pyb_fast\""));
+        assert_eq!(
+            (e.key.as_str(), e.value.as_str()),
+            ("physics", "\"pyb_fast\"")
+        );
         assert!(e.expected.contains("pyb_gnd_drag_dw"), "{e}");
     }
 }

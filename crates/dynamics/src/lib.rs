@@ -172,7 +172,8 @@ mod state;
 mod world;
 
 pub use config::{
-    FloorParams, MotorParams, Physics, SimConfig, SimConfigError, FLOOR_RIM_SEGMENTS,
+    FloorParams, InvalidSetting, MotorParams, Physics, SimConfig, SimConfigError,
+    FLOOR_RIM_SEGMENTS,
 };
 pub use math::{euler_from_quat, quat_from_matrix, quat_from_rpy, reported_quat, rotation_matrix};
 pub use params::{DroneParams, GND_EFF_H_CLIP, HOVER_RPM, MAX_RPM, MAX_THRUST};

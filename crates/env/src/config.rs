@@ -2,7 +2,7 @@
 
 use crate::geometry::{Arena, Obstacle};
 use crate::perturb::PerturbConfig;
-use cppo_dynamics::Physics;
+use cppo_dynamics::{InvalidSetting, Physics};
 use serde::{Deserialize, Serialize};
 
 /// The layout of start, goal and obstacles.
@@ -455,39 +455,9 @@ impl Default for EnvConfig {
     }
 }
 
-/// An invalid task setting; names the key (as written in the `[env]` table) and the value.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum EnvConfigError {
-    /// Unknown physics mode.
-    #[error("env.physics: unknown mode {0:?}, expected one of dyn, pyb, pyb_gnd, pyb_drag, pyb_dw, pyb_gnd_drag_dw")]
-    Physics(String),
-    /// A rate that is zero or does not divide the physics rate.
-    #[error("env.ctrl_hz: {ctrl_hz} must be > 0 and divide env.pyb_hz = {pyb_hz}")]
-    Rates {
-        /// Physics rate.
-        pyb_hz: u32,
-        /// Control rate.
-        ctrl_hz: u32,
-    },
-    /// A number outside its allowed range.
-    #[error("env.{key}: {value} is out of range, expected {expected}")]
-    Range {
-        /// Key, relative to `env`.
-        key: &'static str,
-        /// Offending value.
-        value: f64,
-        /// What was expected.
-        expected: &'static str,
-    },
-    /// A bad layout.
-    #[error("env.{key}: {reason}")]
-    Layout {
-        /// Key, relative to `env`.
-        key: &'static str,
-        /// What is wrong.
-        reason: String,
-    },
-}
+/// An invalid task setting ([`InvalidSetting`]: the key as written in the experiment file,
+/// e.g. `env.action_scale`, the value, what was expected).
+pub type EnvConfigError = InvalidSetting;
 
 /// Most obstacles in a layout (the observation and the world have fixed room for them).
 pub const MAX_OBSTACLES: usize = 6;
@@ -531,15 +501,7 @@ pub(crate) fn check(
     ok: bool,
     expected: &'static str,
 ) -> Result<(), EnvConfigError> {
-    if ok && !value.is_nan() {
-        Ok(())
-    } else {
-        Err(EnvConfigError::Range {
-            key,
-            value,
-            expected,
-        })
-    }
+    InvalidSetting::check(key, value, ok && !value.is_nan(), expected).map_err(|e| e.under("env"))
 }
 
 impl EnvConfig {
@@ -548,12 +510,13 @@ impl EnvConfig {
         let physics: Physics = self
             .physics
             .parse()
-            .map_err(|_| EnvConfigError::Physics(self.physics.clone()))?;
+            .map_err(|e: InvalidSetting| e.under("env"))?;
         if self.pyb_hz == 0 || self.ctrl_hz == 0 || self.pyb_hz % self.ctrl_hz != 0 {
-            return Err(EnvConfigError::Rates {
-                pyb_hz: self.pyb_hz,
-                ctrl_hz: self.ctrl_hz,
-            });
+            return Err(InvalidSetting::new(
+                "env.ctrl_hz",
+                self.ctrl_hz,
+                format!("a rate > 0 that divides env.pyb_hz = {}", self.pyb_hz),
+            ));
         }
         let fin_pos = |v: f64| v.is_finite() && v > 0.0;
         let fin_nonneg = |v: f64| v.is_finite() && v >= 0.0;
@@ -713,20 +676,25 @@ impl EnvConfig {
             check_arena("random.region", &rc.region)?;
             for i in 0..3 {
                 if rc.region.min[i] < self.arena.min[i] || rc.region.max[i] > self.arena.max[i] {
-                    return Err(EnvConfigError::Layout {
-                        key: "random.region",
-                        reason: "must lie inside env.arena".into(),
-                    });
+                    return Err(InvalidSetting::new(
+                        "env.random.region",
+                        format!("{{ min = {:?}, max = {:?} }}", rc.region.min, rc.region.max),
+                        format!(
+                            "a region inside env.arena (min {:?}, max {:?})",
+                            self.arena.min, self.arena.max
+                        ),
+                    ));
                 }
             }
         }
         if self.scenario == Scenario::Custom {
             let c = &self.custom;
             if c.obstacles.len() > MAX_OBSTACLES {
-                return Err(EnvConfigError::Layout {
-                    key: "custom.obstacles",
-                    reason: format!("{} obstacles, at most 6 allowed", c.obstacles.len()),
-                });
+                return Err(InvalidSetting::new(
+                    "env.custom.obstacles",
+                    format!("{} obstacles", c.obstacles.len()),
+                    format!("at most {MAX_OBSTACLES} obstacles"),
+                ));
             }
         }
         self.check_task()?;
@@ -739,7 +707,6 @@ impl EnvConfig {
     /// whose settings can produce a layout at all.
     fn check_task(&self) -> Result<(), EnvConfigError> {
         let t = &self.termination;
-        let layout_err = |key: &'static str, reason: String| EnvConfigError::Layout { key, reason };
         if self.scenario == Scenario::Custom {
             for (i, o) in self.custom.obstacles.iter().enumerate() {
                 let (centre, sizes): (Vec<f64>, Vec<f64>) = match *o {
@@ -758,24 +725,20 @@ impl EnvConfig {
                     .iter()
                     .find(|v| !v.is_finite() || v.abs() > MAX_COORDINATE)
                 {
-                    return Err(layout_err(
-                        "custom.obstacles",
-                        format!(
-                            "obstacle {i}: centre coordinate {v:?} is not a finite number within \
-                             ±{MAX_COORDINATE} m"
-                        ),
+                    return Err(InvalidSetting::new(
+                        format!("env.custom.obstacles[{i}]"),
+                        format!("obstacle {i} with centre coordinate {v:?}"),
+                        format!("finite centre coordinates within ±{MAX_COORDINATE} m"),
                     ));
                 }
                 if let Some(v) = sizes
                     .iter()
                     .find(|v| !v.is_finite() || **v <= 0.0 || **v > MAX_COORDINATE)
                 {
-                    return Err(layout_err(
-                        "custom.obstacles",
-                        format!(
-                            "obstacle {i}: size {v:?} is not a finite number in (0, \
-                             {MAX_COORDINATE}] m"
-                        ),
+                    return Err(InvalidSetting::new(
+                        format!("env.custom.obstacles[{i}]"),
+                        format!("obstacle {i} with size {v:?}"),
+                        format!("finite sizes in (0, {MAX_COORDINATE}] m"),
                     ));
                 }
             }
@@ -791,12 +754,13 @@ impl EnvConfig {
                 } else {
                     "arena"
                 };
+                let key = format!("env.{key}");
                 if !p.iter().all(|v| v.is_finite()) || !self.arena.contains(p) {
-                    return Err(layout_err(
+                    return Err(InvalidSetting::new(
                         key,
+                        format!("the {what} scenario's {name} {p:?} lies outside env.arena"),
                         format!(
-                            "the {what} scenario's {name} {p:?} lies outside env.arena (min {:?}, \
-                             max {:?})",
+                            "a {name} inside env.arena (min {:?}, max {:?})",
                             self.arena.min, self.arena.max
                         ),
                     ));
@@ -804,18 +768,19 @@ impl EnvConfig {
                 for (i, o) in layout.obstacles().iter().enumerate() {
                     let d = o.distance(p);
                     if d <= 0.0 {
-                        return Err(layout_err(
+                        return Err(InvalidSetting::new(
                             key,
                             format!("the {what} scenario's {name} {p:?} lies inside obstacle {i}"),
+                            format!("a {name} outside every obstacle"),
                         ));
                     }
                     if d <= t.touch_distance {
-                        return Err(layout_err(
-                            "termination.touch_distance",
+                        return Err(InvalidSetting::new(
+                            "env.termination.touch_distance",
+                            format!("{} m", t.touch_distance),
                             format!(
-                                "{} m: the {what} scenario's {name} {p:?} is only {d:.3} m from \
-                                 obstacle {i}, so {}",
-                                t.touch_distance,
+                                "less than {d:.3} m, the distance of the {what} scenario's {name} \
+                                 {p:?} from obstacle {i} (else {})",
                                 if name == "start" {
                                     "every episode crashes at its first step"
                                 } else {
@@ -834,35 +799,35 @@ impl EnvConfig {
                 .collect();
             let diagonal = ext.iter().map(|e| e * e).sum::<f64>().sqrt();
             if rc.min_goal_distance >= diagonal {
-                return Err(layout_err(
-                    "random.min_goal_distance",
+                return Err(InvalidSetting::new(
+                    "env.random.min_goal_distance",
+                    format!("{} m", rc.min_goal_distance),
                     format!(
-                        "{} m is not below the diagonal of env.random.region ({diagonal:.3} m): \
-                         no start and goal can be that far apart",
-                        rc.min_goal_distance
+                        "less than the diagonal of env.random.region ({diagonal:.3} m), or no \
+                         start and goal can be that far apart"
                     ),
                 ));
             }
             let largest = ext.iter().copied().fold(0.0, f64::max);
             if rc.max_size > largest {
-                return Err(layout_err(
-                    "random.max_size",
+                return Err(InvalidSetting::new(
+                    "env.random.max_size",
+                    format!("{} m", rc.max_size),
                     format!(
-                        "{} m exceeds the largest extent of env.random.region ({largest:.3} m): \
-                         one obstacle could fill the region",
-                        rc.max_size
+                        "at most the largest extent of env.random.region ({largest:.3} m), or \
+                         one obstacle could fill the region"
                     ),
                 ));
             }
             let margin = self.cost.safe_distance + rc.grid;
             if t.touch_distance > margin {
-                return Err(layout_err(
-                    "termination.touch_distance",
+                return Err(InvalidSetting::new(
+                    "env.termination.touch_distance",
+                    format!("{} m", t.touch_distance),
                     format!(
-                        "{} m exceeds the clearance random layouts keep around the start \
-                         (cost.safe_distance + random.grid = {margin:.3} m): episodes could \
-                         crash at their first step",
-                        t.touch_distance
+                        "at most the clearance random layouts keep around the start \
+                         (env.cost.safe_distance + env.random.grid = {margin:.3} m), or episodes \
+                         could crash at their first step"
                     ),
                 ));
             }
@@ -881,13 +846,11 @@ impl EnvConfig {
 fn check_arena(key: &'static str, a: &Arena) -> Result<(), EnvConfigError> {
     for i in 0..3 {
         if !(a.min[i].is_finite() && a.max[i].is_finite() && a.min[i] < a.max[i]) {
-            return Err(EnvConfigError::Layout {
-                key,
-                reason: format!(
-                    "min {:?} and max {:?} must be finite with min < max on every axis",
-                    a.min, a.max
-                ),
-            });
+            return Err(InvalidSetting::new(
+                format!("env.{key}"),
+                format!("{{ min = {:?}, max = {:?} }}", a.min, a.max),
+                "finite corners with min < max on every axis",
+            ));
         }
     }
     Ok(())

@@ -77,6 +77,7 @@ pub use config::{
     EnvConfigError, ObsConfig, RandomConfig, RewardConfig, Scenario, StartNoise, TerminationConfig,
     MAX_OBSTACLES,
 };
+pub use cppo_dynamics::InvalidSetting;
 pub use geometry::{Arena, Obstacle, SurfaceQuery};
 pub use perturb::{
     AirframeConfig, MotorConfig, ObsNoiseConfig, PerturbConfig, PerturbSnapshot, Perturber,

@@ -177,10 +177,8 @@ impl NavEnv {
         sim.pyb_hz = cfg.pyb_hz;
         sim.ctrl_hz = cfg.ctrl_hz;
         sim.motor = cfg.perturb.motor.sim();
-        let mut world = World::new(params, sim).map_err(|e| EnvConfigError::Layout {
-            key: "ctrl_hz",
-            reason: e.to_string(),
-        })?;
+        // Keys relative to the simulator's settings; env.pyb_hz and env.ctrl_hz are theirs.
+        let mut world = World::new(params, sim).map_err(|e| e.under("env"))?;
         let layout = fixed_layout(cfg).unwrap_or_else(|| Layout::new([0.0; 3], [0.0; 3], &[]));
         world.add_drone(DroneState::at_rest(layout.start));
         Ok(Self {

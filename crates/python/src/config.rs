@@ -158,7 +158,7 @@ mod tests {
         );
         // Range errors come from EnvConfig::validate, as for a TOML file.
         let e = env_config(&[ov("action_scale", Value::Float(2.0))]).unwrap_err();
-        assert!(e.starts_with("env.action_scale: 2 is out of range"), "{e}");
+        assert!(e.starts_with("env.action_scale: got 2, expected"), "{e}");
         let e = env_config(&[ov("reward.w_exp.x", Value::Float(2.0))]).unwrap_err();
         assert!(e.contains("env.reward.w_exp is not a table"), "{e}");
     }
