@@ -188,11 +188,21 @@ mod tests {
             .map(|(r, c)| r - 0.5 * c)
             .collect();
         close(
-            &run(AlgoKind::Cppo, AdvCombination::StandardizedDifference, 0.5, true),
+            &run(
+                AlgoKind::Cppo,
+                AdvCombination::StandardizedDifference,
+                0.5,
+                true,
+            ),
             &standardised(&raw),
         );
         close(
-            &run(AlgoKind::Cppo, AdvCombination::StandardizedDifference, 0.5, false),
+            &run(
+                AlgoKind::Cppo,
+                AdvCombination::StandardizedDifference,
+                0.5,
+                false,
+            ),
             &raw,
         );
     }

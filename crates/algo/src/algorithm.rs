@@ -293,8 +293,17 @@ impl Trainer {
         }
     }
 
-    /// Runs one epoch: rollout, multiplier update, policy and critic updates.
+    /// Runs one epoch: rollout, multiplier update, policy and critic updates (inside the
+    /// thread pool when `train.threads` > 1: see [`crate::parallel`]).
     pub fn run_epoch(&mut self) -> Result<EpochMetrics, TrainError> {
+        match self.workers.pool() {
+            Some(pool) => pool.install(|| self.run_epoch_here()),
+            None => self.run_epoch_here(),
+        }
+    }
+
+    /// [`Trainer::run_epoch`] on the current thread.
+    fn run_epoch_here(&mut self) -> Result<EpochMetrics, TrainError> {
         let stamp_start = Stamp::now();
         let started = Instant::now();
         let epoch = self.epoch + 1;

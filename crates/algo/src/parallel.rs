@@ -10,7 +10,7 @@
 //! trainer tests check this). Inference is row-independent (the same rows give the same
 //! outputs in any batch), so the rollout shards do not even change the arithmetic.
 
-use std::ops::Range;
+use std::sync::Arc;
 
 use cppo_nets::parallel::{add_assign, chunk_ranges};
 use cppo_nets::{
@@ -48,6 +48,13 @@ struct Task {
     sse: f64,
 }
 
+/// A rollout shard's workspaces: the policy's and both critics'.
+type ShardWorkspaces = (
+    PolicyWorkspace<f32>,
+    ValueWorkspace<f32>,
+    ValueWorkspace<f32>,
+);
+
 /// The rows of one minibatch.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Minibatch<'a> {
@@ -79,16 +86,13 @@ pub(crate) struct MinibatchLosses {
 #[derive(Debug)]
 pub(crate) struct Workers {
     /// `None` for one thread: everything runs on the caller's thread, in the same pieces.
-    pool: Option<rayon::ThreadPool>,
+    /// Shared so that a whole epoch can run inside the pool ([`Workers::pool`]).
+    pool: Option<Arc<rayon::ThreadPool>>,
     /// Update tasks: for each chunk of the largest minibatch, the policy, reward and cost
     /// critic.
     tasks: Vec<Task>,
     /// Rollout shards.
-    shards: Vec<(
-        PolicyWorkspace<f32>,
-        ValueWorkspace<f32>,
-        ValueWorkspace<f32>,
-    )>,
+    shards: Vec<ShardWorkspaces>,
 }
 
 impl Workers {
@@ -103,13 +107,13 @@ impl Workers {
         num_envs: usize,
     ) -> Result<Self, String> {
         let pool = if threads > 1 {
-            Some(
+            Some(Arc::new(
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)
                     .thread_name(|i| format!("cppo-train-{i}"))
                     .build()
                     .map_err(|e| format!("starting {threads} training threads: {e}"))?,
-            )
+            ))
         } else {
             None
         };
@@ -151,9 +155,17 @@ impl Workers {
         self.pool.as_ref().map_or(1, |p| p.current_num_threads())
     }
 
+    /// The pool, if there is one. The trainer runs each epoch inside it
+    /// (`ThreadPool::install`): the serial parts then run on a pool thread and every parallel
+    /// piece is a cheap fork-join within the pool, instead of a hand-over from the caller's
+    /// thread and back for each of the thousands of minibatches and rollout steps.
+    pub(crate) fn pool(&self) -> Option<Arc<rayon::ThreadPool>> {
+        self.pool.clone()
+    }
+
     /// Runs `f` on every item, on the pool if there is one.
     fn for_each<T: Send>(
-        pool: &Option<rayon::ThreadPool>,
+        pool: &Option<Arc<rayon::ThreadPool>>,
         items: &mut [T],
         f: impl Fn(&mut T) + Sync + Send,
     ) {
@@ -178,29 +190,50 @@ impl Workers {
         v_c: &mut [f32],
     ) {
         let n = obs.nrows();
-        // Split the outputs into the shards' rows up front so that each shard owns its part.
-        let mut parts = Vec::with_capacity(self.shards.len());
-        let (mut act, mut logp, mut v_r, mut v_c) = (act, logp, v_r, v_c);
-        for rows in chunk_ranges(n, ROLLOUT_CHUNK_ENVS) {
+        let act_dim = act.ncols();
+        let act = act.into_slice().expect("contiguous actions");
+        let logp = logp.into_slice().expect("contiguous log-probabilities");
+        let rows_of =
+            |shard: usize| shard * ROLLOUT_CHUNK_ENVS..((shard + 1) * ROLLOUT_CHUNK_ENVS).min(n);
+        // Shard `i` owns rows `rows_of(i)` of every output (zipped chunks: no allocation).
+        let job = |(((((i, ws), a), l), r), c): (
+            (
+                (((usize, &mut ShardWorkspaces), &mut [f32]), &mut [f32]),
+                &mut [f32],
+            ),
+            &mut [f32],
+        )| {
+            let (pw, rw, cw) = ws;
+            let rows = rows_of(i);
             let k = rows.len();
-            let (a, rest_a) = act.split_at(Axis(0), k);
-            let (l, rest_l) = logp.split_at(Axis(0), k);
-            let (r, rest_r) = v_r.split_at_mut(k);
-            let (c, rest_c) = v_c.split_at_mut(k);
-            parts.push((rows, a, l, r, c));
-            (act, logp, v_r, v_c) = (rest_a, rest_l, rest_r, rest_c);
+            let o = obs.slice_axis(Axis(0), Slice::from(rows));
+            let a = ArrayViewMut2::from_shape((k, act_dim), a).expect("shard rows");
+            policy.act_with(pw, o, a, ArrayViewMut1::from(l));
+            vf_r.predict_with(rw, o, ArrayViewMut1::from(r));
+            vf_c.predict_with(cw, o, ArrayViewMut1::from(c));
+        };
+        let shards = &mut self.shards[..n.div_ceil(ROLLOUT_CHUNK_ENVS)];
+        let rows = ROLLOUT_CHUNK_ENVS;
+        match &self.pool {
+            Some(p) => p.install(|| {
+                shards
+                    .par_iter_mut()
+                    .enumerate()
+                    .zip(act.par_chunks_mut(rows * act_dim))
+                    .zip(logp.par_chunks_mut(rows))
+                    .zip(v_r.par_chunks_mut(rows))
+                    .zip(v_c.par_chunks_mut(rows))
+                    .for_each(job)
+            }),
+            None => shards
+                .iter_mut()
+                .enumerate()
+                .zip(act.chunks_mut(rows * act_dim))
+                .zip(logp.chunks_mut(rows))
+                .zip(v_r.chunks_mut(rows))
+                .zip(v_c.chunks_mut(rows))
+                .for_each(job),
         }
-        let mut work: Vec<_> = parts.into_iter().zip(self.shards.iter_mut()).collect();
-        Self::for_each(
-            &self.pool,
-            &mut work,
-            |((rows, a, l, r, c), (pw, rw, cw))| {
-                let o = obs.slice_axis(Axis(0), Slice::from(rows.clone()));
-                policy.act_with(pw, o, a.view_mut(), l.view_mut());
-                vf_r.predict_with(rw, o, ArrayViewMut1::from(&mut **r));
-                vf_c.predict_with(cw, o, ArrayViewMut1::from(&mut **c));
-            },
-        );
     }
 
     /// Gradients of one minibatch: for every network in `train`, its gradient buffer is set
@@ -217,8 +250,9 @@ impl Workers {
         ent_coef: f32,
     ) -> MinibatchLosses {
         let m = mb.obs.nrows();
-        let chunks: Vec<Range<usize>> = chunk_ranges(m, UPDATE_CHUNK_ROWS).collect();
-        let n_chunks = chunks.len();
+        let n_chunks = m.div_ceil(UPDATE_CHUNK_ROWS);
+        // Chunk `c` of the rows, as `chunk_ranges(m, UPDATE_CHUNK_ROWS)` yields it.
+        let chunk = |c: usize| c * UPDATE_CHUNK_ROWS..((c + 1) * UPDATE_CHUNK_ROWS).min(m);
         let inv_n = 1.0 / m.max(1) as f32;
         let wanted = |net: Net| match net {
             Net::Policy => train.policy,
@@ -232,7 +266,7 @@ impl Workers {
                 if !wanted(t.net) {
                     return;
                 }
-                let sl = || Slice::from(chunks[t.chunk].clone());
+                let sl = || Slice::from(chunk(t.chunk));
                 let obs = mb.obs.slice_axis(Axis(0), sl());
                 t.grads.iter_mut().for_each(|g| *g = 0.0);
                 match t.net {

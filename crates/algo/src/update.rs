@@ -152,6 +152,40 @@ impl Default for UpdateStats {
     }
 }
 
+/// Pre-clip gradient norms of the optimiser steps taken (`None`: that network was not
+/// stepped).
+struct StepNorms {
+    policy: Option<f64>,
+    reward: Option<f64>,
+    cost: Option<f64>,
+}
+
+/// One minibatch's optimiser steps: each network's Adam step with gradient-norm clipping.
+/// The three are independent (own parameters, gradients and moments), so with `parallel`
+/// (inside the trainer's pool) they run side by side; the arithmetic of each is the same
+/// either way.
+fn optimiser_steps(
+    parallel: bool,
+    max_norm: Option<f64>,
+    policy: Option<(&mut Adam<f32>, &mut GaussianPolicy<f32>)>,
+    reward: Option<(&mut Adam<f32>, &mut ValueNet<f32>)>,
+    cost: Option<(&mut Adam<f32>, &mut ValueNet<f32>)>,
+) -> StepNorms {
+    let step_policy = || policy.map(|(opt, net)| opt.step_model_clipped(net, max_norm));
+    let step_reward = || reward.map(|(opt, net)| opt.step_model_clipped(net, max_norm));
+    let step_cost = || cost.map(|(opt, net)| opt.step_model_clipped(net, max_norm));
+    let (policy, (reward, cost)) = if parallel {
+        rayon::join(step_policy, || rayon::join(step_reward, step_cost))
+    } else {
+        (step_policy(), (step_reward(), step_cost()))
+    };
+    StepNorms {
+        policy,
+        reward,
+        cost,
+    }
+}
+
 fn rows(a: &Array2<f32>, lo: usize, hi: usize) -> ArrayView2<'_, f32> {
     a.slice_axis(Axis(0), Slice::from(lo..hi))
 }
@@ -214,30 +248,38 @@ pub(crate) fn ppo_update(
                 cost: critics_in_loop && train_cost,
             };
             let losses = workers.minibatch(policy, vf_r, vf_c, minibatch, train, clip, ent);
-            if let Some(s) = losses.ppo {
-                if kl_stop.skip_step(s.approx_kl) {
+            let step_policy = match losses.ppo {
+                Some(s) if kl_stop.skip_step(s.approx_kl) => {
                     policy_stopped = true;
-                } else {
-                    let norm = pi_opt.step_model_clipped(policy, max_norm);
-                    stats.note_grad_norm(norm, "the policy gradient norm");
-                    stats.iters += 1;
-                    stats.kl += s.approx_kl;
-                    stats.clip_frac += s.clip_frac;
-                    stats.entropy += s.entropy;
-                    stats.policy_loss += s.policy_loss;
-                    stats.loss_finite &= s.loss.is_finite();
-                    policy_stopped = kl_stop.stop_after_step(s.approx_kl);
+                    false
                 }
+                Some(_) => true,
+                None => false,
+            };
+            let norms = optimiser_steps(
+                workers.threads() > 1,
+                max_norm,
+                step_policy.then_some((&mut *pi_opt, &mut *policy)),
+                losses.mse_r.map(|_| (&mut *vr_opt, &mut *vf_r)),
+                losses.mse_c.map(|_| (&mut *vc_opt, &mut *vf_c)),
+            );
+            if let (Some(s), Some(norm)) = (losses.ppo, norms.policy) {
+                stats.note_grad_norm(norm, "the policy gradient norm");
+                stats.iters += 1;
+                stats.kl += s.approx_kl;
+                stats.clip_frac += s.clip_frac;
+                stats.entropy += s.entropy;
+                stats.policy_loss += s.policy_loss;
+                stats.loss_finite &= s.loss.is_finite();
+                policy_stopped = kl_stop.stop_after_step(s.approx_kl);
             }
-            if let Some(l) = losses.mse_r {
+            if let (Some(l), Some(norm)) = (losses.mse_r, norms.reward) {
                 stats.value_loss_r += l;
-                let norm = vr_opt.step_model_clipped(vf_r, max_norm);
                 stats.note_grad_norm(norm, "the reward-critic gradient norm");
                 critic_steps_r += 1;
             }
-            if let Some(l) = losses.mse_c {
+            if let (Some(l), Some(norm)) = (losses.mse_c, norms.cost) {
                 stats.value_loss_c += l;
-                let norm = vc_opt.step_model_clipped(vf_c, max_norm);
                 stats.note_grad_norm(norm, "the cost-critic gradient norm");
                 critic_steps_c += 1;
             }
