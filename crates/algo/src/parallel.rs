@@ -55,6 +55,19 @@ type ShardWorkspaces = (
     ValueWorkspace<f32>,
 );
 
+/// What a rollout shard gets, as the zipped chunk iterators yield it: its index and
+/// workspaces, then its rows of the actions, log-probabilities and both critics' values.
+type ShardItem<'a> = (
+    (
+        (
+            ((usize, &'a mut ShardWorkspaces), &'a mut [f32]),
+            &'a mut [f32],
+        ),
+        &'a mut [f32],
+    ),
+    &'a mut [f32],
+);
+
 /// The rows of one minibatch.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Minibatch<'a> {
@@ -196,13 +209,7 @@ impl Workers {
         let rows_of =
             |shard: usize| shard * ROLLOUT_CHUNK_ENVS..((shard + 1) * ROLLOUT_CHUNK_ENVS).min(n);
         // Shard `i` owns rows `rows_of(i)` of every output (zipped chunks: no allocation).
-        let job = |(((((i, ws), a), l), r), c): (
-            (
-                (((usize, &mut ShardWorkspaces), &mut [f32]), &mut [f32]),
-                &mut [f32],
-            ),
-            &mut [f32],
-        )| {
+        let job = |(((((i, ws), a), l), r), c): ShardItem<'_>| {
             let (pw, rw, cw) = ws;
             let rows = rows_of(i);
             let k = rows.len();
