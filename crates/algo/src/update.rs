@@ -316,18 +316,20 @@ pub(crate) fn ppo_update(
         }
     }
     if !critics_in_loop {
+        // One full-batch regression step of a critic on its targets: (loss, gradient norm).
+        let full_batch_step = |vf: &mut ValueNet<f32>, opt: &mut Adam<f32>, ret| {
+            vf.zero_grad();
+            let loss = vf.value_loss_and_grad(rollout.obs.view(), ret, 1.0);
+            (loss, opt.step_model_clipped(vf, max_norm))
+        };
         for _ in 0..algo.critic_full_batch_steps {
-            vf_r.zero_grad();
-            stats.value_loss_r +=
-                vf_r.value_loss_and_grad(rollout.obs.view(), rollout.ret_r.view(), 1.0);
-            let norm = vr_opt.step_model_clipped(vf_r, max_norm);
+            let (loss, norm) = full_batch_step(vf_r, vr_opt, rollout.ret_r.view());
+            stats.value_loss_r += loss;
             stats.note_grad_norm(norm, "the reward-critic gradient norm");
             critic_steps_r += 1;
             if train_cost {
-                vf_c.zero_grad();
-                stats.value_loss_c +=
-                    vf_c.value_loss_and_grad(rollout.obs.view(), rollout.ret_c.view(), 1.0);
-                let norm = vc_opt.step_model_clipped(vf_c, max_norm);
+                let (loss, norm) = full_batch_step(vf_c, vc_opt, rollout.ret_c.view());
+                stats.value_loss_c += loss;
                 stats.note_grad_norm(norm, "the cost-critic gradient norm");
                 critic_steps_c += 1;
             }
