@@ -13,8 +13,8 @@
 use crate::experiment::{ensure_dir, load_experiment, parse_override, write_atomic, Override};
 use crate::plots::{panel_svg, tradeoff_svg, Panel, Series, TradeoffPanel, TradeoffPoint};
 use crate::stats::{
-    iqm_ci, markdown_table, mean, mean_ci, relative_change, summary_csv, BootstrapConfig, Estimate,
-    SummaryRow,
+    iqm_ci, markdown_table, mean_ci, mean_of_finite, relative_change, summary_csv, BootstrapConfig,
+    Estimate, Percent, SummaryRow,
 };
 use crate::sweep;
 use anyhow::{anyhow, bail, Context, Result};
@@ -257,10 +257,7 @@ fn summarise_run(r: &RunResult, last: usize, policy: &str) -> RunEval {
     let steps: f64 = e.iter().map(|x| x.ep_len as f64).sum::<f64>().max(1.0);
     let fin = r.curve.last().copied().unwrap_or_default();
     let tail = &r.curve[r.curve.len().saturating_sub(last)..];
-    let tmean = |f: fn(&EpochMetrics) -> f64| {
-        let v: Vec<f64> = tail.iter().map(f).filter(|x| x.is_finite()).collect();
-        mean(&v)
-    };
+    let tmean = |f: fn(&EpochMetrics) -> f64| mean_of_finite(tail.iter().map(f));
     let ep_cost = e.iter().map(|x| x.ep_cost).sum::<f64>() / n;
     let limit = r.run.cfg.limit_per_episode();
     RunEval {
@@ -386,21 +383,16 @@ pub fn write_report(
     out: &Path,
     run_note: &str,
 ) -> Result<()> {
-    // Long-format curves.
-    let mut w = csv::Writer::from_writer(Vec::new());
+    // Long-format curves: a run's variant and seed, then its epoch's metrics.
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_writer(Vec::new());
     let mut header = vec!["variant".to_string(), "seed".to_string()];
     header.extend(crate::train::curve_columns()?);
     w.write_record(&header)?;
     for r in results {
         for m in &r.curve {
-            let mut inner = csv::WriterBuilder::new()
-                .has_headers(false)
-                .from_writer(Vec::new());
-            inner.serialize(m)?;
-            let line = String::from_utf8(inner.into_inner().map_err(|e| anyhow!("{e}"))?)?;
-            let mut rec = vec![r.run.variant.clone(), r.run.seed.to_string()];
-            rec.extend(line.trim_end().split(',').map(str::to_string));
-            w.write_record(&rec)?;
+            w.serialize((&r.run.variant, r.run.seed, m))?;
         }
     }
     write_atomic(
@@ -497,17 +489,8 @@ pub fn write_report(
             });
         }
     }
-    let mut csv_text = summary_csv(&rows);
-    for line in summary_csv(&table2).lines().skip(1) {
-        // Same columns; the training table's metrics are prefixed.
-        let mut parts = line.splitn(3, ',');
-        let (v, m, rest) = (
-            parts.next().unwrap_or(""),
-            parts.next().unwrap_or(""),
-            parts.next().unwrap_or(""),
-        );
-        csv_text.push_str(&format!("{v},train {m},{rest}\n"));
-    }
+    // Same columns; the training table's metrics are prefixed.
+    let csv_text = summary_csv(&[("", &rows), ("train ", &table2)]);
     write_atomic(&out.join("summary.csv"), csv_text.as_bytes())?;
 
     let first = &results[0].run.cfg;
@@ -562,8 +545,8 @@ pub fn write_report(
                 if *name != baseline {
                     md.push_str(&format!(
                         "| {name} | {} | {} |\n",
-                        pct(relative_change(be, *e)),
-                        pct(relative_change(bt, *t))
+                        change_text(relative_change(be, *e)),
+                        change_text(relative_change(bt, *t))
                     ));
                 }
             }
@@ -751,9 +734,10 @@ pub fn write_report(
     Ok(())
 }
 
-fn pct(x: f64) -> String {
+/// A relative change in percent, signed: `+58.1 %`.
+fn change_text(x: f64) -> String {
     if x.is_finite() {
-        format!("{:+.1} %", 100.0 * x)
+        format!("{:+}", Percent(x))
     } else {
         "n/a (baseline is 0)".into()
     }

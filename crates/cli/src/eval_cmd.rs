@@ -24,7 +24,7 @@
 use crate::config_cmd::write_stdout;
 use crate::experiment::{ensure_dir, write_atomic};
 use crate::plots::{trajectories_svg, TrajWorld};
-use crate::stats::{mean, wilson, Z_95};
+use crate::stats::{mean, percent_interval, wilson, Z_95};
 use anyhow::{anyhow, bail, Context, Result};
 use cppo_algo::{evaluate, EpisodeResult, ExperimentConfig, LoadedPolicy, Trainer, TrainerState};
 use cppo_env::scenario::fixed_layout;
@@ -539,14 +539,6 @@ fn write_plot(
         .with_context(|| format!("cannot draw {}", path.display()))
 }
 
-fn pct(x: f64) -> String {
-    format!("{:.1} %", 100.0 * x)
-}
-
-fn interval(p: f64, lo: f64, hi: f64) -> String {
-    format!("{} [{:.1}, {:.1}]", pct(p), 100.0 * lo, 100.0 * hi)
-}
-
 /// The lines `cppo eval` prints for one policy.
 fn summary_text(s: &EvalSummary) -> String {
     let mode = if s.stochastic {
@@ -579,8 +571,8 @@ fn summary_text(s: &EvalSummary) -> String {
     let _ = writeln!(
         t,
         "  goal {}, crash {}{causes}",
-        interval(s.goal_rate, s.goal_rate_lo, s.goal_rate_hi),
-        interval(s.crash_rate, s.crash_rate_lo, s.crash_rate_hi)
+        percent_interval(s.goal_rate, s.goal_rate_lo, s.goal_rate_hi),
+        percent_interval(s.crash_rate, s.crash_rate_lo, s.crash_rate_hi)
     );
     let _ = writeln!(
         t,
@@ -588,12 +580,12 @@ fn summary_text(s: &EvalSummary) -> String {
         s.ep_cost,
         s.cost_per_step,
         s.cost_limit_per_episode,
-        interval(
+        percent_interval(
             s.over_limit_rate,
             s.over_limit_rate_lo,
             s.over_limit_rate_hi
         ),
-        interval(s.violation_rate, s.violation_rate_lo, s.violation_rate_hi)
+        percent_interval(s.violation_rate, s.violation_rate_lo, s.violation_rate_hi)
     );
     let _ = writeln!(
         t,

@@ -40,7 +40,7 @@
 use crate::eval_cmd::{load_checkpoint, summarise, EvalContext};
 use crate::experiment::{ensure_dir, override_config, parse_override, write_atomic, Override};
 use crate::plots::{finite_range, nice_range, palette, plot_err, render_svg, FONT};
-use crate::stats::{mean_ci, BootstrapConfig};
+use crate::stats::{mean_ci, percent_interval, BootstrapConfig};
 use anyhow::{anyhow, bail, Context, Result};
 use cppo_algo::{evaluate, ExperimentConfig, LoadedPolicy, TrainerState};
 use cppo_env::PerturbConfig;
@@ -563,14 +563,7 @@ fn markdown(pts: &[Point], results: &[PointResult]) -> String {
         "| point | goal rate | mean ep cost (limit) | violation rate | crash rate | seeds with goal ≥ 95 %, cost ≤ limit, crash ≤ 1 % |\n| --- | --- | --- | --- | --- | --- |\n",
     );
     for (p, r) in pts.iter().zip(results) {
-        let pc = |x: (f64, f64, f64)| {
-            format!(
-                "{:.1} % [{:.1}, {:.1}]",
-                100.0 * x.0,
-                100.0 * x.1,
-                100.0 * x.2
-            )
-        };
+        let pc = |x: (f64, f64, f64)| percent_interval(x.0, x.1, x.2);
         let ok = r
             .cells
             .iter()

@@ -6,9 +6,11 @@
 //! - [`wilson`]: Wilson score interval for rates (goal reach, violation, crash).
 //! - [`relative_change`]: signed relative change, `(to − from) / |from|`.
 //! - [`markdown_table`] and [`summary_csv`]: render a summary of [`Estimate`]s.
+//! - [`Percent`]: a fraction shown as a percentage, the one percent format of the reports.
 //!
 //! Conventions: an empty input gives `NaN`; a `NaN` in the input propagates to the result (it is
-//! never silently dropped), so a broken run shows up in the table instead of vanishing.
+//! never silently dropped), so a broken run shows up in the table instead of vanishing. The one
+//! exception is [`mean_of_finite`], for learning curves whose `NaN` means "no episode ended".
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -55,6 +57,14 @@ pub fn mean(values: &[f64]) -> f64 {
         return f64::NAN;
     }
     values.iter().sum::<f64>() / values.len() as f64
+}
+
+/// Mean of the finite values; `NaN` if there are none. For curve metrics, where `NaN` marks
+/// an epoch in which no episode finished (not a broken run), so it is skipped rather than
+/// propagated.
+pub fn mean_of_finite(values: impl IntoIterator<Item = f64>) -> f64 {
+    let finite: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
+    mean(&finite)
 }
 
 /// Sample standard deviation (divisor `n − 1`, numpy `ddof=1`); `NaN` for fewer than 2 values.
@@ -305,6 +315,27 @@ pub fn relative_change(from: f64, to: f64) -> f64 {
     (to - from) / from.abs()
 }
 
+/// A fraction shown as a percentage with one decimal: `0.125` → `12.5 %`; with the `+` flag
+/// (`{:+}`) the sign is always shown: `+12.5 %`, `-3.0 %`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Percent(pub f64);
+
+impl std::fmt::Display for Percent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let percent = 100.0 * self.0;
+        if f.sign_plus() {
+            write!(f, "{percent:+.1} %")
+        } else {
+            write!(f, "{percent:.1} %")
+        }
+    }
+}
+
+/// A rate with its interval, in percent: `12.5 % [3.1, 40.0]`.
+pub fn percent_interval(point: f64, lo: f64, hi: f64) -> String {
+    format!("{} [{:.1}, {:.1}]", Percent(point), 100.0 * lo, 100.0 * hi)
+}
+
 /// A row of a summary table: one variant (algorithm) and its estimates per metric.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SummaryRow {
@@ -395,24 +426,45 @@ pub fn markdown_table(rows: &[SummaryRow]) -> String {
     out
 }
 
-/// Renders the rows as CSV with header `variant,metric,point,lo,hi,n`, one line per cell, numbers
-/// in Rust's shortest round-trip form (`NaN` as `NaN`).
-pub fn summary_csv(rows: &[SummaryRow]) -> String {
+/// One line of a summary CSV: a cell of a [`SummaryRow`].
+#[derive(serde::Serialize)]
+struct SummaryCsvRow<'a> {
+    variant: &'a str,
+    metric: String,
+    #[serde(serialize_with = "shortest_form")]
+    point: f64,
+    #[serde(serialize_with = "shortest_form")]
+    lo: f64,
+    #[serde(serialize_with = "shortest_form")]
+    hi: f64,
+    n: usize,
+}
+
+/// A number in Rust's shortest round-trip form (`1`, `NaN`; the csv crate's own form would
+/// be `1.0`).
+fn shortest_form<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(x)
+}
+
+/// Renders tables as CSV with header `variant,metric,point,lo,hi,n`, one line per cell, numbers
+/// in Rust's shortest round-trip form (`NaN` as `NaN`). Each table comes with a prefix for its
+/// metric names (`"train "` tells the training table's `cost/step` from the evaluation's; `""`
+/// for none). No cells give an empty text.
+pub fn summary_csv(tables: &[(&str, &[SummaryRow])]) -> String {
     let mut w = csv::Writer::from_writer(Vec::new());
-    let header = ["variant", "metric", "point", "lo", "hi", "n"];
-    w.write_record(header)
-        .expect("writing CSV to memory cannot fail");
-    for row in rows {
-        for (metric, e) in &row.cells {
-            w.write_record([
-                row.variant.clone(),
-                metric.clone(),
-                e.point.to_string(),
-                e.lo.to_string(),
-                e.hi.to_string(),
-                e.n.to_string(),
-            ])
-            .expect("writing CSV to memory cannot fail");
+    for (prefix, rows) in tables {
+        for row in *rows {
+            for (metric, e) in &row.cells {
+                w.serialize(SummaryCsvRow {
+                    variant: &row.variant,
+                    metric: format!("{prefix}{metric}"),
+                    point: e.point,
+                    lo: e.lo,
+                    hi: e.hi,
+                    n: e.n,
+                })
+                .expect("writing CSV to memory cannot fail");
+            }
         }
     }
     let bytes = w.into_inner().expect("flushing CSV to memory cannot fail");
@@ -473,6 +525,19 @@ mod tests {
             1e-12
         ));
         assert!(trim_mean(&[1.0, 2.0], 0.5).is_nan());
+        // NaN (an epoch without a finished episode) and infinities are skipped, not propagated.
+        assert_eq!(mean_of_finite([1.0, f64::NAN, 3.0, f64::INFINITY]), 2.0);
+        assert!(mean_of_finite([f64::NAN]).is_nan());
+        assert!(mean_of_finite([]).is_nan());
+    }
+
+    #[test]
+    fn percent_formats() {
+        assert_eq!(Percent(0.125).to_string(), "12.5 %");
+        assert_eq!(format!("{:+}", Percent(0.125)), "+12.5 %");
+        assert_eq!(format!("{:+}", Percent(-0.03)), "-3.0 %");
+        assert_eq!(Percent(1.0).to_string(), "100.0 %");
+        assert_eq!(percent_interval(0.5, 0.25, 0.75), "50.0 % [25.0, 75.0]");
     }
 
     #[test]
@@ -664,11 +729,13 @@ mod tests {
             "| CPPO | — | 0.0237 [0.019, 0.028] | 0.953 [0.91, 0.98] |"
         );
 
-        let csv = summary_csv(&rows);
+        let csv = summary_csv(&[("", &rows), ("train ", &rows[..1])]);
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(lines[0], "variant,metric,point,lo,hi,n");
-        assert_eq!(lines.len(), 5);
+        assert_eq!(lines.len(), 7);
         assert_eq!(lines[1], "PPO,return,-97.53,-110.2,-85,5");
         assert_eq!(lines[4], "CPPO,goal rate,0.953,0.9104,0.9801,10");
+        assert_eq!(lines[5], "PPO,train return,-97.53,-110.2,-85,5");
+        assert_eq!(summary_csv(&[("", &[])]), "");
     }
 }

@@ -2,6 +2,7 @@
 
 use crate::experiment::{ensure_dir, load_experiment, override_config, write_atomic, Override};
 use crate::outcome::{check_memory, stop_flag, FolderLock, Interrupted, UsageError};
+use crate::stats::mean_of_finite;
 use anyhow::{anyhow, bail, Context, Result};
 use cppo_algo::{EpochMetrics, ExperimentConfig, Trainer};
 use cppo_nets::ModelFile;
@@ -134,11 +135,6 @@ pub struct RunSummary {
     pub final_epoch: EpochMetrics,
 }
 
-/// Mean of the finite values (NaN marks an epoch in which no episode finished); NaN if none.
-fn nanmean(v: impl Iterator<Item = f64>) -> f64 {
-    crate::stats::mean(&v.filter(|x| x.is_finite()).collect::<Vec<_>>())
-}
-
 /// Summary of a finished curve.
 pub fn summarise(cfg: &ExperimentConfig, rows: &[EpochMetrics], last: usize) -> Option<RunSummary> {
     let fin = *rows.last()?;
@@ -165,10 +161,10 @@ pub fn summarise(cfg: &ExperimentConfig, rows: &[EpochMetrics], last: usize) -> 
         },
         cost_limit_per_episode: cfg.limit_per_episode(),
         last_epochs: tail.len(),
-        last_reward_per_step: nanmean(tail.iter().map(|r| r.reward_per_step)),
-        last_cost_per_step: nanmean(tail.iter().map(|r| r.cost_per_step)),
-        last_goal_rate: nanmean(tail.iter().map(|r| r.goal_rate)),
-        last_ep_cost: nanmean(tail.iter().map(|r| r.ep_cost)),
+        last_reward_per_step: mean_of_finite(tail.iter().map(|r| r.reward_per_step)),
+        last_cost_per_step: mean_of_finite(tail.iter().map(|r| r.cost_per_step)),
+        last_goal_rate: mean_of_finite(tail.iter().map(|r| r.goal_rate)),
+        last_ep_cost: mean_of_finite(tail.iter().map(|r| r.ep_cost)),
         cost_rate: fin.cost_rate,
         final_epoch: fin,
     })
