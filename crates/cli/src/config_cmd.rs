@@ -10,14 +10,6 @@ use std::io::Write;
 /// The commented reference experiment (`configs/reference.toml`).
 pub const REFERENCE: &str = include_str!("../../../configs/reference.toml");
 
-/// Arguments of `cppo config`.
-#[derive(clap::Args, Debug)]
-pub struct ConfigArgs {
-    /// Print the default experiment with every key documented.
-    #[arg(long)]
-    pub print_default: bool,
-}
-
 /// What `cppo config` prints without a flag.
 pub const USAGE_HINT: &str = "\
 usage: cppo config --print-default
@@ -25,12 +17,20 @@ usage: cppo config --print-default
   save it with `cppo config --print-default > my.toml`, edit, then
   `cppo train --config my.toml`";
 
+/// What `cppo config` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigRequest {
+    /// `--print-default`: [`REFERENCE`].
+    PrintDefault,
+    /// No flag: [`USAGE_HINT`].
+    Usage,
+}
+
 /// Runs `cppo config`: with `--print-default` prints [`REFERENCE`], otherwise a usage hint.
-pub fn run(args: &ConfigArgs) -> Result<()> {
-    let text = if args.print_default {
-        REFERENCE.to_string()
-    } else {
-        format!("{USAGE_HINT}\n")
+pub fn run(req: &ConfigRequest) -> Result<()> {
+    let text = match req {
+        ConfigRequest::PrintDefault => REFERENCE.to_string(),
+        ConfigRequest::Usage => format!("{USAGE_HINT}\n"),
     };
     write_stdout(&text)
 }

@@ -1,6 +1,7 @@
 //! Library half of the `cppo` command: each subcommand and the reporting helpers live here so
 //! that integration tests and the binary share them.
 
+pub mod args;
 pub mod compare;
 pub mod config_cmd;
 pub mod eval_cmd;

@@ -74,41 +74,6 @@ pub const STRESS: [(&str, f64, f64, usize); 6] = [
     ("obs_noise", 0.0, 2.0, 5),
 ];
 
-/// Arguments of `cppo robustness`.
-#[derive(clap::Args, Debug)]
-pub struct RobustnessArgs {
-    /// Checkpoint to evaluate (repeatable: e.g. one per seed; rows per checkpoint and pooled).
-    #[arg(long = "checkpoint", value_name = "FILE", required = true)]
-    pub checkpoints: Vec<PathBuf>,
-    /// A perturbation sweep KEY=LO:HI:N (N evenly spaced values; repeatable).
-    #[arg(long = "sweep", value_name = "KEY=LO:HI:N")]
-    pub sweeps: Vec<String>,
-    /// Add the default stress set.
-    #[arg(long)]
-    pub stress: bool,
-    /// Evaluate every combination of the sweeps instead of one sweep at a time.
-    #[arg(long)]
-    pub grid: bool,
-    /// Episodes per point and checkpoint.
-    #[arg(long, default_value_t = 100)]
-    pub episodes: usize,
-    /// Evaluation seed (episode seeds are drawn from it; held out from training).
-    #[arg(long, default_value_t = 1_000_000)]
-    pub seed: u64,
-    /// Keep the checkpoint's own `env.perturb` as the base instead of switching it off.
-    #[arg(long)]
-    pub keep_perturb: bool,
-    /// Points evaluated in parallel (default: one per core).
-    #[arg(long, default_value_t = 0)]
-    pub jobs: usize,
-    /// Output folder (default: the first checkpoint's folder/robustness).
-    #[arg(long, value_name = "DIR")]
-    pub out: Option<PathBuf>,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
-}
-
 /// One swept key.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sweep {
@@ -342,7 +307,8 @@ fn cell(
             checkpoint: &ckpt.path,
             cfg,
             trained_scenario: ckpt.cfg.env.scenario,
-            state: &ckpt.state,
+            epoch: ckpt.state.epoch,
+            env_steps: ckpt.state.env_steps,
             seed,
             stochastic: false,
         },
@@ -378,26 +344,34 @@ struct PointResult {
     cost_limit: f64,
 }
 
+/// Arguments of `cppo robustness`, validated.
+#[derive(Debug, Clone)]
+pub struct RobustnessRequest {
+    /// Checkpoints to evaluate (at least one).
+    pub checkpoints: Vec<PathBuf>,
+    /// The sweeps (at least one), `--stress`'s set included.
+    pub sweeps: Vec<Sweep>,
+    /// Every combination of the sweeps instead of one sweep at a time.
+    pub grid: bool,
+    /// Episodes per point and checkpoint (at least 1).
+    pub episodes: usize,
+    /// Evaluation seed.
+    pub seed: u64,
+    /// Keep the checkpoint's own `env.perturb` as the base.
+    pub keep_perturb: bool,
+    /// Points evaluated in parallel (0: one per core).
+    pub jobs: usize,
+    /// Output folder.
+    pub out: PathBuf,
+    /// No progress bar.
+    pub quiet: bool,
+}
+
 /// Runs `cppo robustness`.
-pub fn run(args: &RobustnessArgs) -> Result<()> {
-    if args.episodes == 0 {
-        bail!("--episodes 0: must be at least 1");
-    }
-    let mut sweeps = args
-        .sweeps
-        .iter()
-        .map(|s| parse_sweep(s))
-        .collect::<Result<Vec<_>>>()?;
-    if args.stress {
-        for (k, lo, hi, n) in STRESS {
-            sweeps.push(parse_sweep(&format!("{k}={lo}:{hi}:{n}"))?);
-        }
-    }
-    if sweeps.is_empty() {
-        bail!("nothing to evaluate: give --sweep KEY=LO:HI:N (repeatable) or --stress");
-    }
-    let pts = points(&sweeps, args.grid)?;
-    let loaded = args
+pub fn run(req: &RobustnessRequest) -> Result<()> {
+    let sweeps = &req.sweeps;
+    let pts = points(sweeps, req.grid)?;
+    let loaded = req
         .checkpoints
         .iter()
         .map(|p| {
@@ -415,27 +389,23 @@ pub fn run(args: &RobustnessArgs) -> Result<()> {
     for p in &pts {
         for l in &loaded {
             let mut base = l.cfg.clone();
-            if !args.keep_perturb {
+            if !req.keep_perturb {
                 base.env.perturb = PerturbConfig::default();
             }
             let origin = format!("{} with --sweep {}", l.path.display(), p.label);
             configs.push(override_config(&base, &p.overrides, &origin)?);
         }
     }
-    let out = args.out.clone().unwrap_or_else(|| {
-        args.checkpoints[0]
-            .parent()
-            .map_or_else(|| PathBuf::from("robustness"), |d| d.join("robustness"))
-    });
-    ensure_dir(&out)?;
+    let out = &req.out;
+    ensure_dir(out)?;
 
-    let jobs = if args.jobs == 0 {
+    let jobs = if req.jobs == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     } else {
-        args.jobs
+        req.jobs
     };
     let tasks = configs.len() as u64;
-    let bar = if !args.quiet && std::io::stderr().is_terminal() {
+    let bar = if !req.quiet && std::io::stderr().is_terminal() {
         let b = ProgressBar::with_draw_target(Some(tasks), ProgressDrawTarget::stderr());
         b.set_style(
             ProgressStyle::with_template("{bar:30} {pos}/{len} evaluations ({elapsed}) {msg}")
@@ -445,7 +415,7 @@ pub fn run(args: &RobustnessArgs) -> Result<()> {
             "{} points × {} checkpoints × {} episodes",
             pts.len(),
             loaded.len(),
-            args.episodes
+            req.episodes
         ));
         b
     } else {
@@ -464,14 +434,8 @@ pub fn run(args: &RobustnessArgs) -> Result<()> {
                 let l = &loaded[i % nc];
                 let mut policy = LoadedPolicy::from_model(&l.model, cfg.algo.norm_obs)
                     .map_err(|e| anyhow!("{}: {e}", l.path.display()))?;
-                let r = evaluate(
-                    &mut policy,
-                    &cfg.task_env(),
-                    args.episodes,
-                    args.seed,
-                    false,
-                )
-                .map_err(|e| anyhow!("{}: {e}", l.path.display()));
+                let r = evaluate(&mut policy, &cfg.task_env(), req.episodes, req.seed, false)
+                    .map_err(|e| anyhow!("{}: {e}", l.path.display()));
                 bar.inc(1);
                 r
             })
@@ -486,11 +450,11 @@ pub fn run(args: &RobustnessArgs) -> Result<()> {
         let mut all = Vec::new();
         for (ci, l) in loaded.iter().enumerate() {
             let k = pi * nc + ci;
-            cells.push(cell(l, &configs[k], &evals[k], args.seed));
+            cells.push(cell(l, &configs[k], &evals[k], req.seed));
             all.extend(evals[k].iter().cloned());
         }
         let first = pi * nc;
-        let pooled = cell(&loaded[0], &configs[first], &all, args.seed);
+        let pooled = cell(&loaded[0], &configs[first], &all, req.seed);
         results.push(PointResult {
             cells,
             pooled,
@@ -500,7 +464,7 @@ pub fn run(args: &RobustnessArgs) -> Result<()> {
 
     let csv = table(&pts, &loaded, &results);
     write_atomic(&out.join(CSV_FILE), csv.as_bytes())?;
-    let svg = figure(&sweeps, &pts, &results, args.grid)?;
+    let svg = figure(sweeps, &pts, &results, req.grid)?;
     write_atomic(&out.join(SVG_FILE), svg.as_bytes())?;
     print!("{}", markdown(&pts, &results));
     eprintln!(

@@ -26,48 +26,45 @@ pub const MAX_LINE_BYTES: usize = 64 * 1024;
 pub const HEADER: &str =
     "step,t,x,y,z,qx,qy,qz,qw,roll,pitch,yaw,vx,vy,vz,wx,wy,wz,rpm0,rpm1,rpm2,rpm3,contact";
 
-/// Arguments of `cppo simulate`.
-#[derive(clap::Args, Debug)]
-pub struct SimulateArgs {
-    /// Physics mode: dyn, pyb, pyb_gnd, pyb_drag, pyb_dw, pyb_gnd_drag_dw (the PYB modes
-    /// have a floor, dyn has none).
-    #[arg(long, default_value = "pyb")]
+/// Where `cppo simulate` takes its commands from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Commands {
+    /// A reference CSV: row 0 the initial state, rows 1.. the commands (`--replay`).
+    Replay(PathBuf),
+    /// A start position, level and at rest, and a CSV of commands (`--init`, `--rpm`).
+    Rpm {
+        /// Start position, m.
+        init: [f64; 3],
+        /// CSV of commands, columns rpm0..rpm3.
+        rpm: PathBuf,
+    },
+}
+
+/// Arguments of `cppo simulate`, validated.
+#[derive(Debug, Clone)]
+pub struct SimulateRequest {
+    /// Physics mode.
     pub physics: Physics,
-    /// Control rate in Hz: each RPM row is held for physics-hz / ctrl-hz physics steps.
-    #[arg(long, default_value_t = 30)]
+    /// Control rate, Hz.
     pub ctrl_hz: u32,
-    /// Physics rate in Hz (a multiple of --ctrl-hz).
-    #[arg(long, default_value_t = 240)]
+    /// Physics rate, Hz.
     pub physics_hz: u32,
-    /// Reference CSV to replay: row 0 gives the initial state (x..z, qx..qw, vx..vz,
-    /// wx..wz), rows 1.. the commands (rpm0..rpm3).
-    #[arg(long, value_name = "IN.csv")]
-    pub replay: Option<PathBuf>,
-    /// Start position "x,y,z" in m (level, at rest); use with --rpm.
-    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
-    pub init: Option<String>,
-    /// CSV of commands, columns rpm0..rpm3, one row per control step; use with --init.
-    #[arg(long, value_name = "RPMS.csv")]
-    pub rpm: Option<PathBuf>,
-    /// Output CSV (a file is replaced atomically; a FIFO or device such as /dev/stdout is
-    /// written through, never replaced).
-    #[arg(long, value_name = "OUT.csv")]
+    /// The commands.
+    pub commands: Commands,
+    /// Output CSV.
     pub out: PathBuf,
 }
 
 /// Runs `cppo simulate`.
-pub fn run(args: &SimulateArgs) -> Result<()> {
-    let (init, commands) = match (&args.replay, &args.init, &args.rpm) {
-        (Some(path), None, None) => read_replay(path)?,
-        (None, Some(init), Some(path)) => {
-            (DroneState::at_rest(parse_init(init)?), read_rpm_file(path)?)
-        }
-        _ => bail!("give either --replay IN.csv, or --init X,Y,Z together with --rpm RPMS.csv"),
+pub fn run(req: &SimulateRequest) -> Result<()> {
+    let (init, commands) = match &req.commands {
+        Commands::Replay(path) => read_replay(path)?,
+        Commands::Rpm { init, rpm } => (DroneState::at_rest(*init), read_rpm_file(rpm)?),
     };
     let config = SimConfig {
-        pyb_hz: args.physics_hz,
-        ctrl_hz: args.ctrl_hz,
-        ..SimConfig::new(args.physics)
+        pyb_hz: req.physics_hz,
+        ctrl_hz: req.ctrl_hz,
+        ..SimConfig::new(req.physics)
     };
     let mut world = World::new(DroneParams::cf2x(), config)
         .map_err(|e| anyhow!("invalid simulator settings: {e}"))?;
@@ -76,7 +73,7 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
     let mut text = String::with_capacity(400 * (commands.len() + 2));
     text.push_str(HEADER);
     text.push('\n');
-    write_row(&mut text, 0, args.ctrl_hz, world.drone(0), &[0.0; 4]);
+    write_row(&mut text, 0, req.ctrl_hz, world.drone(0), &[0.0; 4]);
     for (k, rpm) in commands.iter().enumerate() {
         world.step_control(std::slice::from_ref(rpm));
         let s = world.drone(0);
@@ -93,9 +90,9 @@ pub fn run(args: &SimulateArgs) -> Result<()> {
                 k + 1
             );
         }
-        write_row(&mut text, k + 1, args.ctrl_hz, s, rpm);
+        write_row(&mut text, k + 1, req.ctrl_hz, s, rpm);
     }
-    crate::experiment::write_atomic(&args.out, text.as_bytes())
+    crate::experiment::write_atomic(&req.out, text.as_bytes())
 }
 
 /// One output row.
@@ -141,7 +138,7 @@ pub fn py_float(x: f64) -> String {
 }
 
 /// "x,y,z" → [x, y, z].
-fn parse_init(s: &str) -> Result<[f64; 3]> {
+pub fn parse_init(s: &str) -> Result<[f64; 3]> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     let bad = || anyhow!("--init {s:?}: expected three finite numbers x,y,z (m)");
     if parts.len() != 3 {
@@ -347,6 +344,7 @@ fn read_rpm_file(path: &Path) -> Result<Vec<[f64; 4]>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::args::SimulateArgs;
 
     #[test]
     fn floats_are_written_like_python_repr() {
@@ -391,6 +389,11 @@ mod tests {
         dir
     }
 
+    /// Runs `cppo simulate` with these arguments, the way the binary does.
+    fn run_args(a: &SimulateArgs) -> Result<()> {
+        run(&a.request()?)
+    }
+
     fn args(out: &Path) -> SimulateArgs {
         SimulateArgs {
             physics: Physics::Pyb,
@@ -423,7 +426,7 @@ mod tests {
             a.physics = physics;
             a.ctrl_hz = hz;
             a.replay = Some(dir.join(name));
-            run(&a).unwrap();
+            run_args(&a).unwrap();
             let ours = std::fs::read_to_string(&out).unwrap();
             let reference = std::fs::read_to_string(dir.join(name)).unwrap();
             let (ours, reference): (Vec<&str>, Vec<&str>) =
@@ -457,7 +460,7 @@ mod tests {
         let mut a = args(&out);
         a.init = Some("0,0,1".into());
         a.rpm = Some(rpm);
-        run(&a).unwrap();
+        run_args(&a).unwrap();
         let text = std::fs::read_to_string(&out).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines.len(), 4);
@@ -474,7 +477,7 @@ mod tests {
     }
 
     fn expect_error(a: &SimulateArgs, needles: &[&str]) {
-        let err = format!("{:#}", run(a).unwrap_err());
+        let err = format!("{:#}", run_args(a).unwrap_err());
         for n in needles {
             assert!(err.contains(n), "{err:?} lacks {n:?}");
         }

@@ -825,183 +825,126 @@ pub fn collect(plan: &LoadedPlan, partial: bool, run_note: &str) -> Result<()> {
     write_report(&spec, &results, &plan.dir, run_note)
 }
 
-/// Options of `cppo sweep plan`.
-#[derive(clap::Args, Debug)]
-pub struct PlanArgs {
-    /// Compare file (TOML): a base experiment, variants, seeds.
-    #[arg(value_name = "COMPARE_FILE")]
+/// `cppo sweep plan`, validated.
+#[derive(Debug, Clone)]
+pub struct PlanRequest {
+    /// Compare file.
     pub config: PathBuf,
-    /// Sweep folder (default: `sweeps/<file stem>`).
-    #[arg(long, value_name = "DIR")]
-    pub out: Option<PathBuf>,
-    /// Env steps per second of one run on one core, for the estimate (default: measured by
-    /// training one epoch of each variant).
-    #[arg(long, value_name = "STEPS_PER_S")]
+    /// Sweep folder.
+    pub out: PathBuf,
+    /// Env steps per second of one run on one core (positive), or None to measure it.
     pub throughput: Option<f64>,
-    /// Replace the sweep already in --out (its plan, runs and report).
-    #[arg(long)]
+    /// Replace the sweep already in `out`.
     pub force: bool,
 }
 
-/// Options of `cppo sweep run`.
-#[derive(clap::Args, Debug)]
-pub struct RunArgs {
-    /// Sweep folder (holding plan.json).
-    #[arg(value_name = "DIR")]
-    pub dir: PathBuf,
-    /// Run only the run with this index (a Slurm array task id).
-    #[arg(
-        long,
-        value_name = "I",
-        conflicts_with = "shard",
-        required_unless_present = "shard"
-    )]
-    pub index: Option<usize>,
-    /// Run every N-th run starting at i (runs i, i+N, i+2N, …).
-    #[arg(long, value_name = "i/N")]
-    pub shard: Option<String>,
-    /// Runs in parallel within the shard (default: 0 = one per core).
-    #[arg(long, default_value_t = 0)]
+/// `cppo sweep run`, validated against its plan.
+#[derive(Debug, Clone)]
+pub struct RunRequest {
+    /// The plan.
+    pub plan: LoadedPlan,
+    /// Indices of the runs to run (each below the plan's number of runs).
+    pub indices: Vec<usize>,
+    /// Runs in parallel (0: one per core).
     pub jobs: usize,
     /// No progress bar.
-    #[arg(long)]
     pub quiet: bool,
 }
 
-/// Options of `cppo sweep collect`.
-#[derive(clap::Args, Debug)]
-pub struct CollectArgs {
+/// `cppo sweep collect`.
+#[derive(Debug, Clone)]
+pub struct CollectRequest {
     /// Sweep folder.
-    #[arg(value_name = "DIR")]
     pub dir: PathBuf,
-    /// Report the finished runs even if some are missing or failed (still listed).
-    #[arg(long)]
+    /// Report the finished runs even if some are missing or failed.
     pub partial: bool,
 }
 
-/// Options of `cppo sweep emit slurm`.
-#[derive(clap::Args, Debug)]
-pub struct SlurmArgs {
-    /// Sweep folder (on a file system every node sees).
-    #[arg(value_name = "DIR")]
-    pub dir: PathBuf,
-    /// Time limit of each array task, Slurm syntax (e.g. 02:00:00; default: the cluster's).
-    #[arg(long)]
+/// `cppo sweep emit slurm`, validated: the folder and binary paths are ones a script can
+/// carry, every value is one Slurm can take.
+#[derive(Debug, Clone)]
+pub struct SlurmRequest {
+    /// The plan.
+    pub plan: LoadedPlan,
+    /// The sweep folder, absolute.
+    pub dir: String,
+    /// The cppo binary the nodes run, absolute.
+    pub cppo: String,
+    /// Time limit of each array task.
     pub time: Option<String>,
-    /// CPUs per array task (default: 1; a run is single-threaded).
-    #[arg(long, default_value_t = 1)]
+    /// CPUs per array task (at least 1).
     pub cpus_per_task: usize,
-    /// Partition (default: the cluster's).
-    #[arg(long)]
+    /// Partition.
     pub partition: Option<String>,
-    /// Memory per task, Slurm syntax (e.g. 2G; default: the cluster's).
-    #[arg(long)]
+    /// Memory per task.
     pub mem: Option<String>,
-    /// At most this many array tasks at once (`--array=0-N%K`; default: no limit).
-    #[arg(long, value_name = "K")]
+    /// At most this many array tasks at once (at least 1).
     pub max_parallel: Option<usize>,
-    /// The cppo binary the nodes run (default: this one).
-    #[arg(long, value_name = "PATH")]
-    pub cppo: Option<PathBuf>,
 }
 
-/// Options of `cppo sweep emit parallel`.
-#[derive(clap::Args, Debug)]
-pub struct ParallelArgs {
-    /// Sweep folder (on a file system every host sees).
-    #[arg(value_name = "DIR")]
-    pub dir: PathBuf,
-    /// ssh hosts, comma-separated (GNU parallel's --sshlogin; `:` is this machine).
-    #[arg(long, default_value = ":")]
+/// `cppo sweep emit parallel`, validated.
+#[derive(Debug, Clone)]
+pub struct ParallelRequest {
+    /// The plan.
+    pub plan: LoadedPlan,
+    /// The sweep folder, absolute.
+    pub dir: String,
+    /// The cppo binary the hosts run, absolute.
+    pub cppo: String,
+    /// ssh hosts, comma-separated.
     pub hosts: String,
-    /// Runs at once per host (default: 0 = one per core of the host).
-    #[arg(long, default_value_t = 0)]
+    /// Runs at once per host (0: one per core of the host).
     pub jobs_per_host: usize,
-    /// The cppo binary the hosts run (default: this one).
-    #[arg(long, value_name = "PATH")]
-    pub cppo: Option<PathBuf>,
 }
 
-/// Targets of `cppo sweep emit`.
-#[derive(clap::Subcommand, Debug)]
-pub enum EmitTarget {
-    /// An sbatch job array (one task per run) and a collect job that waits for it.
-    Slurm(SlurmArgs),
-    /// A GNU parallel command line that runs the sweep over ssh hosts, then collects.
-    Parallel(ParallelArgs),
-}
-
-/// Subcommands of `cppo sweep`.
-#[derive(clap::Subcommand, Debug)]
-pub enum SweepCommand {
-    /// Resolve a compare file into DIR/plan.json: every run with its content-addressed id.
-    Plan(PlanArgs),
-    /// Run runs of a plan (finished ones are skipped, interrupted ones resume).
-    Run(RunArgs),
-    /// Write compare's tables and plots from the finished runs; list missing ones.
-    Collect(CollectArgs),
-    /// Print or write scripts that run the sweep on a cluster.
-    Emit {
-        /// Where to run.
-        #[command(subcommand)]
-        target: EmitTarget,
-    },
-}
-
-/// Arguments of `cppo sweep`.
-#[derive(clap::Args, Debug)]
-pub struct SweepArgs {
-    /// What to do.
-    #[command(subcommand)]
-    pub command: SweepCommand,
+/// A subcommand of `cppo sweep`, validated.
+#[derive(Debug, Clone)]
+pub enum SweepRequest {
+    /// `cppo sweep plan`.
+    Plan(PlanRequest),
+    /// `cppo sweep run`.
+    Run(RunRequest),
+    /// `cppo sweep collect`.
+    Collect(CollectRequest),
+    /// `cppo sweep emit slurm`.
+    Slurm(SlurmRequest),
+    /// `cppo sweep emit parallel`.
+    Parallel(ParallelRequest),
 }
 
 /// `cppo sweep`.
-pub fn run(args: &SweepArgs) -> Result<()> {
-    match &args.command {
-        SweepCommand::Plan(a) => plan_cmd(a),
-        SweepCommand::Run(a) => run_cmd(a),
-        SweepCommand::Collect(a) => {
-            let plan = LoadedPlan::load(&a.dir)?;
+pub fn run(req: &SweepRequest) -> Result<()> {
+    match req {
+        SweepRequest::Plan(plan) => plan_cmd(plan),
+        SweepRequest::Run(runs) => run_cmd(runs),
+        SweepRequest::Collect(collect_req) => {
+            let plan = LoadedPlan::load(&collect_req.dir)?;
             collect(
                 &plan,
-                a.partial,
+                collect_req.partial,
                 "Collected from the run folders by `cppo sweep collect`.",
             )?;
             println!(
                 "wrote the report of {} into {}",
                 plan.plan.compare_file,
-                a.dir.display()
+                collect_req.dir.display()
             );
             Ok(())
         }
-        SweepCommand::Emit { target } => match target {
-            EmitTarget::Slurm(a) => emit_slurm(a),
-            EmitTarget::Parallel(a) => emit_parallel(a),
-        },
+        SweepRequest::Slurm(slurm) => emit_slurm(slurm),
+        SweepRequest::Parallel(parallel) => emit_parallel(parallel),
     }
 }
 
-fn plan_cmd(a: &PlanArgs) -> Result<()> {
-    let out = a.out.clone().unwrap_or_else(|| {
-        let stem = a
-            .config
-            .file_stem()
-            .map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
-        PathBuf::from("sweeps").join(stem)
-    });
-    if let Some(t) = a.throughput {
-        if !(t.is_finite() && t > 0.0) {
-            bail!("--throughput {t}: expected a positive number of env steps per second");
-        }
-    }
-    let plan = make_plan(&a.config, &out)?;
+fn plan_cmd(req: &PlanRequest) -> Result<()> {
+    let out = &req.out;
+    let plan = make_plan(&req.config, out)?;
     // Measure before writing anything: a run that cannot start fails the plan.
-    let rates = match a.throughput {
+    let rates = match req.throughput {
         Some(t) => vec![t; plan.plan.spec.variants.len()],
         None => measure_throughput(&plan)?,
     };
-    plan.claim_folder(a.force, OtherPlan::Replan)?;
+    plan.claim_folder(req.force, OtherPlan::Replan)?;
     plan.write()?;
     let core_s: f64 = plan
         .plan
@@ -1026,7 +969,7 @@ fn plan_cmd(a: &PlanArgs) -> Result<()> {
         plan.plan.spec.variants.len(),
         plan.plan.spec.seeds.len(),
         plan.total_env_steps(),
-        if a.throughput.is_some() {
+        if req.throughput.is_some() {
             "the given throughput"
         } else {
             "the measured throughput"
@@ -1061,7 +1004,7 @@ fn measure_throughput(plan: &LoadedPlan) -> Result<Vec<f64>> {
 }
 
 /// Parses `i/N`.
-fn parse_shard(s: &str) -> Result<(usize, usize)> {
+pub fn parse_shard(s: &str) -> Result<(usize, usize)> {
     let bad = || anyhow!("--shard {s:?}: expected i/N with 0 <= i < N, e.g. 0/4");
     let (i, n) = s.split_once('/').ok_or_else(bad)?;
     let i: usize = i.trim().parse().map_err(|_| bad())?;
@@ -1072,34 +1015,22 @@ fn parse_shard(s: &str) -> Result<(usize, usize)> {
     Ok((i, n))
 }
 
-fn run_cmd(a: &RunArgs) -> Result<()> {
-    let plan = LoadedPlan::load(&a.dir)?;
-    let n = plan.runs.len();
-    let indices: Vec<usize> = match (a.index, &a.shard) {
-        (Some(i), _) => {
-            if i >= n {
-                bail!("--index {i}: the plan has {n} runs (0 to {})", n - 1);
-            }
-            vec![i]
-        }
-        (None, Some(s)) => {
-            let (i, k) = parse_shard(s)?;
-            (i..n).step_by(k).collect()
-        }
-        (None, None) => bail!("sweep run needs --index I or --shard i/N"),
-    };
-    let jobs = resolve_jobs(a.jobs, indices.len());
-    let bar = epoch_bar(&plan, &indices, a.quiet, jobs);
-    let outcomes = run_many(&plan, &indices, jobs, &bar)?;
+fn run_cmd(req: &RunRequest) -> Result<()> {
+    let (plan, indices) = (&req.plan, &req.indices);
+    let jobs = resolve_jobs(req.jobs, indices.len());
+    let bar = epoch_bar(plan, indices, req.quiet, jobs);
+    let outcomes = run_many(plan, indices, jobs, &bar)?;
     bar.finish_and_clear();
     let mut failed = Vec::new();
-    for (&i, o) in indices.iter().zip(&outcomes) {
-        let e = &plan.plan.runs[i];
-        match o {
-            Ok(Outcome::Skipped) => println!("run {i} ({}): finished before, skipped", e.dir),
-            Ok(Outcome::Ran) => println!("run {i} ({}): done", e.dir),
+    for (&i, outcome) in indices.iter().zip(&outcomes) {
+        let entry = &plan.plan.runs[i];
+        match outcome {
+            Ok(Outcome::Skipped) => {
+                println!("run {i} ({}): finished before, skipped", entry.dir)
+            }
+            Ok(Outcome::Ran) => println!("run {i} ({}): done", entry.dir),
             Err(err) => {
-                eprintln!("run {i} ({}): failed: {err:#}", e.dir);
+                eprintln!("run {i} ({}): failed: {err:#}", entry.dir);
                 failed.push(i);
             }
         }
@@ -1116,7 +1047,7 @@ fn run_cmd(a: &RunArgs) -> Result<()> {
 
 /// A path for a generated script: absolute, and free of characters the script could not
 /// carry (Slurm's `#SBATCH` lines cannot quote, `%` is its file-name pattern character).
-fn script_path(p: &Path, what: &str) -> Result<String> {
+pub fn script_path(p: &Path, what: &str) -> Result<String> {
     let abs = std::path::absolute(p)
         .with_context(|| format!("{what} {}: cannot make it absolute", p.display()))?;
     let s = abs
@@ -1135,7 +1066,8 @@ fn script_path(p: &Path, what: &str) -> Result<String> {
     Ok(s)
 }
 
-fn cppo_binary(given: &Option<PathBuf>) -> Result<String> {
+/// The cppo binary for a script: `given`, or this one.
+pub fn cppo_binary(given: &Option<PathBuf>) -> Result<String> {
     match given {
         Some(p) => script_path(p, "--cppo"),
         None => {
@@ -1145,7 +1077,8 @@ fn cppo_binary(given: &Option<PathBuf>) -> Result<String> {
     }
 }
 
-fn check_slurm_value(flag: &str, v: &str) -> Result<()> {
+/// Checks a value for an `#SBATCH` line (which cannot quote).
+pub fn check_slurm_value(flag: &str, v: &str) -> Result<()> {
     if v.is_empty()
         || !v
             .chars()
@@ -1167,31 +1100,21 @@ pub struct SlurmScripts {
 }
 
 /// Builds the Slurm scripts for a sweep folder.
-pub fn slurm_scripts(plan: &LoadedPlan, a: &SlurmArgs) -> Result<SlurmScripts> {
-    let dir = script_path(&plan.dir, "the sweep folder")?;
-    let cppo = cppo_binary(&a.cppo)?;
-    if a.cpus_per_task == 0 {
-        bail!("--cpus-per-task 0: expected at least 1");
-    }
+pub fn slurm_scripts(req: &SlurmRequest) -> SlurmScripts {
+    let (plan, dir, cppo) = (&req.plan, &req.dir, &req.cppo);
     let n = plan.runs.len();
     let mut array_spec = format!("0-{}", n - 1);
-    if let Some(k) = a.max_parallel {
-        if k == 0 {
-            bail!("--max-parallel 0: expected at least 1");
-        }
+    if let Some(k) = req.max_parallel {
         array_spec.push_str(&format!("%{k}"));
     }
-    let mut common = format!("#SBATCH --cpus-per-task={}\n", a.cpus_per_task);
-    if let Some(t) = &a.time {
-        check_slurm_value("--time", t)?;
+    let mut common = format!("#SBATCH --cpus-per-task={}\n", req.cpus_per_task);
+    if let Some(t) = &req.time {
         common.push_str(&format!("#SBATCH --time={t}\n"));
     }
-    if let Some(p) = &a.partition {
-        check_slurm_value("--partition", p)?;
+    if let Some(p) = &req.partition {
         common.push_str(&format!("#SBATCH --partition={p}\n"));
     }
-    if let Some(m) = &a.mem {
-        check_slurm_value("--mem", m)?;
+    if let Some(m) = &req.mem {
         common.push_str(&format!("#SBATCH --mem={m}\n"));
     }
     let name = plan
@@ -1229,11 +1152,11 @@ pub fn slurm_scripts(plan: &LoadedPlan, a: &SlurmArgs) -> Result<SlurmScripts> {
          #SBATCH --output={dir}/slurm/logs/collect.out\n\
          set -euo pipefail\n\
          exec {cppo} sweep collect {dir}\n",
-        time = a
+        time = req
             .time
             .as_ref()
             .map_or(String::new(), |t| format!("#SBATCH --time={t}\n")),
-        partition = a
+        partition = req
             .partition
             .as_ref()
             .map_or(String::new(), |p| format!("#SBATCH --partition={p}\n")),
@@ -1249,16 +1172,16 @@ pub fn slurm_scripts(plan: &LoadedPlan, a: &SlurmArgs) -> Result<SlurmScripts> {
          collect=${{collect%%;*}}\n\
          echo \"array job $array ({n} tasks), collect job $collect\"\n"
     );
-    Ok(SlurmScripts {
+    SlurmScripts {
         array,
         collect,
         submit,
-    })
+    }
 }
 
-fn emit_slurm(a: &SlurmArgs) -> Result<()> {
-    let plan = LoadedPlan::load(&a.dir)?;
-    let scripts = slurm_scripts(&plan, a)?;
+fn emit_slurm(req: &SlurmRequest) -> Result<()> {
+    let plan = &req.plan;
+    let scripts = slurm_scripts(req);
     let slurm = plan.dir.join("slurm");
     ensure_dir(&slurm.join("logs"))?;
     write_atomic(&slurm.join("array.sbatch"), scripts.array.as_bytes())?;
@@ -1273,37 +1196,38 @@ fn emit_slurm(a: &SlurmArgs) -> Result<()> {
     Ok(())
 }
 
-/// The GNU parallel command line for a sweep folder.
-pub fn parallel_line(plan: &LoadedPlan, a: &ParallelArgs) -> Result<String> {
-    let dir = script_path(&plan.dir, "the sweep folder")?;
-    let cppo = cppo_binary(&a.cppo)?;
-    if a.hosts.is_empty()
-        || !a
-            .hosts
+/// Checks `--hosts`: comma-separated ssh hosts, nothing a shell would interpret.
+pub fn check_hosts(hosts: &str) -> Result<()> {
+    if hosts.is_empty()
+        || !hosts
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || "-_.,:@/".contains(c))
     {
         bail!(
-            "--hosts {:?}: expected comma-separated ssh hosts (user@host, or ':' for this machine)",
-            a.hosts
+            "--hosts {hosts:?}: expected comma-separated ssh hosts (user@host, or ':' for this machine)"
         );
     }
-    let jobs = if a.jobs_per_host == 0 {
+    Ok(())
+}
+
+/// The GNU parallel command line for a sweep folder.
+pub fn parallel_line(req: &ParallelRequest) -> String {
+    let (dir, cppo) = (&req.dir, &req.cppo);
+    let jobs = if req.jobs_per_host == 0 {
         "100%".to_string()
     } else {
-        a.jobs_per_host.to_string()
+        req.jobs_per_host.to_string()
     };
-    Ok(format!(
+    format!(
         "parallel --jobs {jobs} --sshlogin {hosts} --joblog {dir}/parallel.joblog --resume-failed \
          {cppo} sweep run {dir} --index {{}} --jobs 1 --quiet ::: $(seq 0 {last}) \
          && {cppo} sweep collect {dir}",
-        hosts = a.hosts,
-        last = plan.runs.len() - 1
-    ))
+        hosts = req.hosts,
+        last = req.plan.runs.len() - 1
+    )
 }
 
-fn emit_parallel(a: &ParallelArgs) -> Result<()> {
-    let plan = LoadedPlan::load(&a.dir)?;
-    println!("{}", parallel_line(&plan, a)?);
+fn emit_parallel(req: &ParallelRequest) -> Result<()> {
+    println!("{}", parallel_line(req));
     Ok(())
 }

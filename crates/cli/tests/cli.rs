@@ -2157,7 +2157,8 @@ fn fuzz_compare_file_never_panics() {
 
 #[test]
 fn fuzz_replay_csv_never_panics() {
-    use cppo_cli::simulate::{run, SimulateArgs};
+    use cppo_cli::args::SimulateArgs;
+    use cppo_cli::simulate::run;
     let mut rng = ChaCha8Rng::seed_from_u64(0x4e_91a7);
     let dir = tempfile::tempdir().unwrap();
     let input = dir.path().join("in.csv");
@@ -2221,7 +2222,7 @@ fn fuzz_replay_csv_never_panics() {
             rpm: None,
             out: out.clone(),
         };
-        match std::panic::catch_unwind(|| run(&args)) {
+        match std::panic::catch_unwind(|| args.request().and_then(|req| run(&req))) {
             Ok(Ok(())) => {
                 let written = std::fs::read_to_string(&out).unwrap();
                 assert!(

@@ -67,24 +67,18 @@ pub const EMBEDDED_TESTS: usize = 8;
 /// The formats, as `--format` names them.
 const FORMATS: [&str; 3] = ["c", "onnx", "json"];
 
-/// Arguments of `cppo export`.
-#[derive(clap::Args, Debug)]
-pub struct ExportArgs {
+/// Arguments of `cppo export`, validated.
+#[derive(Debug, Clone)]
+pub struct ExportRequest {
     /// Checkpoint written by `cppo train`.
-    #[arg(long, value_name = "FILE")]
     pub checkpoint: PathBuf,
-    /// Output format: c, onnx or json; several separated by commas (c,onnx,json).
-    #[arg(long, value_name = "FORMAT")]
-    pub format: String,
-    /// Output folder (created if missing).
-    #[arg(long, value_name = "DIR")]
+    /// Output formats, sorted, each once.
+    pub formats: Vec<Format>,
+    /// Output folder.
     pub out: PathBuf,
-    /// Also write this many rollout observations with the Rust policy's outputs to
-    /// test_vectors.csv (0: none).
-    #[arg(long, value_name = "N", default_value_t = 0)]
+    /// Rollout observations for test_vectors.csv (0: none).
     pub test_vectors: usize,
-    /// Seed of the rollout episodes (test vectors and the C file's embedded tests).
-    #[arg(long, default_value_t = 1_000_000)]
+    /// Seed of the rollout episodes.
     pub seed: u64,
 }
 
@@ -591,13 +585,12 @@ pub fn write_all_atomic(dir: &Path, files: &[(String, Vec<u8>)]) -> Result<()> {
 }
 
 /// Runs `cppo export`.
-pub fn run(args: &ExportArgs) -> Result<()> {
-    let formats = parse_formats(&args.format)?;
-    let m = ExportModel::load(&args.checkpoint)?;
-    let rollouts = collect_rollouts(&m, args.test_vectors.max(EMBEDDED_TESTS), args.seed)?;
+pub fn run(req: &ExportRequest) -> Result<()> {
+    let m = ExportModel::load(&req.checkpoint)?;
+    let rollouts = collect_rollouts(&m, req.test_vectors.max(EMBEDDED_TESTS), req.seed)?;
     let mut files: Vec<(String, Vec<u8>)> = Vec::new();
-    for f in &formats {
-        match f {
+    for format in &req.formats {
+        match format {
             Format::C => {
                 let (h, src) = c::generate(&m, &rollouts)?;
                 files.push((C_HEADER.into(), h.into_bytes()));
@@ -607,15 +600,15 @@ pub fn run(args: &ExportArgs) -> Result<()> {
             Format::Json => files.push((JSON_FILE.into(), json_model(&m)?.into_bytes())),
         }
     }
-    if args.test_vectors > 0 {
+    if req.test_vectors > 0 {
         files.push((
             TEST_VECTORS_FILE.into(),
             test_vectors_csv(&m, &rollouts).into_bytes(),
         ));
     }
-    write_all_atomic(&args.out, &files)?;
+    write_all_atomic(&req.out, &files)?;
     for (name, bytes) in &files {
-        println!("{} ({} bytes)", args.out.join(name).display(), bytes.len());
+        println!("{} ({} bytes)", req.out.join(name).display(), bytes.len());
     }
     Ok(())
 }
