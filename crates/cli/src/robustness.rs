@@ -462,8 +462,8 @@ pub fn run(req: &RobustnessRequest) -> Result<()> {
         });
     }
 
-    let csv = table(&pts, &loaded, &results);
-    write_atomic(&out.join(CSV_FILE), csv.as_bytes())?;
+    let csv = table(&pts, &loaded, &results)?;
+    write_atomic(&out.join(CSV_FILE), &csv)?;
     let svg = figure(sweeps, &pts, &results, req.grid)?;
     write_atomic(&out.join(SVG_FILE), svg.as_bytes())?;
     print!("{}", markdown(&pts, &results));
@@ -475,50 +475,43 @@ pub fn run(req: &RobustnessRequest) -> Result<()> {
     Ok(())
 }
 
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
-}
-
-fn table(pts: &[Point], loaded: &[Loaded], results: &[PointResult]) -> String {
-    let mut out = String::new();
-    out.push_str(CSV_HEADER);
-    out.push('\n');
-    let row = |out: &mut String, p: &Point, run: &str, ckpt: &str, c: &Cell, limit: f64| {
-        let t = |x: (f64, f64, f64)| format!("{},{},{}", x.0, x.1, x.2);
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{run},{},{},{},{},{limit},{},{},{}",
-            csv_field(&p.sweep),
-            csv_field(&p.label),
-            p.value,
+/// The rows of [`CSV_FILE`]: per point, one per checkpoint and the pooled one. Numbers in
+/// Rust's shortest round-trip form; fields quoted where CSV needs it.
+fn table(pts: &[Point], loaded: &[Loaded], results: &[PointResult]) -> Result<Vec<u8>> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(CSV_HEADER.split(','))?;
+    let mut row = |p: &Point, run: &str, ckpt: &str, c: &Cell, limit: f64| {
+        let mut fields = vec![
+            p.sweep.clone(),
+            p.label.clone(),
+            p.value.to_string(),
             p.nominal.map_or(String::new(), |v| v.to_string()),
-            csv_field(ckpt),
-            c.episodes,
-            t(c.goal),
-            t(c.cost),
-            t(c.violation),
-            t(c.over_limit),
-            t(c.crash),
-        );
+            run.to_string(),
+            ckpt.to_string(),
+            c.episodes.to_string(),
+        ];
+        let interval = |x: (f64, f64, f64)| [x.0.to_string(), x.1.to_string(), x.2.to_string()];
+        fields.extend(interval(c.goal));
+        fields.extend(interval(c.cost));
+        fields.push(limit.to_string());
+        for x in [c.violation, c.over_limit, c.crash] {
+            fields.extend(interval(x));
+        }
+        w.write_record(&fields)
     };
     for (p, r) in pts.iter().zip(results) {
         for (i, (c, l)) in r.cells.iter().zip(loaded).enumerate() {
             row(
-                &mut out,
                 p,
                 &i.to_string(),
                 &l.path.display().to_string(),
                 c,
                 r.cost_limit,
-            );
+            )?;
         }
-        row(&mut out, p, "all", "", &r.pooled, r.cost_limit);
+        row(p, "all", "", &r.pooled, r.cost_limit)?;
     }
-    out
+    w.into_inner().map_err(|e| anyhow!("{e}"))
 }
 
 /// The pooled numbers as a Markdown table (stdout).
