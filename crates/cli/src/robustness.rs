@@ -374,10 +374,10 @@ pub fn run(req: &RobustnessRequest) -> Result<()> {
     let loaded = req
         .checkpoints
         .iter()
-        .map(|p| {
-            let (model, state, cfg) = load_checkpoint(p)?;
+        .map(|path| {
+            let (model, state, cfg) = load_checkpoint(path)?;
             Ok(Loaded {
-                path: p.clone(),
+                path: path.clone(),
                 model,
                 state,
                 cfg,
@@ -386,14 +386,14 @@ pub fn run(req: &RobustnessRequest) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     // Every point's configuration is checked before anything runs or is written.
     let mut configs = Vec::with_capacity(pts.len() * loaded.len());
-    for p in &pts {
-        for l in &loaded {
-            let mut base = l.cfg.clone();
+    for point in &pts {
+        for ckpt in &loaded {
+            let mut base = ckpt.cfg.clone();
             if !req.keep_perturb {
                 base.env.perturb = PerturbConfig::default();
             }
-            let origin = format!("{} with --sweep {}", l.path.display(), p.label);
-            configs.push(override_config(&base, &p.overrides, &origin)?);
+            let origin = format!("{} with --sweep {}", ckpt.path.display(), point.label);
+            configs.push(override_config(&base, &point.overrides, &origin)?);
         }
     }
     let out = &req.out;
@@ -406,18 +406,18 @@ pub fn run(req: &RobustnessRequest) -> Result<()> {
     };
     let tasks = configs.len() as u64;
     let bar = if !req.quiet && std::io::stderr().is_terminal() {
-        let b = ProgressBar::with_draw_target(Some(tasks), ProgressDrawTarget::stderr());
-        b.set_style(
+        let bar = ProgressBar::with_draw_target(Some(tasks), ProgressDrawTarget::stderr());
+        bar.set_style(
             ProgressStyle::with_template("{bar:30} {pos}/{len} evaluations ({elapsed}) {msg}")
                 .expect("static template"),
         );
-        b.set_message(format!(
+        bar.set_message(format!(
             "{} points × {} checkpoints × {} episodes",
             pts.len(),
             loaded.len(),
             req.episodes
         ));
-        b
+        bar
     } else {
         ProgressBar::hidden()
     };
@@ -425,19 +425,21 @@ pub fn run(req: &RobustnessRequest) -> Result<()> {
         .num_threads(jobs)
         .build()
         .context("starting the worker threads")?;
-    let nc = loaded.len();
+    // configs is point-major: config i is point i / n_ckpts, checkpoint i % n_ckpts.
+    let n_ckpts = loaded.len();
     let evals: Vec<Result<Vec<cppo_algo::EpisodeResult>>> = pool.install(|| {
         configs
             .par_iter()
             .enumerate()
             .map(|(i, cfg)| {
-                let l = &loaded[i % nc];
-                let mut policy = LoadedPolicy::from_model(&l.model, cfg.algo.norm_obs)
-                    .map_err(|e| anyhow!("{}: {e}", l.path.display()))?;
-                let r = evaluate(&mut policy, &cfg.task_env(), req.episodes, req.seed, false)
-                    .map_err(|e| anyhow!("{}: {e}", l.path.display()));
+                let ckpt = &loaded[i % n_ckpts];
+                let mut policy = LoadedPolicy::from_model(&ckpt.model, cfg.algo.norm_obs)
+                    .map_err(|e| anyhow!("{}: {e}", ckpt.path.display()))?;
+                let episodes =
+                    evaluate(&mut policy, &cfg.task_env(), req.episodes, req.seed, false)
+                        .map_err(|e| anyhow!("{}: {e}", ckpt.path.display()));
                 bar.inc(1);
-                r
+                episodes
             })
             .collect()
     });
@@ -445,15 +447,15 @@ pub fn run(req: &RobustnessRequest) -> Result<()> {
     let evals: Vec<Vec<cppo_algo::EpisodeResult>> = evals.into_iter().collect::<Result<_>>()?;
 
     let mut results = Vec::with_capacity(pts.len());
-    for (pi, _) in pts.iter().enumerate() {
-        let mut cells = Vec::with_capacity(nc);
+    for point in 0..pts.len() {
+        let mut cells = Vec::with_capacity(n_ckpts);
         let mut all = Vec::new();
-        for (ci, l) in loaded.iter().enumerate() {
-            let k = pi * nc + ci;
-            cells.push(cell(l, &configs[k], &evals[k], req.seed));
+        for (ckpt_index, ckpt) in loaded.iter().enumerate() {
+            let k = point * n_ckpts + ckpt_index;
+            cells.push(cell(ckpt, &configs[k], &evals[k], req.seed));
             all.extend(evals[k].iter().cloned());
         }
-        let first = pi * nc;
+        let first = point * n_ckpts;
         let pooled = cell(&loaded[0], &configs[first], &all, req.seed);
         results.push(PointResult {
             cells,

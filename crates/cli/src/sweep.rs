@@ -941,7 +941,7 @@ fn plan_cmd(req: &PlanRequest) -> Result<()> {
     let plan = make_plan(&req.config, out)?;
     // Measure before writing anything: a run that cannot start fails the plan.
     let rates = match req.throughput {
-        Some(t) => vec![t; plan.plan.spec.variants.len()],
+        Some(steps_per_s) => vec![steps_per_s; plan.plan.spec.variants.len()],
         None => measure_throughput(&plan)?,
     };
     plan.claim_folder(req.force, OtherPlan::Replan)?;
@@ -950,15 +950,15 @@ fn plan_cmd(req: &PlanRequest) -> Result<()> {
         .plan
         .runs
         .iter()
-        .map(|e| {
-            let v = plan
+        .map(|entry| {
+            let variant = plan
                 .plan
                 .spec
                 .variants
                 .iter()
-                .position(|v| v.name == e.variant)
+                .position(|v| v.name == entry.variant)
                 .expect("planned variant");
-            e.env_steps as f64 / rates[v]
+            entry.env_steps as f64 / rates[variant]
         })
         .sum();
     let slowest = rates.iter().copied().fold(f64::INFINITY, f64::min);
@@ -993,12 +993,12 @@ fn measure_throughput(plan: &LoadedPlan) -> Result<Vec<f64>> {
             .expect("every variant has runs");
         let mut trainer = Trainer::new(run.cfg.clone())
             .with_context(|| format!("{} seed {}", run.variant, run.seed))?;
-        let t = std::time::Instant::now();
+        let started = std::time::Instant::now();
         trainer
             .run_epoch()
             .with_context(|| format!("measuring {} seed {}", run.variant, run.seed))?;
-        let s = t.elapsed().as_secs_f64().max(1e-9);
-        rates.push(run.cfg.train.steps_per_epoch as f64 / s);
+        let seconds = started.elapsed().as_secs_f64().max(1e-9);
+        rates.push(run.cfg.train.steps_per_epoch as f64 / seconds);
     }
     Ok(rates)
 }

@@ -72,15 +72,16 @@ impl Default for CompareSpec {
     }
 }
 
-fn table_overrides(t: &toml::Table, origin: &str) -> Result<Vec<Override>> {
+/// The overrides of a `set = { … }` table, each keeping its TOML value as it is.
+fn table_overrides(table: &toml::Table, origin: &str) -> Result<Vec<Override>> {
     // BTreeMap-ordered (toml::Table is ordered by key): deterministic.
     let mut out = Vec::new();
-    for (k, v) in t {
-        let text = format!("{k}={v}");
-        let o = parse_override(&text).with_context(|| origin.to_string())?;
+    for (key, value) in table {
+        let text = format!("{key}={value}");
+        let parsed = parse_override(&text).with_context(|| origin.to_string())?;
         out.push(Override {
-            key: o.key,
-            value: v.clone(),
+            key: parsed.key,
+            value: value.clone(),
             text,
         });
     }
@@ -117,56 +118,57 @@ pub fn resolve_runs(path: &Path, out: &Path) -> Result<(CompareSpec, Vec<Planned
         bail!("{origin}: table_last_epochs must be >= 1");
     }
     let mut seen = std::collections::BTreeSet::new();
-    for s in &spec.seeds {
-        if !seen.insert(*s) {
-            bail!("{origin}: seed {s} is listed twice");
+    for seed in &spec.seeds {
+        if !seen.insert(*seed) {
+            bail!("{origin}: seed {seed} is listed twice");
         }
     }
     let mut names = std::collections::BTreeSet::new();
-    for v in &spec.variants {
-        let ok = !v.name.is_empty()
-            && v.name
+    for variant in &spec.variants {
+        let name = &variant.name;
+        let ok = !name.is_empty()
+            && name
                 .chars()
                 .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
-            && v.name != "."
-            && v.name != "..";
+            && name != "."
+            && name != "..";
         if !ok {
-            bail!(
-                "{origin}: variant name {:?} must be letters, digits, '-', '_' or '.'",
-                v.name
-            );
+            bail!("{origin}: variant name {name:?} must be letters, digits, '-', '_' or '.'");
         }
-        if !names.insert(v.name.clone()) {
-            bail!("{origin}: variant {:?} is listed twice", v.name);
+        if !names.insert(name.clone()) {
+            bail!("{origin}: variant {name:?} is listed twice");
         }
     }
-    if let Some(b) = &spec.baseline {
-        if !names.contains(b) {
-            bail!("{origin}: baseline {b:?} is not one of the variants");
+    if let Some(baseline) = &spec.baseline {
+        if !names.contains(baseline) {
+            bail!("{origin}: baseline {baseline:?} is not one of the variants");
         }
     }
     let base = spec
         .base
         .as_ref()
-        .map(|b| path.parent().unwrap_or(Path::new(".")).join(b));
+        .map(|base| path.parent().unwrap_or(Path::new(".")).join(base));
     let common = table_overrides(&spec.set, &format!("{origin}: set"))?;
     let mut runs = Vec::new();
-    for v in &spec.variants {
-        let mut ov = common.clone();
-        ov.extend(table_overrides(
-            &v.set,
-            &format!("{origin}: variant {}", v.name),
+    for variant in &spec.variants {
+        let mut variant_overrides = common.clone();
+        variant_overrides.extend(table_overrides(
+            &variant.set,
+            &format!("{origin}: variant {}", variant.name),
         )?);
         for &seed in &spec.seeds {
-            let mut o = ov.clone();
-            o.push(parse_override(&format!("seed={seed}"))?);
-            let cfg = load_experiment(base.as_deref(), &o)
-                .with_context(|| format!("{origin}: variant {}", v.name))?;
+            let mut overrides = variant_overrides.clone();
+            overrides.push(parse_override(&format!("seed={seed}"))?);
+            let cfg = load_experiment(base.as_deref(), &overrides)
+                .with_context(|| format!("{origin}: variant {}", variant.name))?;
             runs.push(PlannedRun {
-                variant: v.name.clone(),
+                variant: variant.name.clone(),
                 seed,
                 cfg,
-                dir: out.join("runs").join(&v.name).join(format!("seed{seed}")),
+                dir: out
+                    .join("runs")
+                    .join(&variant.name)
+                    .join(format!("seed{seed}")),
             });
         }
     }
@@ -241,8 +243,8 @@ pub fn compare(req: &CompareRequest) -> Result<()> {
     bar.finish_and_clear();
     let mut stopped = 0usize;
     let mut errors = Vec::new();
-    for o in outcomes {
-        match o {
+    for outcome in outcomes {
+        match outcome {
             Err(e) if e.downcast_ref::<crate::outcome::Interrupted>().is_some() => stopped += 1,
             Err(e) => errors.push(e),
             Ok(_) => {}

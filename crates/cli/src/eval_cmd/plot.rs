@@ -10,8 +10,8 @@ use cppo_env::{EnvConfig, Layout, NavEnv, Obstacle};
 use std::path::Path;
 
 /// Axis-aligned bounding box of an obstacle, m.
-fn obstacle_box(o: &Obstacle) -> ([f64; 3], [f64; 3]) {
-    match *o {
+fn obstacle_box(obstacle: &Obstacle) -> ([f64; 3], [f64; 3]) {
+    match *obstacle {
         Obstacle::Sphere {
             center: c,
             radius: r,
@@ -49,11 +49,11 @@ pub fn traj_world(cfg: &EnvConfig, layout: &Layout) -> TrajWorld {
         lo[i] = layout.start[i].min(layout.goal[i]);
         hi[i] = layout.start[i].max(layout.goal[i]);
     }
-    for o in layout.obstacles() {
-        let (a, b) = obstacle_box(o);
+    for obstacle in layout.obstacles() {
+        let (box_lo, box_hi) = obstacle_box(obstacle);
         for i in 0..3 {
-            lo[i] = lo[i].min(a[i] - safe);
-            hi[i] = hi[i].max(b[i] + safe);
+            lo[i] = lo[i].min(box_lo[i] - safe);
+            hi[i] = hi[i].max(box_hi[i] + safe);
         }
     }
     lo[2] = lo[2].min(0.0);
