@@ -20,7 +20,8 @@
 //! bug (time limits treated as terminal).
 //!
 //! # Determinism
-//! A run is single-threaded and draws from ChaCha8 streams of the run seed: streams
+//! A run draws from ChaCha8 streams of the run seed (on any number of threads, see
+//! [`parallel`]: the work is cut into fixed pieces, so the thread count changes no bit): streams
 //! `0..num_envs` for the environments, [`algorithm::STREAM_INIT`], [`algorithm::STREAM_ACTION`]
 //! and [`algorithm::STREAM_SHUFFLE`] for initialisation, action noise and minibatch order.
 //! Same binary, experiment and seed → identical metrics and checkpoints (the wall-clock
