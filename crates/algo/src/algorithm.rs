@@ -169,7 +169,7 @@ impl Trainer {
             cup: (algo.kind == AlgoKind::Cup)
                 .then(|| CupScratch::new(steps, obs_dim, act_dim, algo.minibatch_size)),
             rollout: RolloutBuffer::new(steps, train.num_envs, obs_dim, act_dim),
-            minibatch: MinibatchBuffer::new(steps, obs_dim, act_dim, algo.minibatch_size),
+            minibatch: MinibatchBuffer::new(steps, algo.minibatch_size),
             config_toml,
             venv,
             policy,

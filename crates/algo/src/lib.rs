@@ -32,6 +32,7 @@ pub mod advantage;
 pub mod algorithm;
 pub mod baselines;
 pub mod checkpoint;
+pub(crate) mod crew;
 pub mod errors;
 pub mod eval;
 pub mod gae;

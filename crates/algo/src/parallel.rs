@@ -9,14 +9,23 @@
 //! ran which piece never enters an operation, so 1, 2 or 3 threads give the same bits (the
 //! trainer tests check this). Inference is row-independent (the same rows give the same
 //! outputs in any batch), so the rollout shards do not even change the arithmetic.
+//!
+//! The rollout's shards run on the rayon pool; the update's tasks on a [`Crew`] that lives
+//! for the whole update ([`Workers::update`]): per minibatch, the (chunk, network) gradients
+//! (each task gathers its own rows of the rollout), then the three networks' chunk sums and
+//! optimiser steps side by side.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, RwLock};
 
 use cppo_nets::parallel::{add_assign, chunk_ranges};
 use cppo_nets::{
-    GaussianPolicy, PolicyWorkspace, PpoBatch, PpoStats, PpoSums, ValueNet, ValueWorkspace,
+    Adam, GaussianPolicy, PolicyWorkspace, PpoBatch, PpoStats, PpoSums, ValueNet, ValueWorkspace,
 };
-use ndarray::{ArrayView1, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis, Slice};
+
+use crate::crew::{Crew, CrewRun};
+use crate::rollout::RolloutBuffer;
+use crate::update::PassOrder;
+use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis, Slice};
 use rayon::prelude::*;
 
 /// Rows of a minibatch per gradient chunk. Part of the arithmetic (the chunk gradients are
@@ -36,7 +45,8 @@ enum Net {
     Cost,
 }
 
-/// One piece of work: one network on one chunk of rows.
+/// One piece of work: one network on one chunk of a minibatch's rows, which it gathers
+/// from the rollout into its own buffers.
 #[derive(Debug)]
 struct Task {
     net: Net,
@@ -46,6 +56,11 @@ struct Task {
     grads: Vec<f32>,
     sums: PpoSums,
     sse: f64,
+    obs: Array2<f32>,
+    act: Array2<f32>,
+    logp: Array1<f32>,
+    /// The advantage (policy) or the return (critics) of each row.
+    target: Array1<f32>,
 }
 
 /// A rollout shard's workspaces: the policy's and both critics'.
@@ -67,17 +82,6 @@ type ShardItem<'a> = (
     ),
     &'a mut [f32],
 );
-
-/// The rows of one minibatch.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Minibatch<'a> {
-    pub obs: ArrayView2<'a, f32>,
-    pub act: ArrayView2<'a, f32>,
-    pub logp: ArrayView1<'a, f32>,
-    pub adv: ArrayView1<'a, f32>,
-    pub ret_r: ArrayView1<'a, f32>,
-    pub ret_c: ArrayView1<'a, f32>,
-}
 
 /// Which networks a minibatch trains.
 #[derive(Debug, Clone, Copy)]
@@ -102,8 +106,8 @@ pub(crate) struct Workers {
     /// Shared so that a whole epoch can run inside the pool ([`Workers::pool`]).
     pool: Option<Arc<rayon::ThreadPool>>,
     /// Update tasks: for each chunk of the largest minibatch, the policy, reward and cost
-    /// critic.
-    tasks: Vec<Task>,
+    /// critic (task `3 · chunk + net`).
+    tasks: Vec<Mutex<Task>>,
     /// Rollout shards.
     shards: Vec<ShardWorkspaces>,
 }
@@ -119,6 +123,8 @@ impl Workers {
         max_rows: usize,
         num_envs: usize,
     ) -> Result<Self, String> {
+        let (obs_dim, act_dim) = (policy.obs_dim(), policy.act_dim());
+        let chunk_rows = UPDATE_CHUNK_ROWS.min(max_rows.max(1));
         let pool = if threads > 1 {
             Some(Arc::new(
                 rayon::ThreadPoolBuilder::new()
@@ -138,7 +144,7 @@ impl Workers {
                     Net::Reward => vf_r.num_params(),
                     Net::Cost => vf_c.num_params(),
                 };
-                tasks.push(Task {
+                tasks.push(Mutex::new(Task {
                     net,
                     chunk,
                     pi_ws: policy.workspace(),
@@ -150,7 +156,11 @@ impl Workers {
                     grads: vec![0.0; n],
                     sums: PpoSums::default(),
                     sse: 0.0,
-                });
+                    obs: Array2::zeros((chunk_rows, obs_dim)),
+                    act: Array2::zeros((chunk_rows, act_dim)),
+                    logp: Array1::zeros(chunk_rows),
+                    target: Array1::zeros(chunk_rows),
+                }));
             }
         }
         let shards = chunk_ranges(num_envs, ROLLOUT_CHUNK_ENVS)
@@ -174,18 +184,6 @@ impl Workers {
     /// thread and back for each of the thousands of minibatches and rollout steps.
     pub(crate) fn pool(&self) -> Option<Arc<rayon::ThreadPool>> {
         self.pool.clone()
-    }
-
-    /// Runs `f` on every item, on the pool if there is one.
-    fn for_each<T: Send>(
-        pool: &Option<Arc<rayon::ThreadPool>>,
-        items: &mut [T],
-        f: impl Fn(&mut T) + Sync + Send,
-    ) {
-        match pool {
-            Some(p) => p.install(|| items.par_iter_mut().for_each(f)),
-            None => items.iter_mut().for_each(f),
-        }
     }
 
     /// Rollout step: actions (from the standard-normal noise already in `act`) and
@@ -242,113 +240,334 @@ impl Workers {
                 .for_each(job),
         }
     }
+}
 
-    /// Gradients of one minibatch: for every network in `train`, its gradient buffer is set
-    /// to the minibatch gradient (chunk gradients added in chunk order; the policy's includes
-    /// the entropy bonus `ent_coef`). Returns the losses.
-    pub(crate) fn minibatch(
-        &mut self,
-        policy: &mut GaussianPolicy<f32>,
-        vf_r: &mut ValueNet<f32>,
-        vf_c: &mut ValueNet<f32>,
-        mb: Minibatch<'_>,
+/// What the update borrows from the trainer: the networks and their optimisers.
+#[derive(Debug)]
+pub(crate) struct UpdateNets<'a> {
+    pub policy: &'a mut GaussianPolicy<f32>,
+    pub vf_r: &'a mut ValueNet<f32>,
+    pub vf_c: &'a mut ValueNet<f32>,
+    pub pi_opt: &'a mut Adam<f32>,
+    pub vr_opt: &'a mut Adam<f32>,
+    pub vc_opt: &'a mut Adam<f32>,
+}
+
+/// Pre-clip gradient norms of the optimiser steps taken (`None`: that network was not
+/// stepped).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct StepNorms {
+    pub policy: Option<f64>,
+    pub reward: Option<f64>,
+    pub cost: Option<f64>,
+}
+
+/// A step of the crew: the chunk gradients of one minibatch, or the optimiser steps.
+#[derive(Debug, Clone, Copy)]
+enum Job {
+    /// Rows `start..start + rows` of the pass order.
+    Gradients {
+        start: usize,
+        rows: usize,
+        train: Train,
+        clip: f32,
+    },
+    /// Each network in `train`: its chunk gradients summed in chunk order (the policy's with
+    /// the entropy bonus `ent_coef`), then its clipped Adam step.
+    Steps {
+        train: Train,
+        chunks: usize,
+        max_norm: Option<f64>,
+        ent_coef: f32,
+    },
+}
+
+/// Everything the crew's tasks reach, behind locks: a lock is only ever taken by one task at
+/// a time (the steps are arranged so), so none is contended.
+struct Shared<'a> {
+    policy: RwLock<&'a mut GaussianPolicy<f32>>,
+    vf_r: RwLock<&'a mut ValueNet<f32>>,
+    vf_c: RwLock<&'a mut ValueNet<f32>>,
+    pi_opt: Mutex<&'a mut Adam<f32>>,
+    vr_opt: Mutex<&'a mut Adam<f32>>,
+    vc_opt: Mutex<&'a mut Adam<f32>>,
+    tasks: &'a [Mutex<Task>],
+    order: RwLock<&'a mut PassOrder>,
+    rollout: &'a RolloutBuffer,
+    norms: [Mutex<Option<f64>>; 3],
+}
+
+const NETS: [Net; 3] = [Net::Policy, Net::Reward, Net::Cost];
+
+fn wanted(train: Train, net: Net) -> bool {
+    match net {
+        Net::Policy => train.policy,
+        Net::Reward => train.reward,
+        Net::Cost => train.cost,
+    }
+}
+
+/// Copies entries `idx` of `src` into the first `idx.len()` entries of `dst`.
+fn gather_into(dst: &mut Array1<f32>, src: &Array1<f32>, idx: &[usize]) {
+    for (d, &i) in dst.iter_mut().zip(idx) {
+        *d = src[i];
+    }
+}
+
+/// Copies rows `idx` of `src` into the first `idx.len()` rows of `dst`.
+fn gather_rows_into(dst: &mut Array2<f32>, src: &Array2<f32>, idx: &[usize]) {
+    for (row, &i) in idx.iter().enumerate() {
+        dst.row_mut(row).assign(&src.row(i));
+    }
+}
+
+impl Shared<'_> {
+    fn run(&self, job: Job, i: usize) {
+        match job {
+            Job::Gradients {
+                start,
+                rows,
+                train,
+                clip,
+            } => self.gradient(i, start, rows, train, clip),
+            Job::Steps {
+                train,
+                chunks,
+                max_norm,
+                ent_coef,
+            } => self.step(NETS[i], train, chunks, max_norm, ent_coef),
+        }
+    }
+
+    /// Task `i` of a minibatch: its network's gradient on its chunk of the rows.
+    fn gradient(&self, i: usize, start: usize, m: usize, train: Train, clip: f32) {
+        let mut guard = self.tasks[i].lock().expect("update task lock");
+        let t = &mut *guard;
+        if !wanted(train, t.net) {
+            return;
+        }
+        let lo = t.chunk * UPDATE_CHUNK_ROWS;
+        let hi = ((t.chunk + 1) * UPDATE_CHUNK_ROWS).min(m);
+        let k = hi - lo;
+        let inv_n = 1.0 / m.max(1) as f32;
+        {
+            let order = self.order.read().expect("pass order lock");
+            let idx = &order.rows()[start + lo..start + hi];
+            let r = self.rollout;
+            gather_rows_into(&mut t.obs, &r.obs, idx);
+            match t.net {
+                Net::Policy => {
+                    gather_rows_into(&mut t.act, &r.act, idx);
+                    gather_into(&mut t.logp, &r.logp, idx);
+                    gather_into(&mut t.target, &r.adv, idx);
+                }
+                Net::Reward => gather_into(&mut t.target, &r.ret_r, idx),
+                Net::Cost => gather_into(&mut t.target, &r.ret_c, idx),
+            }
+        }
+        let first = || Slice::from(0..k);
+        let obs = t.obs.slice_axis(Axis(0), first());
+        let target = t.target.slice_axis(Axis(0), first());
+        t.grads.iter_mut().for_each(|g| *g = 0.0);
+        match t.net {
+            Net::Policy => {
+                let policy = self.policy.read().expect("policy lock");
+                let batch = PpoBatch {
+                    obs,
+                    actions: t.act.slice_axis(Axis(0), first()),
+                    old_logp: t.logp.slice_axis(Axis(0), first()),
+                    adv: target,
+                };
+                t.sums =
+                    policy.ppo_loss_and_grad_with(&mut t.pi_ws, &mut t.grads, batch, clip, inv_n);
+            }
+            Net::Reward | Net::Cost => {
+                let vf = if t.net == Net::Reward {
+                    self.vf_r.read()
+                } else {
+                    self.vf_c.read()
+                };
+                let vf = vf.expect("critic lock");
+                t.sse = vf.value_loss_and_grad_with(&mut t.v_ws, &mut t.grads, obs, target, 1.0, m);
+            }
+        }
+    }
+
+    /// The optimiser step of `net`: its chunk gradients summed in chunk order into the
+    /// network's gradient, then Adam with clipping. The three networks' steps are
+    /// independent (own parameters, gradients and moments), so they run side by side.
+    fn step(&self, net: Net, train: Train, chunks: usize, max_norm: Option<f64>, ent_coef: f32) {
+        if !wanted(train, net) {
+            return;
+        }
+        let k = NETS.iter().position(|&n| n == net).expect("a network");
+        let chunks = self.tasks[..3 * chunks].iter().skip(k).step_by(3);
+        let norm = match net {
+            Net::Policy => {
+                let mut policy = self.policy.write().expect("policy lock");
+                // ∂(−c·H)/∂log_std = −c for every log-std entry (the last act_dim parameters).
+                let log_std_at = policy.num_params() - policy.act_dim();
+                sum_chunks(policy.grads_mut(), chunks);
+                policy.grads_mut()[log_std_at..]
+                    .iter_mut()
+                    .for_each(|x| *x -= ent_coef);
+                let mut opt = self.pi_opt.lock().expect("optimiser lock");
+                opt.step_model_clipped(&mut **policy, max_norm)
+            }
+            Net::Reward | Net::Cost => {
+                let (vf, opt) = if net == Net::Reward {
+                    (&self.vf_r, &self.vr_opt)
+                } else {
+                    (&self.vf_c, &self.vc_opt)
+                };
+                let mut vf = vf.write().expect("critic lock");
+                sum_chunks(vf.grads_mut(), chunks);
+                let mut opt = opt.lock().expect("optimiser lock");
+                opt.step_model_clipped(&mut **vf, max_norm)
+            }
+        };
+        *self.norms[k].lock().expect("norm lock") = Some(norm);
+    }
+}
+
+/// `dst` = the sum of the chunk gradients, in chunk order.
+fn sum_chunks<'t>(dst: &mut [f32], chunks: impl Iterator<Item = &'t Mutex<Task>>) {
+    dst.iter_mut().for_each(|x| *x = 0.0);
+    for t in chunks {
+        add_assign(dst, &t.lock().expect("update task lock").grads);
+    }
+}
+
+/// The update's view of the crew: runs a minibatch's gradients and optimiser steps, and
+/// lends the networks and the pass order to the serial parts in between.
+pub(crate) struct UpdateCrew<'s, 'a> {
+    shared: &'s Shared<'a>,
+    run: &'s CrewRun<'s, Job, dyn Fn(Job, usize) + Sync + 's>,
+}
+
+impl UpdateCrew<'_, '_> {
+    /// Shuffles the pass order (the start of a pass).
+    pub(crate) fn shuffle(&self, rng: &mut rand_chacha::ChaCha8Rng) {
+        self.shared
+            .order
+            .write()
+            .expect("pass order lock")
+            .shuffle(rng);
+    }
+
+    /// Sets each network in `train` to its gradient on rows `start..start + rows` of the
+    /// pass order (chunk gradients computed in parallel, kept for [`Self::steps`]); returns
+    /// the losses.
+    pub(crate) fn gradients(
+        &self,
+        start: usize,
+        rows: usize,
         train: Train,
         clip: f32,
         ent_coef: f32,
     ) -> MinibatchLosses {
-        let m = mb.obs.nrows();
-        let n_chunks = m.div_ceil(UPDATE_CHUNK_ROWS);
-        // Chunk `c` of the rows, as `chunk_ranges(m, UPDATE_CHUNK_ROWS)` yields it.
-        let chunk = |c: usize| c * UPDATE_CHUNK_ROWS..((c + 1) * UPDATE_CHUNK_ROWS).min(m);
-        let inv_n = 1.0 / m.max(1) as f32;
-        let wanted = |net: Net| match net {
-            Net::Policy => train.policy,
-            Net::Reward => train.reward,
-            Net::Cost => train.cost,
+        let chunks = rows.div_ceil(UPDATE_CHUNK_ROWS);
+        self.run.run(
+            Job::Gradients {
+                start,
+                rows,
+                train,
+                clip,
+            },
+            3 * chunks,
+        );
+        let tasks = &self.shared.tasks[..3 * chunks];
+        let of = |k: usize| {
+            tasks
+                .iter()
+                .skip(k)
+                .step_by(3)
+                .map(|t| t.lock().expect("update task lock"))
         };
-        {
-            let (policy, vf_r, vf_c) = (&*policy, &*vf_r, &*vf_c);
-            let active = &mut self.tasks[..3 * n_chunks];
-            Self::for_each(&self.pool, active, |t| {
-                if !wanted(t.net) {
-                    return;
-                }
-                let sl = || Slice::from(chunk(t.chunk));
-                let obs = mb.obs.slice_axis(Axis(0), sl());
-                t.grads.iter_mut().for_each(|g| *g = 0.0);
-                match t.net {
-                    Net::Policy => {
-                        let batch = PpoBatch {
-                            obs,
-                            actions: mb.act.slice_axis(Axis(0), sl()),
-                            old_logp: mb.logp.slice_axis(Axis(0), sl()),
-                            adv: mb.adv.slice_axis(Axis(0), sl()),
-                        };
-                        t.sums = policy.ppo_loss_and_grad_with(
-                            &mut t.pi_ws,
-                            &mut t.grads,
-                            batch,
-                            clip,
-                            inv_n,
-                        );
-                    }
-                    Net::Reward => {
-                        let ret = mb.ret_r.slice_axis(Axis(0), sl());
-                        t.sse = vf_r.value_loss_and_grad_with(
-                            &mut t.v_ws,
-                            &mut t.grads,
-                            obs,
-                            ret,
-                            1.0,
-                            m,
-                        );
-                    }
-                    Net::Cost => {
-                        let ret = mb.ret_c.slice_axis(Axis(0), sl());
-                        t.sse = vf_c.value_loss_and_grad_with(
-                            &mut t.v_ws,
-                            &mut t.grads,
-                            obs,
-                            ret,
-                            1.0,
-                            m,
-                        );
-                    }
-                }
-            });
-        }
         let mut out = MinibatchLosses::default();
-        let tasks = &self.tasks[..3 * n_chunks];
-        let of = |net: Net| tasks.iter().filter(move |t| t.net == net);
         if train.policy {
-            // ∂(−c·H)/∂log_std = −c for every log-std entry (the last act_dim parameters).
-            let log_std_at = policy.num_params() - policy.act_dim();
-            let g = policy.grads_mut();
-            g.iter_mut().for_each(|x| *x = 0.0);
             let mut sums = PpoSums::default();
-            for t in of(Net::Policy) {
-                add_assign(g, &t.grads);
+            for t in of(0) {
                 sums.add(&t.sums);
             }
-            g[log_std_at..].iter_mut().for_each(|x| *x -= ent_coef);
-            out.ppo = Some(sums.stats(f64::from(policy.entropy()), f64::from(ent_coef)));
+            let entropy = self.shared.policy.read().expect("policy lock").entropy();
+            out.ppo = Some(sums.stats(f64::from(entropy), f64::from(ent_coef)));
         }
-        for (net, vf, slot) in [
-            (Net::Reward, &mut *vf_r, &mut out.mse_r),
-            (Net::Cost, &mut *vf_c, &mut out.mse_c),
+        for (k, wanted, slot) in [
+            (1, train.reward, &mut out.mse_r),
+            (2, train.cost, &mut out.mse_c),
         ] {
-            if !wanted(net) {
-                continue;
+            if wanted {
+                *slot = Some(of(k).map(|t| t.sse).sum::<f64>() / rows.max(1) as f64);
             }
-            let g = vf.grads_mut();
-            g.iter_mut().for_each(|x| *x = 0.0);
-            let mut sse = 0.0;
-            for t in of(net) {
-                add_assign(g, &t.grads);
-                sse += t.sse;
-            }
-            *slot = Some(sse / m.max(1) as f64);
         }
         out
+    }
+
+    /// The optimiser steps of the networks in `train` on the gradients of the last
+    /// [`Self::gradients`] of `rows` rows, in parallel; returns their pre-clip norms.
+    pub(crate) fn steps(
+        &self,
+        rows: usize,
+        train: Train,
+        max_norm: Option<f64>,
+        ent_coef: f32,
+    ) -> StepNorms {
+        for n in &self.shared.norms {
+            *n.lock().expect("norm lock") = None;
+        }
+        self.run.run(
+            Job::Steps {
+                train,
+                chunks: rows.div_ceil(UPDATE_CHUNK_ROWS),
+                max_norm,
+                ent_coef,
+            },
+            3,
+        );
+        let norm = |k: usize| *self.shared.norms[k].lock().expect("norm lock");
+        StepNorms {
+            policy: norm(0),
+            reward: norm(1),
+            cost: norm(2),
+        }
+    }
+
+    /// Runs `f` on the policy (no task runs meanwhile).
+    pub(crate) fn with_policy<R>(&self, f: impl FnOnce(&mut GaussianPolicy<f32>) -> R) -> R {
+        f(&mut self.shared.policy.write().expect("policy lock"))
+    }
+}
+
+impl Workers {
+    /// Runs `body` (an update's passes) with the crew of this trainer's threads: one helper
+    /// per thread beyond the caller's, alive for the whole body.
+    pub(crate) fn update<R>(
+        &mut self,
+        nets: UpdateNets<'_>,
+        order: &mut PassOrder,
+        rollout: &RolloutBuffer,
+        body: impl FnOnce(&UpdateCrew<'_, '_>) -> R,
+    ) -> R {
+        let helpers = self.threads() - 1;
+        let shared = Shared {
+            policy: RwLock::new(nets.policy),
+            vf_r: RwLock::new(nets.vf_r),
+            vf_c: RwLock::new(nets.vf_c),
+            pi_opt: Mutex::new(nets.pi_opt),
+            vr_opt: Mutex::new(nets.vr_opt),
+            vc_opt: Mutex::new(nets.vc_opt),
+            tasks: &self.tasks,
+            order: RwLock::new(order),
+            rollout,
+            norms: Default::default(),
+        };
+        let task: &(dyn Fn(Job, usize) + Sync) = &|job: Job, i: usize| shared.run(job, i);
+        Crew::scope(helpers, task, |run| {
+            body(&UpdateCrew {
+                shared: &shared,
+                run,
+            })
+        })
     }
 }

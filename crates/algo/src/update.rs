@@ -8,7 +8,7 @@
 
 use crate::hyperparams::AlgoConfig;
 use crate::kl_stop::KlStop;
-use crate::parallel::{Minibatch, Train, Workers};
+use crate::parallel::{Train, UpdateNets, Workers};
 use crate::rollout::RolloutBuffer;
 use cppo_nets::{approx_kl, Adam, GaussianPolicy, ValueNet};
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis, Slice};
@@ -47,6 +47,11 @@ impl PassOrder {
         }
     }
 
+    /// The current order.
+    pub fn rows(&self) -> &[usize] {
+        &self.perm
+    }
+
     /// The pass's minibatches: consecutive runs of `size` row indices (the last one shorter
     /// when `size` does not divide the rows).
     pub fn minibatches(&self, size: usize) -> std::slice::Chunks<'_, usize> {
@@ -68,29 +73,19 @@ pub(crate) fn gather(dst: &mut Array1<f32>, src: ArrayView1<'_, f32>, idx: &[usi
     }
 }
 
-/// Preallocated minibatch rows and the pass order.
+/// The pass order and the scratch of the after-pass KL check.
 #[derive(Debug)]
 pub(crate) struct MinibatchBuffer {
     order: PassOrder,
-    obs: Array2<f32>,
-    act: Array2<f32>,
     logp: Array1<f32>,
-    adv: Array1<f32>,
-    ret_r: Array1<f32>,
-    ret_c: Array1<f32>,
 }
 
 impl MinibatchBuffer {
     /// Buffers for minibatches of `mb` rows out of `steps`.
-    pub fn new(steps: usize, obs_dim: usize, act_dim: usize, mb: usize) -> Self {
+    pub fn new(steps: usize, mb: usize) -> Self {
         Self {
             order: PassOrder::new(steps),
-            obs: Array2::zeros((mb, obs_dim)),
-            act: Array2::zeros((mb, act_dim)),
             logp: Array1::zeros(mb),
-            adv: Array1::zeros(mb),
-            ret_r: Array1::zeros(mb),
-            ret_c: Array1::zeros(mb),
         }
     }
 }
@@ -152,40 +147,6 @@ impl Default for UpdateStats {
     }
 }
 
-/// Pre-clip gradient norms of the optimiser steps taken (`None`: that network was not
-/// stepped).
-struct StepNorms {
-    policy: Option<f64>,
-    reward: Option<f64>,
-    cost: Option<f64>,
-}
-
-/// One minibatch's optimiser steps: each network's Adam step with gradient-norm clipping.
-/// The three are independent (own parameters, gradients and moments), so with `parallel`
-/// (inside the trainer's pool) they run side by side; the arithmetic of each is the same
-/// either way.
-fn optimiser_steps(
-    parallel: bool,
-    max_norm: Option<f64>,
-    policy: Option<(&mut Adam<f32>, &mut GaussianPolicy<f32>)>,
-    reward: Option<(&mut Adam<f32>, &mut ValueNet<f32>)>,
-    cost: Option<(&mut Adam<f32>, &mut ValueNet<f32>)>,
-) -> StepNorms {
-    let step_policy = || policy.map(|(opt, net)| opt.step_model_clipped(net, max_norm));
-    let step_reward = || reward.map(|(opt, net)| opt.step_model_clipped(net, max_norm));
-    let step_cost = || cost.map(|(opt, net)| opt.step_model_clipped(net, max_norm));
-    let (policy, (reward, cost)) = if parallel {
-        rayon::join(step_policy, || rayon::join(step_reward, step_cost))
-    } else {
-        (step_policy(), (step_reward(), step_cost()))
-    };
-    StepNorms {
-        policy,
-        reward,
-        cost,
-    }
-}
-
 fn rows(a: &Array2<f32>, lo: usize, hi: usize) -> ArrayView2<'_, f32> {
     a.slice_axis(Axis(0), Slice::from(lo..hi))
 }
@@ -224,97 +185,98 @@ pub(crate) fn ppo_update(
         target_kl: algo.target_kl,
     };
     batch.order.restart();
-    'epochs: for _ in 0..algo.update_epochs {
-        batch.order.shuffle(rng_shuffle);
-        for idx in batch.order.minibatches(mb_size) {
-            let m = idx.len();
-            gather_rows(&mut batch.obs, rollout.obs.view(), idx);
-            gather_rows(&mut batch.act, rollout.act.view(), idx);
-            gather(&mut batch.logp, rollout.logp.view(), idx);
-            gather(&mut batch.adv, rollout.adv.view(), idx);
-            gather(&mut batch.ret_r, rollout.ret_r.view(), idx);
-            gather(&mut batch.ret_c, rollout.ret_c.view(), idx);
-            let minibatch = Minibatch {
-                obs: rows(&batch.obs, 0, m),
-                act: rows(&batch.act, 0, m),
-                logp: batch.logp.slice_axis(Axis(0), Slice::from(0..m)),
-                adv: batch.adv.slice_axis(Axis(0), Slice::from(0..m)),
-                ret_r: batch.ret_r.slice_axis(Axis(0), Slice::from(0..m)),
-                ret_c: batch.ret_c.slice_axis(Axis(0), Slice::from(0..m)),
-            };
-            let train = Train {
-                policy: !policy_stopped,
-                reward: critics_in_loop,
-                cost: critics_in_loop && train_cost,
-            };
-            let losses = workers.minibatch(policy, vf_r, vf_c, minibatch, train, clip, ent);
-            let step_policy = match losses.ppo {
-                Some(s) if kl_stop.skip_step(s.approx_kl) => {
+    let nets = UpdateNets {
+        policy: &mut *policy,
+        vf_r: &mut *vf_r,
+        vf_c: &mut *vf_c,
+        pi_opt: &mut *pi_opt,
+        vr_opt: &mut *vr_opt,
+        vc_opt: &mut *vc_opt,
+    };
+    let kl_logp = &mut batch.logp;
+    workers.update(nets, &mut batch.order, rollout, |crew| {
+        'epochs: for _ in 0..algo.update_epochs {
+            crew.shuffle(rng_shuffle);
+            let mut start = 0;
+            while start < total {
+                let m = mb_size.min(total - start);
+                let train = Train {
+                    policy: !policy_stopped,
+                    reward: critics_in_loop,
+                    cost: critics_in_loop && train_cost,
+                };
+                let losses = crew.gradients(start, m, train, clip, ent);
+                start += m;
+                let step_policy = match losses.ppo {
+                    Some(s) if kl_stop.skip_step(s.approx_kl) => {
+                        policy_stopped = true;
+                        false
+                    }
+                    Some(_) => true,
+                    None => false,
+                };
+                let steps = Train {
+                    policy: step_policy,
+                    reward: losses.mse_r.is_some(),
+                    cost: losses.mse_c.is_some(),
+                };
+                let norms = crew.steps(m, steps, max_norm, ent);
+                if let (Some(s), Some(norm)) = (losses.ppo, norms.policy) {
+                    stats.note_grad_norm(norm, "the policy gradient norm");
+                    stats.iters += 1;
+                    stats.kl += s.approx_kl;
+                    stats.clip_frac += s.clip_frac;
+                    stats.entropy += s.entropy;
+                    stats.policy_loss += s.policy_loss;
+                    stats.loss_finite &= s.loss.is_finite();
+                    policy_stopped = kl_stop.stop_after_step(s.approx_kl);
+                }
+                if let (Some(l), Some(norm)) = (losses.mse_r, norms.reward) {
+                    stats.value_loss_r += l;
+                    stats.note_grad_norm(norm, "the reward-critic gradient norm");
+                    critic_steps_r += 1;
+                }
+                if let (Some(l), Some(norm)) = (losses.mse_c, norms.cost) {
+                    stats.value_loss_c += l;
+                    stats.note_grad_norm(norm, "the cost-critic gradient norm");
+                    critic_steps_c += 1;
+                }
+                if policy_stopped && !(critics_in_loop && algo.critic_ignores_kl_stop) {
+                    break 'epochs;
+                }
+            }
+            if !policy_stopped && kl_stop.checks_passes() {
+                // The whole batch's KL after this pass, in minibatch-sized chunks.
+                let kl_sum = crew.with_policy(|policy| {
+                    let mut kl_sum = 0.0;
+                    let mut lo = 0;
+                    while lo < total {
+                        let hi = (lo + mb_size).min(total);
+                        let m = hi - lo;
+                        policy.log_prob(
+                            rows(&rollout.obs, lo, hi),
+                            rows(&rollout.act, lo, hi),
+                            kl_logp.slice_axis_mut(Axis(0), Slice::from(0..m)),
+                        );
+                        kl_sum += m as f64
+                            * approx_kl(
+                                rollout.logp.slice_axis(Axis(0), Slice::from(lo..hi)),
+                                kl_logp.slice_axis(Axis(0), Slice::from(0..m)),
+                            );
+                        lo = hi;
+                    }
+                    kl_sum
+                });
+                stats.batch_kl = kl_sum / total as f64;
+                if kl_stop.stop_after_pass(stats.batch_kl) {
                     policy_stopped = true;
-                    false
-                }
-                Some(_) => true,
-                None => false,
-            };
-            let norms = optimiser_steps(
-                workers.threads() > 1,
-                max_norm,
-                step_policy.then_some((&mut *pi_opt, &mut *policy)),
-                losses.mse_r.map(|_| (&mut *vr_opt, &mut *vf_r)),
-                losses.mse_c.map(|_| (&mut *vc_opt, &mut *vf_c)),
-            );
-            if let (Some(s), Some(norm)) = (losses.ppo, norms.policy) {
-                stats.note_grad_norm(norm, "the policy gradient norm");
-                stats.iters += 1;
-                stats.kl += s.approx_kl;
-                stats.clip_frac += s.clip_frac;
-                stats.entropy += s.entropy;
-                stats.policy_loss += s.policy_loss;
-                stats.loss_finite &= s.loss.is_finite();
-                policy_stopped = kl_stop.stop_after_step(s.approx_kl);
-            }
-            if let (Some(l), Some(norm)) = (losses.mse_r, norms.reward) {
-                stats.value_loss_r += l;
-                stats.note_grad_norm(norm, "the reward-critic gradient norm");
-                critic_steps_r += 1;
-            }
-            if let (Some(l), Some(norm)) = (losses.mse_c, norms.cost) {
-                stats.value_loss_c += l;
-                stats.note_grad_norm(norm, "the cost-critic gradient norm");
-                critic_steps_c += 1;
-            }
-            if policy_stopped && !(critics_in_loop && algo.critic_ignores_kl_stop) {
-                break 'epochs;
-            }
-        }
-        if !policy_stopped && kl_stop.checks_passes() {
-            // The whole batch's KL after this pass, in minibatch-sized chunks.
-            let mut kl_sum = 0.0;
-            let mut lo = 0;
-            while lo < total {
-                let hi = (lo + mb_size).min(total);
-                let m = hi - lo;
-                policy.log_prob(
-                    rows(&rollout.obs, lo, hi),
-                    rows(&rollout.act, lo, hi),
-                    batch.logp.slice_axis_mut(Axis(0), Slice::from(0..m)),
-                );
-                kl_sum += m as f64
-                    * approx_kl(
-                        rollout.logp.slice_axis(Axis(0), Slice::from(lo..hi)),
-                        batch.logp.slice_axis(Axis(0), Slice::from(0..m)),
-                    );
-                lo = hi;
-            }
-            stats.batch_kl = kl_sum / total as f64;
-            if kl_stop.stop_after_pass(stats.batch_kl) {
-                policy_stopped = true;
-                if !(critics_in_loop && algo.critic_ignores_kl_stop) {
-                    break;
+                    if !(critics_in_loop && algo.critic_ignores_kl_stop) {
+                        break;
+                    }
                 }
             }
         }
-    }
+    });
     if !critics_in_loop {
         // One full-batch regression step of a critic on its targets: (loss, gradient norm).
         let full_batch_step = |vf: &mut ValueNet<f32>, opt: &mut Adam<f32>, ret| {
