@@ -10,8 +10,8 @@
 //! trainer tests check this). Inference is row-independent (the same rows give the same
 //! outputs in any batch), so the rollout shards do not even change the arithmetic.
 //!
-//! The rollout's shards run on the rayon pool; the update's tasks on a [`Crew`] that lives
-//! for the whole update ([`Workers::update`]): per minibatch, the (chunk, network) gradients
+//! The rollout's shards run on the rayon pool; the update's tasks on a crew (`crew.rs`) that lives
+//! for the whole update (`Workers::update`): per minibatch, the (chunk, network) gradients
 //! (each task gathers its own rows of the rollout), then the three networks' chunk sums and
 //! optimiser steps side by side.
 
