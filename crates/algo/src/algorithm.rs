@@ -189,6 +189,9 @@ impl Trainer {
             wall_s: 0.0,
             cfg,
         };
+        // The first episodes start at epoch 0's difficulty.
+        tr.venv
+            .set_difficulty(tr.cfg.train.curriculum.difficulty(0));
         tr.venv.reset();
         tr.reserve();
         Ok(tr)
@@ -278,8 +281,14 @@ impl Trainer {
         }
     }
 
-    /// What happens before an epoch's rollout: the learning rates of `algo.lr_decay` and the
-    /// environment reset of `train.reset_each_epoch`.
+    /// The difficulty of the epoch about to run (`train.curriculum`; 1 when off).
+    pub fn difficulty(&self) -> f64 {
+        self.cfg.train.curriculum.difficulty(self.epoch)
+    }
+
+    /// What happens before an epoch's rollout: the learning rates of `algo.lr_decay`, the
+    /// difficulty of `train.curriculum` (a function of the epoch, so a resumed run sets the
+    /// same one) and the environment reset of `train.reset_each_epoch`.
     fn begin_epoch(&mut self) {
         if let Some((pi_lr, vf_lr)) =
             decayed_learning_rates(&self.cfg.algo, self.epoch, self.cfg.train.epochs)
@@ -288,6 +297,7 @@ impl Trainer {
             self.vr_opt.set_lr(vf_lr);
             self.vc_opt.set_lr(vf_lr);
         }
+        self.venv.set_difficulty(self.difficulty());
         if self.cfg.train.reset_each_epoch {
             self.venv.reset();
         }
@@ -308,6 +318,7 @@ impl Trainer {
         let started = Instant::now();
         let epoch = self.epoch + 1;
         let algo = self.cfg.algo.clone();
+        let difficulty = self.difficulty();
         self.begin_epoch();
         let totals = self.collect_rollout(epoch)?;
         let stamp_rolled = Stamp::now();
@@ -416,6 +427,7 @@ impl Trainer {
             value_loss_reward: stats.value_loss_r,
             value_loss_cost: stats.value_loss_c,
             update_iters: stats.iters,
+            difficulty,
         };
         self.check_finite(&metrics, &stats)?;
         Ok(metrics)

@@ -150,6 +150,7 @@ pub fn evaluate(
     seed: u64,
     stochastic: bool,
 ) -> Result<Vec<EpisodeResult>, EvalError> {
+    // A new environment is at difficulty 1: evaluation is the full task, curriculum or not.
     let mut env = NavEnv::new(env_cfg)?;
     loaded.check_fits(env_cfg)?;
     let obs_width = env.obs_dim();

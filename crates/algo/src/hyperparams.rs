@@ -200,6 +200,56 @@ impl From<Act> for cppo_nets::Activation {
     }
 }
 
+/// `[train.curriculum]`: a difficulty ramp over the first epochs. The difficulty of epoch e
+/// (from 0) is `d(e) = start + (1 − start) · min(1, e / epochs)` (1 when off), set on the
+/// training environments before the epoch's rollout and applied at each episode start (see
+/// [`cppo_env::NavEnv::set_difficulty`]: the `[env.perturb]` magnitudes scale with d, a
+/// `random` layout has at most `min_obstacles + round(d · (max_obstacles − min_obstacles))`
+/// obstacles). Evaluation always runs the full task (d = 1).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CurriculumConfig {
+    /// Length of the ramp, epochs; 0 = off (every epoch at difficulty 1); may exceed
+    /// `train.epochs` (default: 0).
+    pub epochs: usize,
+    /// Difficulty at epoch 0, in [0, 1] (default: 0.0).
+    pub start: f64,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 0,
+            start: 0.0,
+        }
+    }
+}
+
+impl CurriculumConfig {
+    /// Whether the ramp is on (`epochs` > 0).
+    pub fn is_on(&self) -> bool {
+        self.epochs > 0
+    }
+
+    /// The difficulty of epoch `epoch` (from 0): `start + (1 − start) · min(1, epoch /
+    /// epochs)`, exactly 1 once the ramp is over or when it is off.
+    ///
+    /// ```
+    /// use cppo_algo::CurriculumConfig;
+    /// let ramp = CurriculumConfig { epochs: 4, start: 0.2 };
+    /// assert_eq!(ramp.difficulty(0), 0.2);
+    /// assert!((ramp.difficulty(2) - 0.6).abs() < 1e-12);
+    /// assert_eq!(ramp.difficulty(4), 1.0);
+    /// assert_eq!(CurriculumConfig::default().difficulty(0), 1.0);
+    /// ```
+    pub fn difficulty(&self, epoch: usize) -> f64 {
+        if epoch >= self.epochs {
+            return 1.0;
+        }
+        self.start + (1.0 - self.start) * (epoch as f64 / self.epochs as f64)
+    }
+}
+
 /// `[train]`: budget and parallelism.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -226,6 +276,9 @@ pub struct TrainConfig {
     /// and may change on resume (default: 0; `cppo compare` gives each of its parallel runs
     /// cores / runs, at least 1).
     pub threads: usize,
+    /// Difficulty ramp (default: off). Left out of written configs when at its default.
+    #[serde(skip_serializing_if = "is_default")]
+    pub curriculum: CurriculumConfig,
 }
 
 impl Default for TrainConfig {
@@ -238,6 +291,7 @@ impl Default for TrainConfig {
             checkpoint_every: 10,
             wall_clock: true,
             threads: 0,
+            curriculum: CurriculumConfig::default(),
         }
     }
 }
@@ -508,6 +562,12 @@ impl ExperimentConfig {
             train.steps_per_epoch,
             train.steps_per_epoch >= train.num_envs && train.steps_per_epoch % train.num_envs == 0,
             "a positive multiple of train.num_envs",
+        )?;
+        range(
+            "train.curriculum.start",
+            train.curriculum.start,
+            unit(train.curriculum.start),
+            "a difficulty in [0, 1]",
         )?;
         let algo = &self.algo;
         range(

@@ -50,8 +50,8 @@ pub use errors::TrainError;
 pub use eval::{evaluate, EpisodeResult, EvalError, LoadedPolicy};
 pub use hyperparams::{
     Act, AdvCombination, AlgoConfig, AlgoKind, CheckedExperiment, ConfigError, CostMeasure,
-    CupConfig, EarlyTerminatedConfig, ExperimentConfig, KlCheck, LambdaTiming, SauteConfig,
-    TrainConfig,
+    CupConfig, CurriculumConfig, EarlyTerminatedConfig, ExperimentConfig, KlCheck, LambdaTiming,
+    SauteConfig, TrainConfig,
 };
 pub use metrics::EpochMetrics;
 pub use timing::{EpochTiming, Phase};

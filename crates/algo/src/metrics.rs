@@ -66,6 +66,14 @@ pub struct EpochMetrics {
     pub value_loss_cost: f64,
     /// Policy minibatch steps taken (less than planned after a KL stop).
     pub update_iters: usize,
+    /// Difficulty of the episodes started in this epoch (`train.curriculum`; 1 when off).
+    /// Curves written before the column existed read as 1.
+    #[serde(default = "full_difficulty")]
+    pub difficulty: f64,
+}
+
+fn full_difficulty() -> f64 {
+    1.0
 }
 
 impl EpochMetrics {

@@ -790,6 +790,61 @@ mod trainer {
         assert!(Trainer::from_checkpoint(&model, other).is_err());
     }
 
+    /// `tiny` on the perturbed hover task with a 6-epoch ramp from 0.2, run for 4 epochs.
+    fn ramped(seed: u64) -> ExperimentConfig {
+        let mut cfg = tiny(seed);
+        cfg.env.perturb.motor.tau = 0.03;
+        cfg.env.perturb.action_delay = 1;
+        cfg.env.perturb.airframe.mass_spread = 0.1;
+        cfg.env.perturb.wind.speed = 1.0;
+        cfg.env.perturb.wind.gust_sigma = 0.3;
+        cfg.env.perturb.obs_noise.pos = 0.01;
+        cfg.train.curriculum.epochs = 6;
+        cfg.train.curriculum.start = 0.2;
+        cfg
+    }
+
+    #[test]
+    fn curriculum_ramps_is_deterministic_and_resumes_exactly_mid_ramp() {
+        let (full, rows_full) = train(ramped(8));
+        let got: Vec<f64> = rows_full.iter().map(|m| m.difficulty).collect();
+        let want: Vec<f64> = (0..4).map(|e| 0.2 + 0.8 * e as f64 / 6.0).collect();
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-12, "{got:?} vs {want:?}");
+        }
+        let (again, rows_again) = train(ramped(8));
+        assert_eq!(rows_again, rows_full);
+        let json_full = full.to_model_file().unwrap().to_json().unwrap();
+        assert!(again.to_model_file().unwrap().to_json().unwrap() == json_full);
+        // The ramp changes the run (the same run without it is another one).
+        let mut off = ramped(8);
+        off.train.curriculum.epochs = 0;
+        let (_, rows_off) = train(off);
+        assert!(rows_off.iter().all(|m| m.difficulty == 1.0));
+        assert_ne!(rows_off, rows_full);
+        // Stopped after epoch 2 (difficulty 0.2 + 0.8 · 2/6 next), resumed through JSON.
+        let mut half_cfg = ramped(8);
+        half_cfg.train.epochs = 2;
+        let (half, mut rows) = train(half_cfg);
+        let json = half.to_model_file().unwrap().to_json().unwrap();
+        let model =
+            cppo_nets::ModelFile::from_json_bytes(json.as_bytes(), "ckpt.json".as_ref()).unwrap();
+        let mut resumed = Trainer::from_checkpoint(&model, ramped(8)).unwrap();
+        assert!((resumed.difficulty() - want[2]).abs() < 1e-12);
+        while !resumed.done() {
+            rows.push(resumed.run_epoch().unwrap());
+        }
+        assert_eq!(rows, rows_full);
+        assert!(
+            resumed.to_model_file().unwrap().to_json().unwrap() == json_full,
+            "resumed and uninterrupted checkpoints differ"
+        );
+        // The ramp is part of the experiment: another one is refused on resume.
+        let mut other = ramped(8);
+        other.train.curriculum.epochs = 7;
+        assert!(Trainer::from_checkpoint(&model, other).is_err());
+    }
+
     #[test]
     fn metrics_are_consistent() {
         let (_, rows) = train(tiny(6));
@@ -869,5 +924,63 @@ mod trainer {
         }
         let e = err.expect("expected a divergence with w_exp = 1e300");
         assert!(e.to_string().contains("diverged in epoch"), "{e}");
+    }
+}
+
+mod curriculum {
+    use cppo_algo::{CurriculumConfig, ExperimentConfig};
+
+    #[test]
+    fn difficulty_ramps_linearly_then_stays_at_one() {
+        let ramp = CurriculumConfig {
+            epochs: 10,
+            start: 0.3,
+        };
+        for e in 0..10 {
+            let want = 0.3 + 0.7 * e as f64 / 10.0;
+            assert!((ramp.difficulty(e) - want).abs() < 1e-15, "epoch {e}");
+            assert!(ramp.difficulty(e) < 1.0);
+        }
+        for e in [10, 11, 1000] {
+            assert_eq!(ramp.difficulty(e), 1.0);
+        }
+        let from_zero = CurriculumConfig {
+            epochs: 4,
+            start: 0.0,
+        };
+        assert_eq!(
+            (0..5).map(|e| from_zero.difficulty(e)).collect::<Vec<_>>(),
+            [0.0, 0.25, 0.5, 0.75, 1.0]
+        );
+        let off = CurriculumConfig::default();
+        assert!(!off.is_on());
+        assert_eq!((off.difficulty(0), off.difficulty(5)), (1.0, 1.0));
+    }
+
+    #[test]
+    fn curriculum_keys_are_validated_and_left_out_when_off() {
+        let mut cfg = ExperimentConfig::default();
+        let text = toml::to_string(&cfg).unwrap();
+        assert!(!text.contains("curriculum"), "{text}");
+        for bad in [-0.1, 1.5, f64::NAN, f64::INFINITY] {
+            cfg.train.curriculum.start = bad;
+            let e = cfg.validate().unwrap_err();
+            assert_eq!(e.key(), Some("train.curriculum.start"));
+            assert_eq!(
+                e.to_string(),
+                format!("train.curriculum.start: got {bad}, expected a difficulty in [0, 1]")
+            );
+        }
+        // A ramp longer than the run is legal.
+        cfg.train.curriculum.start = 0.5;
+        cfg.train.curriculum.epochs = 10 * cfg.train.epochs;
+        cfg.validate().unwrap();
+        let text = toml::to_string(&cfg).unwrap();
+        assert!(text.contains("[train.curriculum]"), "{text}");
+        let back: ExperimentConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, cfg);
+        let typo = "[train.curriculum]\nepoch = 3\n";
+        let e = toml::from_str::<ExperimentConfig>(typo).unwrap_err();
+        assert!(e.to_string().contains("epoch"), "{e}");
     }
 }

@@ -505,7 +505,7 @@ mod tests {
     fn curve_header_is_the_metrics_fields_and_rows_round_trip() {
         let columns = curve_columns().unwrap();
         assert_eq!(&columns[..3], ["epoch", "env_steps", "wall_s"]);
-        assert_eq!(columns.last().map(String::as_str), Some("update_iters"));
+        assert_eq!(columns.last().map(String::as_str), Some("difficulty"));
         let mut unique = columns.clone();
         unique.sort();
         unique.dedup();

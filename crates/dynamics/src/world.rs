@@ -1,6 +1,6 @@
 //! The simulator: drones, settings and the physics step of every mode.
 
-use crate::config::{SimConfig, SimConfigError};
+use crate::config::{MotorParams, SimConfig, SimConfigError};
 use crate::floor::FloorGeometry;
 use crate::kernel::{run, Extras, MotorStep};
 use crate::lanes::{Lanes, MAX_LANES};
@@ -151,6 +151,30 @@ impl World {
             Some(su) => *su = Setup::new(params, config),
             None => self.setup = Arc::new(Setup::new(params, config)),
         }
+    }
+
+    /// Replaces the rotor dynamics (e.g. a motor lag scaled per episode), keeping the drones,
+    /// the airframe and the other settings; an inactive model ([`MotorParams::is_active`]) is
+    /// stored as `None`, so the physics is then exactly that of a world built without one.
+    /// Allocates only while the setup is shared with clones.
+    pub fn set_motor(&mut self, motor: Option<MotorParams>) -> Result<(), SimConfigError> {
+        let motor = motor.filter(MotorParams::is_active);
+        if let Some(m) = &motor {
+            m.validate()?;
+        }
+        if self.setup.config.motor == motor {
+            return Ok(());
+        }
+        let config = SimConfig {
+            motor,
+            ..self.setup.config
+        };
+        let params = self.setup.params;
+        match Arc::get_mut(&mut self.setup) {
+            Some(su) => *su = Setup::new(params, config),
+            None => self.setup = Arc::new(Setup::new(params, config)),
+        }
+        Ok(())
     }
 
     /// Sets the external force on drone `i`'s centre of mass, world frame, in N, applied in

@@ -44,6 +44,14 @@
 //! action delay, a per-episode airframe spread, wind with gusts and observation noise; all
 //! off by default, and then nothing changes, to the bit.
 //!
+//! # Difficulty (a training curriculum)
+//! [`NavEnv::set_difficulty`] / [`VecEnv::set_difficulty`] set a difficulty d ∈ [0, 1]
+//! (default 1, the full task) that every later episode start applies, so an episode in
+//! progress keeps its draws: the `[env.perturb]` magnitudes are scaled by d (see
+//! [`Perturber::reset`]) and a `random` layout has at most [`max_obstacles_at`] obstacles.
+//! d = 0 is the nominal task with `min_obstacles`; d = 1 is bit-identical to an environment
+//! that never heard of a difficulty. The trainer's `[train.curriculum]` sets it per epoch.
+//!
 //! # Determinism
 //! Every random draw comes from ChaCha8 streams: environment `i` of a [`VecEnv`] draws its
 //! episode seeds from stream `i` of the run seed, and an episode (layout and start noise) is a
@@ -83,7 +91,7 @@ pub use perturb::{
     AirframeConfig, MotorConfig, ObsNoiseConfig, PerturbConfig, PerturbSnapshot, Perturber,
     SpreadKind, WindConfig,
 };
-pub use scenario::{random_layout, safe_path_exists, GridScratch, Layout};
+pub use scenario::{max_obstacles_at, random_layout, safe_path_exists, GridScratch, Layout};
 pub use task::{
     obs_dim, obs_layout, CrashKind, EnvSnapshot, NavEnv, StepInfo, ACT_DIM, OBSTACLE_FEATURES,
     SAFETY_BUDGET_OBS,

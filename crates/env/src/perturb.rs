@@ -14,6 +14,16 @@
 //! The controller does not know the true airframe: the action mapping and the hover RPM
 //! stay those of the nominal Crazyflie 2.x, as on a real drone whose firmware assumes the
 //! nominal mass.
+//!
+//! **Difficulty** (a training curriculum, see [`Perturber::reset`]): an episode started at
+//! difficulty d ∈ [0, 1] scales every magnitude by d — the lag τ·d, the rate limit
+//! `rate_limit`/d (off at d = 0), the airframe spreads `*_spread`·d (the `*_scale` centres
+//! stay), the wind `speed`·d, `speed_spread`·d and `gust_sigma`·d, the noise and bias σ's ·d —
+//! and has the action delay with probability d (one extra uniform draw after the episode's
+//! other reset draws, made only when d < 1). An effect scaled to nothing is off for the
+//! episode (no force, no noise, no rotor model), so d = 0 with unit `*_scale`s is the nominal
+//! physics to the bit; d = 1 (the default) draws and computes exactly what it did before
+//! difficulties existed.
 
 use crate::config::{check, EnvConfigError};
 use crate::vec_env::RngState;
@@ -389,6 +399,13 @@ pub struct PerturbSnapshot {
     pub offset: Vec<f64>,
     /// Delayed rotor commands, oldest first (4 per step).
     pub delayed: Vec<f64>,
+    /// Difficulty the episode started with (absent: 1, the full perturbations).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub difficulty: Option<f64>,
+    /// Whether the episode has the action delay, when its difficulty drew it (absent: as
+    /// configured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_delay_on: Option<bool>,
 }
 
 /// The per-environment state of the perturbations.
@@ -400,9 +417,21 @@ pub struct Perturber {
     airframe: bool,
     wind_on: bool,
     noise: bool,
-    /// e^(−dt/τ) and σ √(1 − e^(−2dt/τ)) of the gust process at the control rate.
+    /// The configured rotor model (`None`: off).
+    motor: Option<MotorParams>,
+    /// e^(−dt/τ) and σ √(1 − e^(−2dt/τ)) of the gust process at the control rate (σ scaled
+    /// by the episode's difficulty); `gust_root` = √(1 − e^(−2dt/τ)).
     gust_keep: f64,
     gust_kick: f64,
+    gust_root: f64,
+    /// Difficulty of the current episode, and what it leaves on: the wind force, the
+    /// observation noise (with its σ's scaled), the rotor model, the action delay.
+    difficulty: f64,
+    wind_ep: bool,
+    noise_ep: bool,
+    noise_sigma: [f64; 4],
+    motor_ep: bool,
+    delay_ep: bool,
     rng: ChaCha8Rng,
     factors: [f64; 5],
     wind: [f64; 3],
@@ -420,6 +449,7 @@ impl Perturber {
     pub fn new(cfg: &PerturbConfig, nominal: DroneParams, ctrl_hz: u32) -> Self {
         let dt = 1.0 / f64::from(ctrl_hz.max(1));
         let keep = (-dt / cfg.wind.gust_tau).exp();
+        let root = (1.0 - keep * keep).sqrt();
         Self {
             cfg: *cfg,
             nominal,
@@ -427,8 +457,16 @@ impl Perturber {
             airframe: !cfg.airframe.is_off(),
             wind_on: !cfg.wind.is_off(),
             noise: !cfg.obs_noise.is_off(),
+            motor: cfg.motor.sim(),
             gust_keep: keep,
-            gust_kick: cfg.wind.gust_sigma * (1.0 - keep * keep).sqrt(),
+            gust_kick: cfg.wind.gust_sigma * root,
+            gust_root: root,
+            difficulty: 1.0,
+            wind_ep: !cfg.wind.is_off(),
+            noise_ep: !cfg.obs_noise.is_off(),
+            noise_sigma: cfg.obs_noise.sigmas(),
+            motor_ep: cfg.motor.sim().is_some(),
+            delay_ep: cfg.action_delay > 0,
             rng: ChaCha8Rng::seed_from_u64(0),
             factors: [1.0; 5],
             wind: [0.0; 3],
@@ -445,9 +483,19 @@ impl Perturber {
         self.active
     }
 
-    /// True if observations are perturbed.
+    /// True if the current episode's observations are perturbed.
     pub fn perturbs_observations(&self) -> bool {
-        self.noise
+        self.noise_ep
+    }
+
+    /// Difficulty the current episode started with (1 = the configured perturbations).
+    pub fn difficulty(&self) -> f64 {
+        self.difficulty
+    }
+
+    /// Whether the current episode has the configured action delay.
+    pub fn delays_actions(&self) -> bool {
+        self.delay_ep
     }
 
     /// The airframe factors of the episode: mass, inertia, KF, KM, arm.
@@ -484,21 +532,47 @@ impl Perturber {
     }
 
     fn draw_noise(&mut self) {
-        if !self.noise {
+        if !self.noise_ep {
             return;
         }
-        let s = self.cfg.obs_noise.sigmas();
+        let s = self.noise_sigma;
         for i in 0..12 {
             self.offset[i] = self.bias[i] + s[i / 3] * standard_normal(&mut self.rng);
         }
     }
 
-    /// Starts an episode: draws the airframe, wind and biases from `episode_seed` and applies
-    /// them to drone 0 of `world` (already reset); draws the first observation's noise.
-    pub fn reset(&mut self, episode_seed: u64, world: &mut World) {
+    /// What difficulty `d` leaves on and how strong, for the episode (no draws): the flags,
+    /// the scaled noise σ's and gust kick, and the scaled rotor model of `world`.
+    fn set_episode_difficulty(&mut self, d: f64, world: &mut World) {
+        self.difficulty = d;
+        self.wind_ep = self.wind_on && d > 0.0;
+        self.noise_ep = self.noise && d > 0.0;
+        self.noise_sigma = self.cfg.obs_noise.sigmas().map(|s| s * d);
+        self.gust_kick = (self.cfg.wind.gust_sigma * d) * self.gust_root;
+        if let Some(m) = self.motor {
+            // τ·d and rate_limit/d: exactly the configured model at d = 1, none at d = 0.
+            let scaled = MotorParams {
+                tau: m.tau * d,
+                rate_limit: m.rate_limit / d,
+            };
+            self.motor_ep = scaled.is_active();
+            world
+                .set_motor(Some(scaled))
+                .expect("a validated rotor model scaled by a difficulty in [0, 1] is valid");
+        }
+    }
+
+    /// Starts an episode at difficulty `difficulty` ∈ [0, 1] (1: the configured
+    /// perturbations; see the module docs for the scaling): draws the airframe, wind and
+    /// biases from `episode_seed` and applies them to drone 0 of `world` (already reset);
+    /// draws the first observation's noise, then (only when `difficulty` < 1 and an action
+    /// delay is configured) whether the episode has the delay.
+    pub fn reset(&mut self, episode_seed: u64, difficulty: f64, world: &mut World) {
         if !self.active {
             return;
         }
+        let d = difficulty;
+        self.set_episode_difficulty(d, world);
         self.rng = ChaCha8Rng::seed_from_u64(episode_seed);
         self.rng.set_stream(STREAM_PERTURB);
         if self.airframe {
@@ -508,27 +582,35 @@ impl Perturber {
                     SpreadKind::Uniform => 2.0 * self.rng.random::<f64>() - 1.0,
                     SpreadKind::Normal => standard_normal(&mut self.rng).clamp(-3.0, 3.0),
                 };
-                *f = scale * (1.0 + spread * u);
+                *f = scale * (1.0 + (spread * d) * u);
             }
             world.set_params(self.airframe_params());
         }
         if self.wind_on {
             let w = self.cfg.wind;
-            let speed = w.speed + w.speed_spread * (2.0 * self.rng.random::<f64>() - 1.0);
+            let speed = w.speed * d + (w.speed_spread * d) * (2.0 * self.rng.random::<f64>() - 1.0);
             let az = 2.0 * std::f64::consts::PI * self.rng.random::<f64>();
             self.wind = [speed * az.cos(), speed * az.sin(), 0.0];
             for g in self.gust.iter_mut() {
-                *g = w.gust_sigma * standard_normal(&mut self.rng);
+                *g = (w.gust_sigma * d) * standard_normal(&mut self.rng);
             }
-            world.set_external_force(0, Some(self.wind_force()));
+            if !self.wind_ep {
+                self.wind = [0.0; 3];
+                self.gust = [0.0; 3];
+            }
+            world.set_external_force(0, self.wind_ep.then(|| self.wind_force()));
         }
         if self.noise {
             let b = self.cfg.obs_noise.bias_sigmas();
             for i in 0..12 {
-                self.bias[i] = b[i / 3] * standard_normal(&mut self.rng);
+                self.bias[i] = (b[i / 3] * d) * standard_normal(&mut self.rng);
+            }
+            if !self.noise_ep {
+                self.bias = [0.0; 12];
+                self.offset = [0.0; 12];
             }
         }
-        if self.cfg.motor.sim().is_some() {
+        if self.motor_ep {
             // The rotors already spin at the (nominal) hover command: a drone that starts in
             // the air does not start with its motors stopped.
             let mut s = *world.drone(0);
@@ -538,6 +620,7 @@ impl Perturber {
         self.delayed.fill([self.nominal.hover_rpm(); 4]);
         self.head = 0;
         self.draw_noise();
+        self.delay_ep = !self.delayed.is_empty() && (d >= 1.0 || self.rng.random::<f64>() < d);
     }
 
     /// Before the physics of a step: advances the gusts (setting the wind force of drone 0)
@@ -547,7 +630,7 @@ impl Perturber {
         if !self.active {
             return rpm;
         }
-        if self.wind_on {
+        if self.wind_ep {
             if self.cfg.wind.gust_sigma > 0.0 {
                 for i in 0..3 {
                     let n = standard_normal(&mut self.rng);
@@ -556,7 +639,7 @@ impl Perturber {
             }
             world.set_external_force(0, Some(self.wind_force()));
         }
-        if self.delayed.is_empty() {
+        if !self.delay_ep {
             return rpm;
         }
         let out = std::mem::replace(&mut self.delayed[self.head], rpm);
@@ -602,6 +685,8 @@ impl Perturber {
             delayed: (0..n)
                 .flat_map(|k| self.delayed[(self.head + k) % n])
                 .collect(),
+            difficulty: (self.difficulty != 1.0).then_some(self.difficulty),
+            action_delay_on: (self.difficulty < 1.0 && n > 0).then_some(self.delay_ep),
         })
     }
 
@@ -630,6 +715,14 @@ impl Perturber {
         {
             return Err("the perturbation snapshot does not match env.perturb".into());
         }
+        let d = snap.difficulty.unwrap_or(1.0);
+        if !(0.0..=1.0).contains(&d)
+            || (snap.action_delay_on.is_some() != (d < 1.0 && !self.delayed.is_empty()))
+        {
+            return Err("the perturbation snapshot's difficulty does not match env.perturb".into());
+        }
+        self.set_episode_difficulty(d, world);
+        self.delay_ep = snap.action_delay_on.unwrap_or(!self.delayed.is_empty());
         self.rng = snap.rng.restore()?;
         self.factors.copy_from_slice(&snap.factors);
         self.wind.copy_from_slice(&snap.wind);
@@ -644,7 +737,7 @@ impl Perturber {
             world.set_params(self.airframe_params());
         }
         if self.wind_on {
-            world.set_external_force(0, Some(self.wind_force()));
+            world.set_external_force(0, self.wind_ep.then(|| self.wind_force()));
         }
         Ok(())
     }

@@ -189,18 +189,31 @@ pub fn safe_path_exists(
     false
 }
 
+/// The most obstacles a layout of difficulty `difficulty` ∈ [0, 1] may have:
+/// `min_obstacles + round(difficulty · (max_obstacles − min_obstacles))`, so difficulty 0
+/// gives `min_obstacles` and 1 exactly `max_obstacles`.
+pub fn max_obstacles_at(rc: &RandomConfig, difficulty: f64) -> usize {
+    let span = rc.max_obstacles.saturating_sub(rc.min_obstacles);
+    let extra = (difficulty.clamp(0.0, 1.0) * span as f64).round() as usize;
+    rc.min_obstacles + extra.min(span)
+}
+
 /// Draws a random layout: obstacles of random kind, size and place; start and goal outside
 /// every unsafe zone (with one grid cell of margin) and joined by a safe path. Redraws until
-/// all holds; the draws depend only on `rng`.
+/// all holds; the draws depend only on `rng` and `difficulty`. The number of obstacles is
+/// uniform in `min_obstacles ..=` [`max_obstacles_at`]`(rc, difficulty)`; at difficulty 1
+/// (the full task) the draws are those of `min_obstacles ..= max_obstacles`.
 pub fn random_layout(
     rc: &RandomConfig,
     safe_distance: f64,
+    difficulty: f64,
     rng: &mut ChaCha8Rng,
     scratch: &mut GridScratch,
 ) -> Layout {
     let margin = safe_distance + rc.grid;
+    let max_obstacles = max_obstacles_at(rc, difficulty);
     for _ in 0..10_000 {
-        let n = rng.random_range(rc.min_obstacles..=rc.max_obstacles);
+        let n = rng.random_range(rc.min_obstacles..=max_obstacles);
         let mut obs = [PLACEHOLDER; MAX_OBSTACLES];
         for o in obs.iter_mut().take(n) {
             let c = point_in(rng, &rc.region);

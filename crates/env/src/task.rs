@@ -127,6 +127,8 @@ pub struct NavEnv {
     budget_z: f64,
     /// Its normaliser `B` ([`crate::BudgetObs::budget`] of the horizon).
     budget_norm: f64,
+    /// Difficulty applied at the next resets ([`NavEnv::set_difficulty`]).
+    difficulty: f64,
 }
 
 /// Length of the observation for a configuration.
@@ -203,7 +205,28 @@ impl NavEnv {
                 .obs
                 .safety_budget
                 .map_or(1.0, |b| b.budget(cfg.horizon_steps())),
+            difficulty: 1.0,
         })
+    }
+
+    /// Sets the difficulty d ∈ [0, 1] of the episodes started from now on (the episode in
+    /// progress keeps its draws): the `[env.perturb]` magnitudes scale with d (see
+    /// [`crate::perturb`]) and a `random` layout has at most
+    /// [`crate::scenario::max_obstacles_at`] obstacles. 1 (the default) is the full task, bit
+    /// for bit as without a difficulty; 0 is the nominal airframe and `min_obstacles`. Values
+    /// outside [0, 1] are clamped, NaN counts as 1. A setting, like the configuration: not
+    /// part of [`NavEnv::snapshot`] (the episode's own difficulty is).
+    pub fn set_difficulty(&mut self, difficulty: f64) {
+        self.difficulty = if difficulty.is_nan() {
+            1.0
+        } else {
+            difficulty.clamp(0.0, 1.0)
+        };
+    }
+
+    /// The difficulty of the next episodes ([`NavEnv::set_difficulty`]).
+    pub fn difficulty(&self) -> f64 {
+        self.difficulty
     }
 
     /// Observation length.
@@ -249,6 +272,7 @@ impl NavEnv {
             self.layout = random_layout(
                 &self.cfg.random,
                 self.cfg.cost.safe_distance,
+                self.difficulty,
                 &mut rng,
                 &mut self.scratch,
             );
@@ -264,7 +288,8 @@ impl NavEnv {
         let quat = reported_quat(quat_from_rpy(rpy));
         self.world
             .set_drone(0, DroneState::new(pos, quat, vel, [0.0; 3]));
-        self.perturb.reset(episode_seed, &mut self.world);
+        self.perturb
+            .reset(episode_seed, self.difficulty, &mut self.world);
         self.step_count = 0;
         self.goal_hold = 0;
         self.took_off = pos[2] > self.cfg.termination.floor_z;

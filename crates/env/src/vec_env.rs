@@ -119,6 +119,19 @@ impl VecEnv {
         &self.envs
     }
 
+    /// Sets the difficulty of every environment's next episodes ([`NavEnv::set_difficulty`]);
+    /// episodes in progress keep theirs.
+    pub fn set_difficulty(&mut self, difficulty: f64) {
+        for env in &mut self.envs {
+            env.set_difficulty(difficulty);
+        }
+    }
+
+    /// The difficulty of the next episodes (see [`VecEnv::set_difficulty`]).
+    pub fn difficulty(&self) -> f64 {
+        self.envs[0].difficulty()
+    }
+
     /// Resets every environment with a fresh episode seed.
     pub fn reset(&mut self) {
         for i in 0..self.envs.len() {

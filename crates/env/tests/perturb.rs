@@ -370,3 +370,171 @@ fn bad_settings_name_their_key() {
     let bad = "[perturb.wind]\nspeeed = 1.0\n";
     assert!(toml::from_str::<EnvConfig>(bad).is_err());
 }
+
+/// `everything()` with its airframe centres at 1 and the start noise of `base()`.
+fn everything_without_start_noise() -> EnvConfig {
+    EnvConfig {
+        start_noise: base().start_noise,
+        ..everything()
+    }
+}
+
+#[test]
+fn difficulty_zero_is_the_nominal_episode_to_the_bit() {
+    let cfg = everything_without_start_noise();
+    let mut easy = NavEnv::new(&cfg).unwrap();
+    easy.set_difficulty(0.0);
+    let mut nominal = NavEnv::new(&base()).unwrap();
+    let mut full = NavEnv::new(&cfg).unwrap();
+    let d = nominal.obs_dim();
+    let (mut oe, mut on, mut of) = (vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+    for seed in [3u64, 4, 5] {
+        easy.reset(seed, &mut oe);
+        nominal.reset(seed, &mut on);
+        full.reset(seed, &mut of);
+        assert_eq!(oe, on, "seed {seed}: first observation");
+        assert_ne!(of, on, "seed {seed}: the full perturbations change it");
+        assert_eq!(easy.world().params(), nominal.world().params());
+        assert_eq!(easy.world().config(), nominal.world().config());
+        assert_eq!(easy.world().external_force(0), None);
+        assert!(!easy.perturbation().delays_actions());
+        assert_eq!(easy.perturbation().difficulty(), 0.0);
+        for (k, act) in actions(40, seed).iter().enumerate() {
+            let ie = easy.step(act, &mut oe);
+            let i_n = nominal.step(act, &mut on);
+            assert_eq!(ie, i_n, "seed {seed} step {k}");
+            assert_eq!(oe, on, "seed {seed} step {k}");
+            assert_eq!(easy.drone(), nominal.drone(), "seed {seed} step {k}");
+            if ie.terminated || ie.truncated {
+                break;
+            }
+        }
+    }
+}
+
+#[test]
+fn difficulty_scales_the_magnitudes_and_applies_at_reset() {
+    let mut cfg = everything_without_start_noise();
+    cfg.perturb.airframe.distribution = SpreadKind::Uniform;
+    cfg.perturb.airframe.mass_spread = 0.2;
+    cfg.perturb.action_delay = 2;
+    let mut half = NavEnv::new(&cfg).unwrap();
+    let mut full = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; half.obs_dim()];
+    let mut delayed = 0;
+    for seed in 0..200u64 {
+        half.set_difficulty(0.5);
+        half.reset(seed, &mut obs);
+        full.reset(seed, &mut obs);
+        // The same uniform u, half the spread.
+        let (fh, ff) = (
+            half.perturbation().factors()[0],
+            full.perturbation().factors()[0],
+        );
+        assert!(((fh - 1.0) - 0.5 * (ff - 1.0)).abs() < 1e-12, "seed {seed}");
+        assert!((fh - 1.0).abs() <= 0.1 + 1e-12);
+        // Half the wind speed from the same draws (the gusts too).
+        let (wh, wf) = (
+            half.perturbation().wind_velocity(),
+            full.perturbation().wind_velocity(),
+        );
+        for i in 0..3 {
+            assert!((wh[i] - 0.5 * wf[i]).abs() < 1e-12, "seed {seed}");
+        }
+        // τ/2 and twice the rate limit.
+        let m = half
+            .world()
+            .config()
+            .motor
+            .expect("a rotor model at d = 0.5");
+        assert_eq!((m.tau, m.rate_limit), (0.015, 4.0e5));
+        delayed += usize::from(half.perturbation().delays_actions());
+        assert!(full.perturbation().delays_actions());
+        // A new difficulty leaves the episode in progress alone.
+        half.set_difficulty(1.0);
+        assert_eq!(half.perturbation().difficulty(), 0.5);
+        assert_eq!(half.world().config().motor, Some(m));
+    }
+    // The delay is on with probability d = 0.5: 100 ± 3σ (σ ≈ 7).
+    assert!(
+        (79..=121).contains(&delayed),
+        "{delayed} of 200 episodes delayed"
+    );
+}
+
+#[test]
+fn resume_mid_episode_keeps_the_episode_difficulty() {
+    let cfg = everything();
+    let mut venv = VecEnv::new(&cfg, 5, 21).unwrap();
+    venv.set_difficulty(0.3);
+    venv.reset();
+    let acts = actions(400, 9);
+    let flat = |k: usize| -> Vec<f32> { (0..5).flat_map(|i| acts[(k + 7 * i) % 400]).collect() };
+    for k in 0..150 {
+        venv.step(&flat(k));
+    }
+    // Episodes in progress at 0.3, the next ones at 0.6.
+    venv.set_difficulty(0.6);
+    for k in 150..200 {
+        venv.step(&flat(k));
+    }
+    let difficulties: Vec<f64> = venv
+        .envs()
+        .iter()
+        .map(|e| e.perturbation().difficulty())
+        .collect();
+    assert!(difficulties.contains(&0.3) || difficulties.contains(&0.6));
+    let snap = venv.snapshot();
+    let json = serde_json::to_string(&snap).unwrap();
+    assert!(json.contains("\"difficulty\""), "{json}");
+    let back: VecEnvSnapshot = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, snap);
+    let mut resumed = VecEnv::new(&cfg, 5, 999).unwrap();
+    resumed.restore(&back).unwrap();
+    resumed.set_difficulty(0.6);
+    assert_eq!(resumed.observations(), venv.observations());
+    for k in 200..400 {
+        venv.step(&flat(k));
+        resumed.step(&flat(k));
+        assert_eq!(resumed.observations(), venv.observations(), "step {k}");
+        assert_eq!(resumed.infos(), venv.infos(), "step {k}");
+    }
+    // At difficulty 1 the snapshot holds no difficulty: old checkpoints read the same.
+    let mut full = VecEnv::new(&cfg, 2, 21).unwrap();
+    full.reset();
+    let text = serde_json::to_string(&full.snapshot()).unwrap();
+    assert!(!text.contains("difficulty") && !text.contains("action_delay_on"));
+}
+
+#[test]
+fn random_layouts_at_difficulty_zero_have_min_obstacles() {
+    let mut cfg = EnvConfig {
+        scenario: Scenario::Random,
+        ..EnvConfig::default()
+    };
+    cfg.random.min_obstacles = 2;
+    let mut easy = NavEnv::new(&cfg).unwrap();
+    easy.set_difficulty(0.0);
+    let mut mid = NavEnv::new(&cfg).unwrap();
+    mid.set_difficulty(0.5);
+    let mut obs = vec![0.0; easy.obs_dim()];
+    let mut seen = [false; 7];
+    for seed in 0..200u64 {
+        easy.reset(seed, &mut obs);
+        assert_eq!(easy.layout().obstacles().len(), 2, "seed {seed}");
+        mid.reset(seed, &mut obs);
+        let n = mid.layout().obstacles().len();
+        assert!((2..=4).contains(&n), "seed {seed}: {n}");
+        seen[n] = true;
+    }
+    assert!(seen[2] && seen[3] && seen[4], "{seen:?}");
+    for (lo, hi) in [(1, 6), (0, 6), (3, 3), (2, 5)] {
+        let rc = RandomConfig {
+            min_obstacles: lo,
+            max_obstacles: hi,
+            ..RandomConfig::default()
+        };
+        assert_eq!(max_obstacles_at(&rc, 1.0), hi);
+        assert_eq!(max_obstacles_at(&rc, 0.0), lo);
+    }
+}
