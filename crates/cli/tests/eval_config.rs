@@ -388,9 +388,15 @@ fn reference_config_names_every_key() {
     key_paths(&reference, "", &mut have);
     let missing: Vec<&String> = want.iter().filter(|k| !have.contains(k)).collect();
     assert!(missing.is_empty(), "undocumented keys: {missing:?}");
-    // The baselines' sections are written only when they differ from their defaults (so that
-    // older configs and run ids stay as they were); the reference documents them anyway.
-    let only_when_set = ["algo.cup", "algo.early_terminated", "algo.saute"];
+    // The baselines' sections and the curriculum are written only when they differ from their
+    // defaults (so that older configs and run ids stay as they were); the reference documents
+    // them anyway.
+    let only_when_set = [
+        "algo.cup",
+        "algo.early_terminated",
+        "algo.saute",
+        "train.curriculum",
+    ];
     let extra: Vec<&String> = have
         .iter()
         .filter(|k| !want.contains(k))
