@@ -255,3 +255,40 @@ fn set_params_changes_the_physics_and_back() {
     }
     assert_eq!(a.drone(0), b.drone(0));
 }
+
+#[test]
+fn set_motor_is_a_world_built_with_that_motor() {
+    let lag = MotorParams {
+        tau: 0.04,
+        rate_limit: 3.0e5,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let cmds: Vec<[f64; 4]> = (0..40)
+        .map(|_| std::array::from_fn(|_| HOVER_RPM * rng.random_range(0.95..1.05)))
+        .collect();
+    for physics in [Physics::Dyn, Physics::Pyb] {
+        for (from, to) in [(Some(lag), None), (None, Some(lag))] {
+            let mut changed = world_with(physics, DroneParams::cf2x(), from);
+            let shared = changed.clone(); // the setup is shared: set_motor must not touch it
+            changed.set_motor(to).unwrap();
+            assert_eq!(changed.config().motor, to);
+            assert_eq!(shared.config().motor, from);
+            let mut built = world_with(physics, DroneParams::cf2x(), to);
+            for c in &cmds {
+                changed.step_control(&[*c]);
+                built.step_control(&[*c]);
+                assert_eq!(changed.drone(0), built.drone(0), "{physics}");
+            }
+        }
+    }
+    // An inactive model is stored as none; an invalid one is refused and changes nothing.
+    let mut w = world_with(Physics::Pyb, DroneParams::cf2x(), Some(lag));
+    w.set_motor(Some(MotorParams::default())).unwrap();
+    assert_eq!(w.config().motor, None);
+    let bad = MotorParams {
+        tau: f64::NAN,
+        ..lag
+    };
+    assert!(w.set_motor(Some(bad)).is_err());
+    assert_eq!(w.config().motor, None);
+}
