@@ -41,7 +41,8 @@ touch "$out/timings.txt"
 if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; then
   mkdir -p "$out/tuning"
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget \
-      random random-bound random-warmup random-standardized random-bound2 random-capacity robust-warmup; do
+      random random-bound random-warmup random-standardized random-bound2 random-capacity robust-warmup \
+      robust-diagnose robust-budget; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
 fi

@@ -60,6 +60,8 @@ section() { # name title command
   section tuning/random-bound2 "Tuning: standardised cost advantage with λ ≤ 2 and ≤ 4 (random layouts)" "cppo compare --config configs/tuning/random-bound2.toml"
   section tuning/random-capacity "Tuning: a wider network and 10 M steps (random layouts)" "cppo compare --config configs/tuning/random-capacity.toml"
   section tuning/robust-warmup "Tuning: the multiplier's warm-up for the robust flagship (crossing, every perturbation)" "cppo compare --config configs/tuning/robust-warmup.toml"
+  section tuning/robust-diagnose "Tuning: which perturbation stops the robust flagship from learning (crossing)" "cppo compare --config configs/tuning/robust-diagnose.toml"
+  section tuning/robust-budget "Tuning: PPO and twice the budget for the robust flagship (crossing)" "cppo compare --config configs/tuning/robust-budget.toml"
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
