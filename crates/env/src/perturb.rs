@@ -8,8 +8,11 @@
 //! observations, checkpoints and resolved configs are bit-identical to a build without it.
 //!
 //! Per episode, in this order: the airframe factors (mass, inertia, KF, KM, arm), the wind
-//! (speed, azimuth, the gusts' start), the observation biases. Per control step: the gusts
-//! (before the physics), the observation noise (after it).
+//! (speed, azimuth, the gusts' start), the observation biases, the first observation's
+//! noise, then — only when configured — the latency ranges (the rotor time constant from
+//! [`tau`, `tau_max`], the delay from `action_delay..=action_delay_max`) and the curriculum's
+//! delay draw. Per control step: the gusts (before the physics), the observation noise
+//! (after it).
 //!
 //! The controller does not know the true airframe: the action mapping and the hover RPM
 //! stay those of the nominal Crazyflie 2.x, as on a real drone whose firmware assumes the
@@ -65,6 +68,9 @@ pub struct MotorConfig {
     pub tau: f64,
     /// Largest rotor acceleration, RPM/s; 0 = no limit (default: 0).
     pub rate_limit: f64,
+    /// Upper end of a per-episode lag: with `tau_max` > `tau`, each episode draws its time
+    /// constant uniformly from [`tau`, `tau_max`], s; 0 = every episode has `tau` (default: 0).
+    pub tau_max: f64,
 }
 
 impl MotorConfig {
@@ -79,6 +85,17 @@ impl MotorConfig {
             },
         };
         m.is_active().then_some(m)
+    }
+
+    /// True when each episode draws its own time constant.
+    pub fn tau_varies(&self) -> bool {
+        self.tau_max > self.tau
+    }
+
+    /// The rotor model with time constant `tau` (the configured rate limit), `None` when it
+    /// changes nothing.
+    pub fn sim_with_tau(&self, tau: f64) -> Option<MotorParams> {
+        MotorConfig { tau, ..*self }.sim()
     }
 }
 
@@ -248,6 +265,10 @@ pub struct PerturbConfig {
     /// Control steps between the policy's action and the rotors receiving it; the first
     /// steps of an episode replay the nominal hover command (default: 0).
     pub action_delay: u32,
+    /// Upper end of a per-episode delay: with `action_delay_max` > `action_delay`, each
+    /// episode draws its delay uniformly from `action_delay..=action_delay_max` control steps;
+    /// 0 = every episode has `action_delay` (default: 0).
+    pub action_delay_max: u32,
     /// Airframe spread.
     pub airframe: AirframeConfig,
     /// Wind and gusts.
@@ -260,7 +281,9 @@ impl PerturbConfig {
     /// True when every effect is off (the default): nothing is drawn or stored.
     pub fn is_off(&self) -> bool {
         self.motor.sim().is_none()
+            && !self.motor.tau_varies()
             && self.action_delay == 0
+            && self.action_delay_max == 0
             && self.airframe.is_off()
             && self.wind.is_off()
             && self.obs_noise.is_off()
@@ -283,10 +306,23 @@ impl PerturbConfig {
             "a finite number >= 0 RPM/s (0 = no limit)",
         )?;
         check(
+            "perturb.motor.tau_max",
+            m.tau_max,
+            m.tau_max == 0.0 || (m.tau_max.is_finite() && m.tau_max >= m.tau && m.tau_max <= 10.0),
+            "0 (off) or a time constant in [perturb.motor.tau, 10] s",
+        )?;
+        check(
             "perturb.action_delay",
             f64::from(self.action_delay),
             self.action_delay <= 100,
             "an integer in 0..=100 control steps",
+        )?;
+        check(
+            "perturb.action_delay_max",
+            f64::from(self.action_delay_max),
+            self.action_delay_max == 0
+                || (self.action_delay_max >= self.action_delay && self.action_delay_max <= 100),
+            "0 (off) or an integer in perturb.action_delay..=100 control steps",
         )?;
         let a = &self.airframe;
         let limit = match a.distribution {
@@ -406,6 +442,10 @@ pub struct PerturbSnapshot {
     /// configured).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_delay_on: Option<bool>,
+    /// The episode's rotor time constant before the difficulty scaling, s, when it is drawn
+    /// per episode (`perturb.motor.tau_max`; absent: `perturb.motor.tau`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau: Option<f64>,
 }
 
 /// The per-environment state of the perturbations.
@@ -417,8 +457,9 @@ pub struct Perturber {
     airframe: bool,
     wind_on: bool,
     noise: bool,
-    /// The configured rotor model (`None`: off).
-    motor: Option<MotorParams>,
+    /// A rotor model is configured (a fixed or a per-episode time constant, or a rate
+    /// limit).
+    motor_on: bool,
     /// e^(−dt/τ) and σ √(1 − e^(−2dt/τ)) of the gust process at the control rate (σ scaled
     /// by the episode's difficulty); `gust_root` = √(1 − e^(−2dt/τ)).
     gust_keep: f64,
@@ -432,6 +473,8 @@ pub struct Perturber {
     noise_sigma: [f64; 4],
     motor_ep: bool,
     delay_ep: bool,
+    /// The episode's rotor time constant before the difficulty scaling, s.
+    tau_ep: f64,
     rng: ChaCha8Rng,
     factors: [f64; 5],
     wind: [f64; 3],
@@ -457,7 +500,7 @@ impl Perturber {
             airframe: !cfg.airframe.is_off(),
             wind_on: !cfg.wind.is_off(),
             noise: !cfg.obs_noise.is_off(),
-            motor: cfg.motor.sim(),
+            motor_on: cfg.motor.sim().is_some() || cfg.motor.tau_varies(),
             gust_keep: keep,
             gust_kick: cfg.wind.gust_sigma * root,
             gust_root: root,
@@ -467,13 +510,20 @@ impl Perturber {
             noise_sigma: cfg.obs_noise.sigmas(),
             motor_ep: cfg.motor.sim().is_some(),
             delay_ep: cfg.action_delay > 0,
+            tau_ep: cfg.motor.tau,
             rng: ChaCha8Rng::seed_from_u64(0),
             factors: [1.0; 5],
             wind: [0.0; 3],
             gust: [0.0; 3],
             bias: [0.0; 12],
             offset: [0.0; 12],
-            delayed: vec![[nominal.hover_rpm(); 4]; cfg.action_delay as usize],
+            delayed: {
+                // Room for the longest delay an episode can draw: no allocation per episode.
+                let most = cfg.action_delay.max(cfg.action_delay_max) as usize;
+                let mut d = Vec::with_capacity(most);
+                d.resize(cfg.action_delay as usize, [nominal.hover_rpm(); 4]);
+                d
+            },
             head: 0,
         }
     }
@@ -491,6 +541,22 @@ impl Perturber {
     /// Difficulty the current episode started with (1 = the configured perturbations).
     pub fn difficulty(&self) -> f64 {
         self.difficulty
+    }
+
+    /// The current episode's rotor time constant before the difficulty scaling, s (the
+    /// configured `tau`, or the episode's draw from [`tau`, `tau_max`]).
+    pub fn episode_tau(&self) -> f64 {
+        self.tau_ep
+    }
+
+    /// The current episode's action delay, control steps (0 when its difficulty left the
+    /// delay off).
+    pub fn episode_delay(&self) -> usize {
+        if self.delay_ep {
+            self.delayed.len()
+        } else {
+            0
+        }
     }
 
     /// Whether the current episode has the configured action delay.
@@ -549,17 +615,31 @@ impl Perturber {
         self.noise_ep = self.noise && d > 0.0;
         self.noise_sigma = self.cfg.obs_noise.sigmas().map(|s| s * d);
         self.gust_kick = (self.cfg.wind.gust_sigma * d) * self.gust_root;
-        if let Some(m) = self.motor {
-            // τ·d and rate_limit/d: exactly the configured model at d = 1, none at d = 0.
-            let scaled = MotorParams {
-                tau: m.tau * d,
-                rate_limit: m.rate_limit / d,
-            };
-            self.motor_ep = scaled.is_active();
-            world
-                .set_motor(Some(scaled))
-                .expect("a validated rotor model scaled by a difficulty in [0, 1] is valid");
+        self.apply_motor(d, world);
+    }
+
+    /// Sets the rotor model of the episode (time constant `tau_ep`) scaled by difficulty `d`
+    /// on `world`: τ·d and rate_limit/d, exactly the configured model at d = 1, none at d = 0.
+    fn apply_motor(&mut self, d: f64, world: &mut World) {
+        if !self.motor_on {
+            return;
         }
+        let m = self
+            .cfg
+            .motor
+            .sim_with_tau(self.tau_ep)
+            .unwrap_or(MotorParams {
+                tau: 0.0,
+                rate_limit: f64::INFINITY,
+            });
+        let scaled = MotorParams {
+            tau: m.tau * d,
+            rate_limit: m.rate_limit / d,
+        };
+        self.motor_ep = scaled.is_active();
+        world
+            .set_motor(Some(scaled))
+            .expect("a validated rotor model scaled by a difficulty in [0, 1] is valid");
     }
 
     /// Starts an episode at difficulty `difficulty` ∈ [0, 1] (1: the configured
@@ -572,6 +652,7 @@ impl Perturber {
             return;
         }
         let d = difficulty;
+        self.tau_ep = self.cfg.motor.tau;
         self.set_episode_difficulty(d, world);
         self.rng = ChaCha8Rng::seed_from_u64(episode_seed);
         self.rng.set_stream(STREAM_PERTURB);
@@ -610,6 +691,25 @@ impl Perturber {
                 self.offset = [0.0; 12];
             }
         }
+        self.delayed.fill([self.nominal.hover_rpm(); 4]);
+        self.head = 0;
+        self.draw_noise();
+        // Per-episode latency (drawn only when a range is configured, after every other
+        // draw, so configurations without one draw exactly as before).
+        if self.cfg.motor.tau_varies() {
+            let (lo, hi) = (self.cfg.motor.tau, self.cfg.motor.tau_max);
+            self.tau_ep = lo + (hi - lo) * self.rng.random::<f64>();
+            self.apply_motor(d, world);
+        }
+        if self.cfg.action_delay_max > self.cfg.action_delay {
+            let k = self
+                .rng
+                .random_range(self.cfg.action_delay..=self.cfg.action_delay_max);
+            self.delayed.clear();
+            self.delayed
+                .resize(k as usize, [self.nominal.hover_rpm(); 4]);
+        }
+        self.delay_ep = !self.delayed.is_empty() && (d >= 1.0 || self.rng.random::<f64>() < d);
         if self.motor_ep {
             // The rotors already spin at the (nominal) hover command: a drone that starts in
             // the air does not start with its motors stopped.
@@ -617,10 +717,6 @@ impl Perturber {
             s.last_rpm = [self.nominal.hover_rpm(); 4];
             world.set_drone(0, s);
         }
-        self.delayed.fill([self.nominal.hover_rpm(); 4]);
-        self.head = 0;
-        self.draw_noise();
-        self.delay_ep = !self.delayed.is_empty() && (d >= 1.0 || self.rng.random::<f64>() < d);
     }
 
     /// Before the physics of a step: advances the gusts (setting the wind force of drone 0)
@@ -687,7 +783,17 @@ impl Perturber {
                 .collect(),
             difficulty: (self.difficulty != 1.0).then_some(self.difficulty),
             action_delay_on: (self.difficulty < 1.0 && n > 0).then_some(self.delay_ep),
+            tau: self.cfg.motor.tau_varies().then_some(self.tau_ep),
         })
+    }
+
+    /// Whether an episode can have a delay of `steps` control steps.
+    fn delay_len_ok(&self, steps: usize) -> bool {
+        let (lo, hi) = (
+            self.cfg.action_delay as usize,
+            self.cfg.action_delay_max as usize,
+        );
+        steps == lo || (hi > lo && (lo..=hi).contains(&steps))
     }
 
     /// Restores a [`Perturber::snapshot`] and applies the airframe and wind to `world`.
@@ -711,16 +817,23 @@ impl Perturber {
             || snap.gust.len() != 3
             || snap.bias.len() != 12
             || snap.offset.len() != 12
-            || snap.delayed.len() != 4 * self.delayed.len()
+            || snap.delayed.len() % 4 != 0
+            || !self.delay_len_ok(snap.delayed.len() / 4)
+            || snap.tau.is_some() != self.cfg.motor.tau_varies()
         {
             return Err("the perturbation snapshot does not match env.perturb".into());
         }
         let d = snap.difficulty.unwrap_or(1.0);
+        let delay_steps = snap.delayed.len() / 4;
         if !(0.0..=1.0).contains(&d)
-            || (snap.action_delay_on.is_some() != (d < 1.0 && !self.delayed.is_empty()))
+            || (snap.action_delay_on.is_some() != (d < 1.0 && delay_steps > 0))
         {
             return Err("the perturbation snapshot's difficulty does not match env.perturb".into());
         }
+        self.delayed.clear();
+        self.delayed
+            .resize(snap.delayed.len() / 4, [self.nominal.hover_rpm(); 4]);
+        self.tau_ep = snap.tau.unwrap_or(self.cfg.motor.tau);
         self.set_episode_difficulty(d, world);
         self.delay_ep = snap.action_delay_on.unwrap_or(!self.delayed.is_empty());
         self.rng = snap.rng.restore()?;

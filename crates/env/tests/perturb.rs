@@ -23,8 +23,10 @@ fn everything() -> EnvConfig {
         motor: MotorConfig {
             tau: 0.03,
             rate_limit: 2.0e5,
+            ..MotorConfig::default()
         },
         action_delay: 1,
+        action_delay_max: 0,
         airframe: AirframeConfig {
             distribution: SpreadKind::Normal,
             mass_spread: 0.05,
@@ -537,4 +539,135 @@ fn random_layouts_at_difficulty_zero_have_min_obstacles() {
         assert_eq!(max_obstacles_at(&rc, 1.0), hi);
         assert_eq!(max_obstacles_at(&rc, 0.0), lo);
     }
+}
+
+/// The latency ranges of `[env.perturb]`: τ from [0, 50 ms] and a delay of 0–2 steps per
+/// episode, nothing else.
+fn latency_ranges() -> EnvConfig {
+    let mut cfg = base();
+    cfg.perturb.motor.tau_max = 0.05;
+    cfg.perturb.action_delay_max = 2;
+    cfg
+}
+
+#[test]
+fn latency_ranges_draw_each_episode_its_own_lag_and_delay() {
+    let cfg = latency_ranges();
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    let mut taus = Vec::new();
+    let mut delays = [0usize; 3];
+    for seed in 0..300 {
+        env.reset(seed, &mut obs);
+        let p = env.perturbation();
+        taus.push(p.episode_tau());
+        delays[p.episode_delay()] += 1;
+    }
+    assert!(taus.iter().all(|t| (0.0..=0.05).contains(t)), "{taus:?}");
+    let lo = taus.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = taus.iter().copied().fold(0.0, f64::max);
+    assert!(
+        lo < 0.005 && hi > 0.045,
+        "uniform over the range: {lo} .. {hi}"
+    );
+    // Uniform over {0, 1, 2}: 100 expected each.
+    assert!(
+        delays.iter().all(|&n| (70..=130).contains(&n)),
+        "{delays:?}"
+    );
+    // The same seed draws the same latency.
+    env.reset(17, &mut obs);
+    let first = (
+        env.perturbation().episode_tau(),
+        env.perturbation().episode_delay(),
+    );
+    env.reset(3, &mut obs);
+    env.reset(17, &mut obs);
+    let again = (
+        env.perturbation().episode_tau(),
+        env.perturbation().episode_delay(),
+    );
+    assert_eq!(first, again);
+}
+
+#[test]
+fn a_drawn_latency_flies_like_the_same_latency_fixed() {
+    let cfg = latency_ranges();
+    let acts = actions(60, 4);
+    for seed in [1, 2, 5, 9] {
+        let mut ranged = NavEnv::new(&cfg).unwrap();
+        let mut obs = vec![0.0; ranged.obs_dim()];
+        ranged.reset(seed, &mut obs);
+        let (tau, delay) = (
+            ranged.perturbation().episode_tau(),
+            ranged.perturbation().episode_delay(),
+        );
+        let mut fixed_cfg = base();
+        fixed_cfg.perturb.motor.tau = tau;
+        fixed_cfg.perturb.action_delay = delay as u32;
+        let mut fixed = NavEnv::new(&fixed_cfg).unwrap();
+        let mut obs_fixed = vec![0.0; fixed.obs_dim()];
+        fixed.reset(seed, &mut obs_fixed);
+        assert_eq!(obs, obs_fixed, "seed {seed}: first observation");
+        for (k, a) in acts.iter().enumerate() {
+            let i = ranged.step(a, &mut obs);
+            let j = fixed.step(a, &mut obs_fixed);
+            assert_eq!(ranged.drone(), fixed.drone(), "seed {seed} step {k}");
+            assert_eq!(i, j, "seed {seed} step {k}");
+            if i.terminated {
+                break;
+            }
+        }
+    }
+}
+
+#[test]
+fn resume_with_latency_ranges_is_byte_exact() {
+    let mut cfg = everything();
+    cfg.perturb.motor.tau_max = 0.05;
+    cfg.perturb.action_delay_max = 2;
+    let mut venv = VecEnv::new(&cfg, 5, 31).unwrap();
+    venv.reset();
+    let acts = actions(400, 12);
+    let flat = |k: usize| -> Vec<f32> { (0..5).flat_map(|i| acts[(k + 11 * i) % 400]).collect() };
+    for k in 0..170 {
+        venv.step(&flat(k));
+    }
+    let json = serde_json::to_string(&venv.snapshot()).unwrap();
+    assert!(
+        json.contains("\"tau\""),
+        "the episode's lag is in the snapshot"
+    );
+    let back: VecEnvSnapshot = serde_json::from_str(&json).unwrap();
+    let mut resumed = VecEnv::new(&cfg, 5, 999).unwrap();
+    resumed.restore(&back).unwrap();
+    for k in 170..400 {
+        venv.step(&flat(k));
+        resumed.step(&flat(k));
+        assert_eq!(resumed.observations(), venv.observations(), "step {k}");
+        assert_eq!(resumed.infos(), venv.infos(), "step {k}");
+    }
+    // Without the ranges the snapshot does not fit.
+    let mut fixed = VecEnv::new(&everything(), 5, 31).unwrap();
+    assert!(fixed.restore(&back).is_err());
+}
+
+#[test]
+fn latency_ranges_below_their_base_name_their_key() {
+    let mut cfg = base();
+    cfg.perturb.motor.tau = 0.03;
+    cfg.perturb.motor.tau_max = 0.02;
+    let msg = cfg.validate().unwrap_err().to_string();
+    assert!(
+        msg.contains("env.perturb.motor.tau_max") && msg.contains("0.02"),
+        "{msg}"
+    );
+    let mut cfg = base();
+    cfg.perturb.action_delay = 2;
+    cfg.perturb.action_delay_max = 1;
+    let msg = cfg.validate().unwrap_err().to_string();
+    assert!(msg.contains("env.perturb.action_delay_max"), "{msg}");
+    // 0 is "off" whatever the base.
+    cfg.perturb.action_delay_max = 0;
+    assert!(cfg.validate().is_ok());
 }
