@@ -42,12 +42,13 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   mkdir -p "$out/tuning"
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget \
       random random-bound random-warmup random-standardized random-bound2 random-capacity robust-warmup \
-      robust-diagnose robust-budget robust-latency; do
+      robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
   # The robust flagship's tuning checkpoints over the default stress set (eval seed 7).
   for tv in robust-budget/robust-600ep robust-latency/robust-latency-600ep \
-      robust-latency/robust-latency-wide-600ep; do
+      robust-latency/robust-latency-wide-600ep robust-latency-small/robust-latsmall-1200ep \
+      robust-latency-small/robust-latsmall-last2-1200ep; do
     t=${tv%%/*} v=${tv#*/}
     "$bin" robustness --checkpoint "$out/tuning/$t/runs/$v/seed105/checkpoint.json" \
       --checkpoint "$out/tuning/$t/runs/$v/seed106/checkpoint.json" --stress --episodes 50 \

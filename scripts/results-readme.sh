@@ -63,6 +63,8 @@ section() { # name title command
   section tuning/robust-diagnose "Tuning: which perturbation stops the robust flagship from learning (crossing)" "cppo compare --config configs/tuning/robust-diagnose.toml"
   section tuning/robust-budget "Tuning: PPO and twice the budget for the robust flagship (crossing)" "cppo compare --config configs/tuning/robust-budget.toml"
   section tuning/robust-latency "Tuning: the latency drawn per episode for the robust flagship (crossing)" "cppo compare --config configs/tuning/robust-latency.toml"
+  section tuning/robust-latency-curriculum "Tuning: a curriculum over the perturbations with the latency drawn per episode (crossing)" "cppo compare --config configs/tuning/robust-latency-curriculum.toml"
+  section tuning/robust-latency-small "Tuning: a latency range that includes zero latency (crossing)" "cppo compare --config configs/tuning/robust-latency-small.toml"
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
