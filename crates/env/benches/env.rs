@@ -69,8 +69,10 @@ fn vec_env_step(bencher: Bencher, scenario: &str) {
 fn perturbed() -> EnvConfig {
     let mut cfg = config("crossing");
     let p = &mut cfg.perturb;
-    p.motor.tau = 0.03;
-    p.action_delay = 1;
+    p.motor.tau = 0.0;
+    p.motor.tau_max = 0.03;
+    p.action_delay = 0;
+    p.action_delay_max = 1;
     p.airframe.mass_spread = 0.1;
     p.airframe.inertia_spread = 0.1;
     p.airframe.kf_spread = 0.05;
