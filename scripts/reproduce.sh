@@ -41,7 +41,7 @@ touch "$out/timings.txt"
 if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; then
   mkdir -p "$out/tuning"
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget \
-      random random-bound random-warmup random-standardized random-bound2 random-capacity robust-warmup \
+      random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done

@@ -59,6 +59,7 @@ section() { # name title command
   section tuning/random-standardized "Tuning: PPO and the standardised cost advantage at the full budget (random layouts)" "cppo compare --config configs/tuning/random-standardized.toml"
   section tuning/random-bound2 "Tuning: standardised cost advantage with λ ≤ 2 and ≤ 4 (random layouts)" "cppo compare --config configs/tuning/random-bound2.toml"
   section tuning/random-capacity "Tuning: a wider network and 10 M steps (random layouts)" "cppo compare --config configs/tuning/random-capacity.toml"
+  section tuning/random-curriculum "Tuning: a curriculum over the number of obstacles (random layouts)" "cppo compare --config configs/tuning/random-curriculum.toml"
   section tuning/robust-warmup "Tuning: the multiplier's warm-up for the robust flagship (crossing, every perturbation)" "cppo compare --config configs/tuning/robust-warmup.toml"
   section tuning/robust-diagnose "Tuning: which perturbation stops the robust flagship from learning (crossing)" "cppo compare --config configs/tuning/robust-diagnose.toml"
   section tuning/robust-budget "Tuning: PPO and twice the budget for the robust flagship (crossing)" "cppo compare --config configs/tuning/robust-budget.toml"
