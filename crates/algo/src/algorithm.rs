@@ -11,7 +11,7 @@ use crate::hyperparams::{
 };
 use crate::lagrange::Multiplier;
 use crate::metrics::EpochMetrics;
-use crate::parallel::Workers;
+use crate::parallel::{UpdateNets, Workers};
 use crate::rollout::{EpisodeTotals, RolloutBuffer};
 use crate::timing::{EpochTiming, Stamp};
 use crate::update::{ppo_update, MinibatchBuffer, UpdateParts, UpdateStats};
@@ -351,12 +351,14 @@ impl Trainer {
         let stamp_update = Stamp::now();
         let stats = ppo_update(
             UpdateParts {
-                policy: &mut self.policy,
-                vf_r: &mut self.vf_r,
-                vf_c: &mut self.vf_c,
-                pi_opt: &mut self.pi_opt,
-                vr_opt: &mut self.vr_opt,
-                vc_opt: &mut self.vc_opt,
+                nets: UpdateNets {
+                    policy: &mut self.policy,
+                    vf_r: &mut self.vf_r,
+                    vf_c: &mut self.vf_c,
+                    pi_opt: &mut self.pi_opt,
+                    vr_opt: &mut self.vr_opt,
+                    vc_opt: &mut self.vc_opt,
+                },
                 rng_shuffle: &mut self.rng_shuffle,
                 workers: &mut self.workers,
                 mb: &mut self.minibatch,

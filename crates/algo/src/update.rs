@@ -10,7 +10,7 @@ use crate::hyperparams::AlgoConfig;
 use crate::kl_stop::KlStop;
 use crate::parallel::{Train, UpdateNets, Workers};
 use crate::rollout::RolloutBuffer;
-use cppo_nets::{approx_kl, Adam, GaussianPolicy, ValueNet};
+use cppo_nets::{approx_kl, Adam, ValueNet};
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis, Slice};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -93,12 +93,7 @@ impl MinibatchBuffer {
 /// What the update changes: the networks, their optimisers, the shuffle stream, the workers.
 #[derive(Debug)]
 pub(crate) struct UpdateParts<'a> {
-    pub policy: &'a mut GaussianPolicy<f32>,
-    pub vf_r: &'a mut ValueNet<f32>,
-    pub vf_c: &'a mut ValueNet<f32>,
-    pub pi_opt: &'a mut Adam<f32>,
-    pub vr_opt: &'a mut Adam<f32>,
-    pub vc_opt: &'a mut Adam<f32>,
+    pub nets: UpdateNets<'a>,
     pub rng_shuffle: &'a mut ChaCha8Rng,
     pub workers: &'a mut Workers,
     pub mb: &'a mut MinibatchBuffer,
@@ -159,12 +154,15 @@ pub(crate) fn ppo_update(
     algo: &AlgoConfig,
 ) -> UpdateStats {
     let UpdateParts {
-        policy,
-        vf_r,
-        vf_c,
-        pi_opt,
-        vr_opt,
-        vc_opt,
+        nets:
+            UpdateNets {
+                policy,
+                vf_r,
+                vf_c,
+                pi_opt,
+                vr_opt,
+                vc_opt,
+            },
         rng_shuffle,
         workers,
         mb: batch,
