@@ -24,7 +24,7 @@ use cppo_nets::{
 
 use crate::crew::{Crew, CrewRun};
 use crate::rollout::RolloutBuffer;
-use crate::update::PassOrder;
+use crate::update::{gather, gather_rows, PassOrder};
 use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis, Slice};
 use rayon::prelude::*;
 
@@ -307,20 +307,6 @@ fn wanted(train: Train, net: Net) -> bool {
     }
 }
 
-/// Copies entries `idx` of `src` into the first `idx.len()` entries of `dst`.
-fn gather_into(dst: &mut Array1<f32>, src: &Array1<f32>, idx: &[usize]) {
-    for (d, &i) in dst.iter_mut().zip(idx) {
-        *d = src[i];
-    }
-}
-
-/// Copies rows `idx` of `src` into the first `idx.len()` rows of `dst`.
-fn gather_rows_into(dst: &mut Array2<f32>, src: &Array2<f32>, idx: &[usize]) {
-    for (row, &i) in idx.iter().enumerate() {
-        dst.row_mut(row).assign(&src.row(i));
-    }
-}
-
 impl Shared<'_> {
     fn run(&self, job: Job, i: usize) {
         match job {
@@ -335,7 +321,7 @@ impl Shared<'_> {
                 chunks,
                 max_norm,
                 ent_coef,
-            } => self.step(NETS[i], train, chunks, max_norm, ent_coef),
+            } => self.step(i, train, chunks, max_norm, ent_coef),
         }
     }
 
@@ -354,15 +340,15 @@ impl Shared<'_> {
             let order = self.order.read().expect("pass order lock");
             let idx = &order.rows()[start + lo..start + hi];
             let r = self.rollout;
-            gather_rows_into(&mut t.obs, &r.obs, idx);
+            gather_rows(&mut t.obs, r.obs.view(), idx);
             match t.net {
                 Net::Policy => {
-                    gather_rows_into(&mut t.act, &r.act, idx);
-                    gather_into(&mut t.logp, &r.logp, idx);
-                    gather_into(&mut t.target, &r.adv, idx);
+                    gather_rows(&mut t.act, r.act.view(), idx);
+                    gather(&mut t.logp, r.logp.view(), idx);
+                    gather(&mut t.target, r.adv.view(), idx);
                 }
-                Net::Reward => gather_into(&mut t.target, &r.ret_r, idx),
-                Net::Cost => gather_into(&mut t.target, &r.ret_c, idx),
+                Net::Reward => gather(&mut t.target, r.ret_r.view(), idx),
+                Net::Cost => gather(&mut t.target, r.ret_c.view(), idx),
             }
         }
         let first = || Slice::from(0..k);
@@ -393,14 +379,14 @@ impl Shared<'_> {
         }
     }
 
-    /// The optimiser step of `net`: its chunk gradients summed in chunk order into the
+    /// The optimiser step of network `k` (of [`NETS`]): its chunk gradients summed in chunk order into the
     /// network's gradient, then Adam with clipping. The three networks' steps are
     /// independent (own parameters, gradients and moments), so they run side by side.
-    fn step(&self, net: Net, train: Train, chunks: usize, max_norm: Option<f64>, ent_coef: f32) {
+    fn step(&self, k: usize, train: Train, chunks: usize, max_norm: Option<f64>, ent_coef: f32) {
+        let net = NETS[k];
         if !wanted(train, net) {
             return;
         }
-        let k = NETS.iter().position(|&n| n == net).expect("a network");
         let chunks = self.tasks[..3 * chunks].iter().skip(k).step_by(3);
         let norm = match net {
             Net::Policy => {
