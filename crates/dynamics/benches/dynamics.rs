@@ -11,6 +11,8 @@
 //! - `control_step_8_drones_pyb`: eight independent drones in one world, stepped in lanes.
 //! - `control_step_each_16_worlds`: sixteen one-drone worlds (as the 16 environments of a
 //!   vectorised env) through `World::step_control_each`, stepped in lanes.
+//! - `control_step_each_16_worlds_portable`: the same with the kernels for the x86-64 baseline
+//!   (`set_portable_kernels`), where the default runs them compiled for AVX2 + FMA.
 
 use cppo_dynamics::{quat_from_rpy, DroneParams, DroneState, Physics, SimConfig, World, HOVER_RPM};
 use divan::counter::ItemsCount;
@@ -90,6 +92,17 @@ fn control_step_8_drones_pyb(bencher: Bencher) {
 /// call: the per-core throughput of the environments of a vectorised env.
 #[divan::bench(args = Physics::ALL.map(|p| p.name()))]
 fn control_step_each_16_worlds(bencher: Bencher, mode: &str) {
+    sixteen_worlds(bencher, mode);
+}
+
+#[divan::bench(args = Physics::ALL.map(|p| p.name()))]
+fn control_step_each_16_worlds_portable(bencher: Bencher, mode: &str) {
+    cppo_dynamics::set_portable_kernels(true);
+    sixteen_worlds(bencher, mode);
+    cppo_dynamics::set_portable_kernels(false);
+}
+
+fn sixteen_worlds(bencher: Bencher, mode: &str) {
     const N: usize = 16;
     let physics: Physics = mode.parse().unwrap();
     let proto = World::new(DroneParams::cf2x(), SimConfig::new(physics)).unwrap();

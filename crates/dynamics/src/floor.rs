@@ -15,6 +15,9 @@ pub(crate) struct FloorGeometry {
     pub vertices: [[f64; 3]; NUM_VERTICES],
     /// Largest vertex distance from the centre of mass, m.
     pub reach: f64,
+    /// Rim radius and half height of the prism, m (for [`FloorGeometry::lowest_bound`]).
+    radius: f64,
+    half_height: f64,
 }
 
 impl FloorGeometry {
@@ -29,7 +32,20 @@ impl FloorGeometry {
         Self {
             vertices,
             reach: (radius * radius + 0.25 * height * height).sqrt(),
+            radius,
+            half_height: 0.5 * height,
         }
+    }
+
+    /// A lower bound of every vertex's height offset `rz_row · vertex` for the third row
+    /// `rz_row` of the rotation, minus a slack far above the rounding of either side: the rim
+    /// is a polygon inscribed in the circle of the radius, whose lowest point is −radius ·
+    /// |(r20, r21)|.
+    #[inline(always)]
+    fn lowest_bound(&self, rz_row: [f64; 3]) -> f64 {
+        const SLACK: f64 = 1e-9;
+        let tilt = (rz_row[0] * rz_row[0] + rz_row[1] * rz_row[1]).sqrt();
+        -self.radius * tilt - self.half_height * rz_row[2].abs() - SLACK
     }
 }
 
@@ -167,6 +183,10 @@ fn solve_near(
     sweep: f64,
 ) -> u32 {
     let r = body.rot;
+    // The sphere of `reach` came close; the prism at this attitude may not (no candidate).
+    if body.pos[2] + geo.lowest_bound(r[2]) - fp.margin + fp.rest_penetration >= sweep {
+        return 0;
+    }
     // World inverse inertia R J⁻¹ Rᵀ.
     let mut iw = [[0.0; 3]; 3];
     for i in 0..3 {
@@ -228,6 +248,9 @@ fn solve_near(
     let pts = &mut pts[..n];
     let (mut v, mut w) = (*vel, *omega);
     for _ in 0..fp.iterations {
+        // A sweep is a function of (v, w, the accumulated impulses) only: once one leaves
+        // them bit for bit unchanged, every later sweep would too, so the rest are skipped.
+        let before = sweep_bits(v, w, pts);
         for p in pts.iter_mut() {
             let r = p.r;
             // Normal: vertex velocity along z must reach `target`; impulse only pushes.
@@ -260,10 +283,30 @@ fn solve_near(
                 w[k] += p.wx[k] * dx + p.wy[k] * dy;
             }
         }
+        if sweep_bits(v, w, pts) == before {
+            break;
+        }
     }
     *vel = v;
     *omega = w;
     pts.iter().filter(|p| p.ln > 0.0).count() as u32
+}
+
+/// The bits of everything a sweep of [`solve_near`] reads and writes: the velocities and
+/// the accumulated impulses (bits, so that a fixed point is exact, signed zeros included).
+#[inline(always)]
+fn sweep_bits(v: [f64; 3], w: [f64; 3], pts: &[Point]) -> [u64; 6 + 3 * MANIFOLD] {
+    let mut b = [0u64; 6 + 3 * MANIFOLD];
+    for k in 0..3 {
+        b[k] = v[k].to_bits();
+        b[3 + k] = w[k].to_bits();
+    }
+    for (i, p) in pts.iter().enumerate() {
+        b[6 + 3 * i] = p.ln.to_bits();
+        b[7 + 3 * i] = p.lx.to_bits();
+        b[8 + 3 * i] = p.ly.to_bits();
+    }
+    b
 }
 
 /// Contact count after a step: the larger of `loaded` (vertices that carried a normal impulse
@@ -277,7 +320,7 @@ pub(crate) fn count(
     rz_row: [f64; 3],
     loaded: u32,
 ) -> u32 {
-    if loaded == 0 && pos_z - geo.reach - fp.margin >= 0.0 {
+    if loaded == 0 && pos_z + geo.lowest_bound(rz_row) - fp.margin >= 0.0 {
         return 0;
     }
     let mut n = 0u32;

@@ -10,6 +10,8 @@
 //! between). Floor contact is handled per lane, and only for lanes that can reach the floor
 //! within the step (the same bound as [`floor::solve`]).
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use crate::config::{FloorParams, MotorParams, Physics};
 use crate::floor::{self, Body, FloorGeometry};
 use crate::lanes::{k, Real, MAX_LANES};
@@ -61,11 +63,12 @@ impl MotorStep {
 }
 
 /// What acts on the drones besides the rotor commands: an external world-frame force at the
-/// centre of mass per lane (N, held over the call; wind), and the rotor model.
+/// centre of mass per lane (N, held over the call; wind), and the rotor model per lane
+/// (`None` where no lane has one; a lane's `None` = its commands act at once).
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Extras<'a> {
     pub(crate) force: Option<&'a [[f64; 3]]>,
-    pub(crate) motor: Option<MotorStep>,
+    pub(crate) motor: Option<&'a [Option<MotorStep>]>,
 }
 
 /// `n` physics steps of the `R::LANES` independent drones `s`, drone `l` with the airframe
@@ -88,6 +91,7 @@ pub(crate) fn run<R: Real>(
 ) {
     assert!(s.len() == R::LANES && rpm.len() == R::LANES && R::LANES <= MAX_LANES);
     assert!(c.len() == R::LANES && extras.force.is_none_or(|f| f.len() == R::LANES));
+    assert!(extras.motor.is_none_or(|m| m.len() == R::LANES));
     debug_assert!(downwash.is_none() || R::LANES == 1);
     if n == 0 {
         for d in s.iter_mut() {
@@ -95,6 +99,96 @@ pub(crate) fn run<R: Real>(
         }
         return;
     }
+    // Where the CPU has AVX2 and FMA, the kernels are compiled for them (pulp's run-time
+    // dispatch, no `unsafe` here): wider registers, `mul_add` one instruction instead of a
+    // call. IEEE arithmetic is the same on either path, so are the bits.
+    let call = Call::<R> {
+        c,
+        physics,
+        floor,
+        geo,
+        s,
+        rpm,
+        n,
+        downwash,
+        extras,
+        lanes: std::marker::PhantomData,
+    };
+    // DYN's shorter chain measured slower compiled for AVX2 (1.6 M against 2.0 M control
+    // steps/s of 16 worlds, `cargo bench -p cppo-dynamics`): it keeps the baseline.
+    #[cfg(target_arch = "x86_64")]
+    if physics != Physics::Dyn && !PORTABLE.load(Ordering::Relaxed) {
+        if let Some(simd) = pulp::x86::V3::try_new() {
+            pulp::Simd::vectorize(simd, call);
+            return;
+        }
+    }
+    call.go();
+}
+
+/// See [`set_portable_kernels`].
+static PORTABLE: AtomicBool = AtomicBool::new(false);
+
+/// Runs the physics kernels compiled for the x86-64 baseline even where the CPU has AVX2 and
+/// FMA (`true`), or with them where it has (`false`, the default), in every thread of the
+/// process. The results are the same bit for bit (the tests check it); this exists for those
+/// tests and for measuring the difference.
+pub fn set_portable_kernels(portable: bool) {
+    PORTABLE.store(portable, Ordering::Relaxed);
+}
+
+/// The arguments of [`run`], as one value that [`pulp`] can run with the CPU's features.
+struct Call<'a, R> {
+    c: &'a [&'a Consts],
+    physics: Physics,
+    floor: Option<&'a FloorParams>,
+    geo: &'a FloorGeometry,
+    s: &'a mut [DroneState],
+    rpm: &'a [[f64; 4]],
+    n: u32,
+    downwash: Option<f64>,
+    extras: Extras<'a>,
+    lanes: std::marker::PhantomData<R>,
+}
+
+impl<R: Real> Call<'_, R> {
+    #[inline(always)]
+    fn go(self) {
+        dispatch::<R>(
+            self.c,
+            self.physics,
+            self.floor,
+            self.geo,
+            self.s,
+            self.rpm,
+            self.n,
+            self.downwash,
+            self.extras,
+        );
+    }
+}
+
+impl<R: Real> pulp::WithSimd for Call<'_, R> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        self.go();
+    }
+}
+
+/// [`run`] after the checks: the kernel of `physics`.
+#[inline(always)]
+fn dispatch<R: Real>(
+    c: &[&Consts],
+    physics: Physics,
+    floor: Option<&FloorParams>,
+    geo: &FloorGeometry,
+    s: &mut [DroneState],
+    rpm: &[[f64; 4]],
+    n: u32,
+    downwash: Option<f64>,
+    extras: Extras<'_>,
+) {
     let dw = downwash.map(R::splat);
     match physics {
         Physics::Dyn => run_dyn::<R>(c, floor, geo, s, rpm, n, extras),
@@ -331,7 +425,7 @@ fn lane_contact(fp: &FloorParams, geo: &FloorGeometry, z: f64, q: [f64; 4], load
 /// `GND`, `DRAG`: the mode has ground effect, drag. `FRESH`: drag and downwash act along the
 /// current orientation (`PybGndDragDw`, whose `_groundEffect` refreshes Bullet's link cache)
 /// instead of the one-step-old one. Downwash is applied when `downwash` is `Some`.
-#[inline(never)]
+#[inline(always)]
 fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
     c: &[&Consts],
     floor: Option<&FloorParams>,
@@ -388,8 +482,13 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
     };
     let mut contact = [0u32; MAX_LANES];
     for _ in 0..n {
-        if let Some(m) = motor {
+        if let Some(motors) = motor {
             for l in 0..R::LANES {
+                // A lane without a rotor model keeps the held forces, as in the loop without.
+                let Some(m) = motors[l] else {
+                    speed[l] = rpm[l];
+                    continue;
+                };
                 speed[l] = m.advance(speed[l], &rpm[l]);
                 let (fl, tl) = rotor_forces(c[l], &speed[l]);
                 set_lane(&mut f, l, fl);
@@ -582,7 +681,7 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
 }
 
 /// `n` physics steps in DYN: gym-pybullet-drones' `_dynamics`, in NumPy's arithmetic.
-#[inline(never)]
+#[inline(always)]
 fn run_dyn<R: Real>(
     c: &[&Consts],
     floor: Option<&FloorParams>,
@@ -629,8 +728,12 @@ fn run_dyn<R: Real>(
     let mut r_prev = [[R::splat(0.0); 3]; 3];
     let mut contact = [0u32; MAX_LANES];
     for _ in 0..n {
-        if let Some(m) = motor {
+        if let Some(motors) = motor {
             for l in 0..R::LANES {
+                let Some(m) = motors[l] else {
+                    speed[l] = rpm[l];
+                    continue;
+                };
                 speed[l] = m.advance(speed[l], &rpm[l]);
                 set_rotors(&mut thrust, &mut torque, l, &speed[l]);
             }

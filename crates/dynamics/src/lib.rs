@@ -149,14 +149,23 @@
 //! Independent drones are stepped together: several drones of one [`World`] (without
 //! downwash, which couples them) and several one-drone worlds of one setup
 //! ([`World::step_control_each`], e.g. the environments of a vectorised env) run four per
-//! kernel call, every operation applied to all four lanes (two per SIMD instruction), which
-//! overlaps their chains: ≈ 3.3 M control steps/s per core in PYB and ≈ 5.5 M in DYN. Each lane
-//! performs exactly the operations of one drone alone, so the results are bit-identical to
-//! stepping the drones one by one.
+//! kernel call, every operation applied to all four lanes, which overlaps their chains: ≈ 3.3 M
+//! control steps/s per core in PYB and ≈ 5.5 M in DYN (x86-64 baseline, two lanes per SIMD
+//! instruction). Where the CPU has AVX2 and FMA the kernels run compiled for them (four lanes
+//! per instruction, `mul_add` one instruction; chosen at run time, see
+//! [`set_portable_kernels`]). Each lane performs exactly the operations of one drone alone, so
+//! the results are bit-identical to stepping the drones one by one, on either path. Worlds
+//! whose rotor models differ (a lag drawn per episode) share kernel calls too.
+//!
+//! In contact, the floor's Gauss–Seidel sweeps stop early once a sweep leaves the velocities
+//! and impulses unchanged bit for bit (every later sweep would repeat it exactly), and a
+//! bound on the prism's lowest vertex at the current attitude skips the vertex loop of a body
+//! whose enclosing sphere is close to the floor but whose prism is not.
 //!
 //! # Determinism
 //!
-//! Pure `f64` arithmetic in a fixed order, no random numbers, no threads, no global state:
+//! Pure `f64` arithmetic in a fixed order, no random numbers, no threads, no global state
+//! that changes a result ([`set_portable_kernels`] only changes the speed):
 //! the same parameters, configuration, initial states and RPMs give bit-identical states on
 //! every run (the transcendental functions come from the platform's libm, so bit-identity
 //! across platforms holds as far as their `sin`, `cos`, `atan2`, `asin` agree). The step
@@ -175,6 +184,7 @@ pub use config::{
     FloorParams, InvalidSetting, MotorParams, Physics, SimConfig, SimConfigError,
     FLOOR_RIM_SEGMENTS,
 };
+pub use kernel::set_portable_kernels;
 pub use math::{euler_from_quat, quat_from_matrix, quat_from_rpy, reported_quat, rotation_matrix};
 pub use params::{DroneParams, GND_EFF_H_CLIP, HOVER_RPM, MAX_RPM, MAX_THRUST};
 pub use state::DroneState;

@@ -119,9 +119,10 @@ impl Setup {
     }
 
     /// True if drones of `self` and `other` can share a kernel call: the same settings and
-    /// collision body (the airframe constants may differ lane by lane).
+    /// collision body (the airframe constants and the rotor model may differ lane by lane).
     fn same_kernel(&self, other: &Setup) -> bool {
-        self.config == other.config
+        let without_motor = |c: &SimConfig| SimConfig { motor: None, ..*c };
+        without_motor(&self.config) == without_motor(&other.config)
             && self.params.collision_radius == other.params.collision_radius
             && self.params.collision_height == other.params.collision_height
     }
@@ -245,7 +246,10 @@ impl World {
             let ext = self.external_force[i].as_ref();
             let extras = Extras {
                 force: ext.map(std::slice::from_ref),
-                motor: su.motor,
+                motor: su
+                    .motor
+                    .is_some()
+                    .then_some(std::slice::from_ref(&su.motor)),
             };
             run::<f64>(
                 &[c],
@@ -298,30 +302,36 @@ impl World {
                 for ((s, r), e) in self.drones.iter_mut().zip(rpm).zip(&self.external_force) {
                     let extras = Extras {
                         force: e.as_ref().map(std::slice::from_ref),
-                        motor: su.motor,
+                        motor: su
+                            .motor
+                            .is_some()
+                            .then_some(std::slice::from_ref(&su.motor)),
                     };
                     let (s, r) = (std::slice::from_mut(s), std::slice::from_ref(r));
                     run::<f64>(&cs[..1], physics, floor, geo, s, r, n, None, extras);
                 }
                 return;
             }
-            let extras = Extras {
+            let motors = [su.motor; MAX_LANES];
+            let motor = |lanes: usize| su.motor.is_some().then_some(&motors[..lanes]);
+            let extras = |lanes: usize| Extras {
                 force: None,
-                motor: su.motor,
+                motor: motor(lanes),
             };
             let mut drones = self.drones.chunks_exact_mut(MAX_LANES);
             let mut rows = rpm.chunks_exact(MAX_LANES);
             for (s, r) in drones.by_ref().zip(rows.by_ref()) {
-                run::<Lanes<MAX_LANES>>(&cs, physics, floor, geo, s, r, n, None, extras);
+                let e = extras(MAX_LANES);
+                run::<Lanes<MAX_LANES>>(&cs, physics, floor, geo, s, r, n, None, e);
             }
             let (s, r) = (drones.into_remainder(), rows.remainder());
             for (s, r) in s.chunks_exact_mut(2).zip(r.chunks_exact(2)) {
-                run::<Lanes<2>>(&cs[..2], physics, floor, geo, s, r, n, None, extras);
+                run::<Lanes<2>>(&cs[..2], physics, floor, geo, s, r, n, None, extras(2));
             }
             if s.len() % 2 == 1 {
                 let l = s.len() - 1;
                 let (s, r) = (&mut s[l..], &r[l..]);
-                run::<f64>(&cs[..1], physics, floor, geo, s, r, n, None, extras);
+                run::<f64>(&cs[..1], physics, floor, geo, s, r, n, None, extras(1));
             }
         }
     }
@@ -329,7 +339,7 @@ impl World {
     /// Control steps of several one-drone worlds: the same as `world.step_control(&[rpm])`
     /// for each `(world, rpm)` in turn, bit for bit, but faster: consecutive worlds with the
     /// same settings and collision body (as the environments of a vectorised env, even with
-    /// randomised airframes) and with or without external forces alike are stepped together,
+    /// randomised airframes and rotor models) and with or without external forces alike are stepped together,
     /// four at a time, so that the processor overlaps their physics (one drone alone leaves
     /// most of it idle, see the crate docs, "Performance"); other worlds are stepped one by
     /// one. Panics if a world does not hold exactly one drone.
@@ -378,16 +388,23 @@ impl World {
             let n = su.config.substeps();
             let mut cs = [&su.consts; MAX_LANES];
             let mut forces = [[0.0; 3]; MAX_LANES];
+            let mut motors = [None; MAX_LANES];
             let with_force = first.external_force[0].is_some();
             for (l, w) in group.iter().enumerate() {
                 let w = w.as_deref().expect("grouped world");
                 states[l] = w.drones[0];
                 cs[l] = &w.setup.consts;
                 forces[l] = w.external_force[0].unwrap_or([0.0; 3]);
+                motors[l] = w.setup.motor;
             }
             let extras = |a: usize, b: usize| Extras {
                 force: with_force.then_some(&forces[a..b]),
-                motor: su.motor,
+                // Each lane its own rotor model (drawn per episode); none at all: the
+                // kernel's loop without one.
+                motor: motors[a..b]
+                    .iter()
+                    .any(Option::is_some)
+                    .then_some(&motors[a..b]),
             };
             let s = &mut states[..len];
             match len {

@@ -1,7 +1,9 @@
 //! Known-answer tests of the disturbances (motor lag and rate limit, external force, per-world
 //! airframes), and their agreement between one-by-one and batched stepping.
 
-use cppo_dynamics::{DroneParams, DroneState, MotorParams, Physics, SimConfig, World, HOVER_RPM};
+use cppo_dynamics::{
+    quat_from_rpy, DroneParams, DroneState, MotorParams, Physics, SimConfig, World, HOVER_RPM,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -199,40 +201,96 @@ fn random_params(rng: &mut ChaCha8Rng) -> DroneParams {
     p
 }
 
+/// Seven one-drone worlds, each with its own airframe; with `extras`, each with its own rotor
+/// model (lags of 0-30 ms, one with a rate limit, one without a model: worlds drawn per
+/// episode) and wind. Starts from the floor (tilted, so that it tips over) up to 1.8 m.
+fn mixed_worlds(physics: Physics, extras: bool, rng: &mut ChaCha8Rng) -> Vec<World> {
+    (0..7)
+        .map(|i| {
+            let motor = (extras && i != 3).then_some(MotorParams {
+                tau: 0.005 * i as f64,
+                rate_limit: if i == 5 { 2.0e6 } else { f64::INFINITY },
+            });
+            let mut w = world_with(physics, DroneParams::cf2x(), None);
+            w.set_motor(motor).unwrap();
+            w.set_params(random_params(rng));
+            let mut s = *w.drone(0);
+            s.pos = [0.1 * i as f64, 0.0, 0.02 + 0.3 * i as f64];
+            s.quat = quat_from_rpy([0.3 * (i % 2) as f64, -0.1, 0.2 * i as f64]);
+            s.last_rpm = [HOVER_RPM; 4];
+            w.set_drone(0, s);
+            if extras {
+                w.set_external_force(0, Some([0.002 * i as f64, -0.001, 0.0005]));
+            }
+            w
+        })
+        .collect()
+}
+
+fn random_rpms(n: usize, rng: &mut ChaCha8Rng) -> Vec<[f64; 4]> {
+    (0..n)
+        .map(|_| std::array::from_fn(|_| HOVER_RPM * rng.random_range(0.9..1.1)))
+        .collect()
+}
+
 #[test]
 fn batched_worlds_with_different_airframes_match_one_by_one() {
     for physics in Physics::ALL {
         for extras in [false, true] {
             let mut rng = ChaCha8Rng::seed_from_u64(9);
-            let motor = extras.then_some(MotorParams {
-                tau: 0.02,
-                rate_limit: 2.0e6,
-            });
-            let mut worlds: Vec<World> = (0..7)
-                .map(|i| {
-                    let mut w = world_with(physics, DroneParams::cf2x(), motor);
-                    w.set_params(random_params(&mut rng));
-                    let mut s = *w.drone(0);
-                    s.pos = [0.1 * i as f64, 0.0, 0.02 + 0.3 * i as f64];
-                    w.set_drone(0, s);
-                    if extras {
-                        w.set_external_force(0, Some([0.002 * i as f64, -0.001, 0.0005]));
-                    }
-                    w
-                })
-                .collect();
+            let mut worlds = mixed_worlds(physics, extras, &mut rng);
             let mut single = worlds.clone();
+            let mut contacts = 0;
             for step in 0..40 {
-                let rpm: Vec<[f64; 4]> = (0..worlds.len())
-                    .map(|_| std::array::from_fn(|_| HOVER_RPM * rng.random_range(0.9..1.1)))
-                    .collect();
+                let rpm = random_rpms(worlds.len(), &mut rng);
                 World::step_control_each(worlds.iter_mut().zip(rpm.iter().copied()));
                 for (w, r) in single.iter_mut().zip(&rpm) {
                     w.step_control(&[*r]);
                 }
                 for (i, (a, b)) in worlds.iter().zip(&single).enumerate() {
                     assert_eq!(a.drone(0), b.drone(0), "{physics} {extras} step {step} {i}");
+                    contacts += a.drone(0).contact;
                 }
+            }
+            if physics.is_pyb() {
+                assert!(contacts > 0, "{physics}: the floor was never touched");
+            }
+        }
+    }
+}
+
+/// The kernels compiled for AVX2 + FMA (where the CPU has them) and for the x86-64 baseline
+/// give the same bits, in every mode, batched and alone, with floor contact and every
+/// disturbance.
+#[test]
+fn portable_and_simd_kernels_agree_bit_for_bit() {
+    for physics in Physics::ALL {
+        for extras in [false, true] {
+            let run = |portable: bool| {
+                cppo_dynamics::set_portable_kernels(portable);
+                let mut rng = ChaCha8Rng::seed_from_u64(21);
+                let mut worlds = mixed_worlds(physics, extras, &mut rng);
+                let mut trace = Vec::new();
+                for _ in 0..60 {
+                    let rpm = random_rpms(worlds.len(), &mut rng);
+                    World::step_control_each(worlds.iter_mut().zip(rpm.iter().copied()));
+                    worlds[6].step_physics(&rpm[6..]);
+                    trace.extend(worlds.iter().map(|w| *w.drone(0)));
+                }
+                cppo_dynamics::set_portable_kernels(false);
+                trace
+            };
+            let (simd, portable) = (run(false), run(true));
+            for (k, (a, b)) in simd.iter().zip(&portable).enumerate() {
+                let bits = |s: &DroneState| {
+                    let v = [s.pos, s.vel, s.ang_vel, s.body_rates];
+                    (
+                        v.map(|x| x.map(f64::to_bits)),
+                        s.quat.map(f64::to_bits),
+                        s.contact,
+                    )
+                };
+                assert_eq!(bits(a), bits(b), "{physics} {extras}: state {k}");
             }
         }
     }
