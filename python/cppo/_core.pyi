@@ -47,7 +47,7 @@ class VecCore:
     ) -> tuple[F32, npt.NDArray[np.uint64]]: ...
     def step(
         self, actions: F32
-    ) -> tuple[F32, F64, B, B, F64, B, npt.NDArray[np.uint8], F64, F64, B,
+    ) -> tuple[F32, F64, B, Optional[npt.NDArray[np.intp]], bool,
                tuple[Optional[F32],
                      Optional[tuple[F64, F64, npt.NDArray[np.uint32], B, F64]],
                      Optional[npt.NDArray[np.uint64]]]]: ...

@@ -62,6 +62,7 @@ class CppoVectorEnv(VectorEnv):
         self.render_mode = render_mode
         self._same_step = mode == AutoresetMode.SAME_STEP
         self._all = np.ones(self.num_envs, dtype=np.bool_)
+        self._no_crash = _CRASH[np.zeros(self.num_envs, dtype=np.intp)]
         self._seeded = False
 
     @property
@@ -105,15 +106,14 @@ class CppoVectorEnv(VectorEnv):
         if (type(actions) is not np.ndarray or actions.dtype != np.float32
                 or actions.ndim != 2):
             actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
-        (obs, rew, term, trunc, cost, goal, crash, clr, gd, auto,
+        # Few arrays from Rust, rows taken as views: the per-call cost is a few microseconds.
+        (obs, values, flags, crash, any_end,
          (final_obs, totals, reset_seeds)) = self._core.step(actions)
-        ended = term | trunc
-        if self._same_step:
-            # Ended sub-environments report their reset info; their step info is final_info.
-            valid = ~ended if totals is not None else self._all
-        else:
-            valid = ~auto if reset_seeds is not None else self._all
-        infos = _step_infos(cost, goal, crash, clr, gd, totals, ended, valid)
+        rew, cost, clr, gd = values
+        term, trunc, goal, auto, ended, valid, reported_end = flags
+        names = self._no_crash.copy() if crash is None else _CRASH[crash]
+        infos = _step_infos(names, goal, clr, gd, totals if any_end else None, reported_end,
+                            valid)
         infos["cost"], infos["_cost"] = cost, self._all
         if reset_seeds is not None:
             started = ended if self._same_step else auto
@@ -123,7 +123,7 @@ class CppoVectorEnv(VectorEnv):
             for i in np.flatnonzero(ended):
                 fo[i] = final_obs[i]
             infos["final_obs"], infos["_final_obs"] = fo, ended
-            final_info = _step_infos(cost, goal, crash, clr, gd, totals, ended, ended)
+            final_info = _step_infos(names, goal, clr, gd, totals, ended, ended)
             final_info["cost"], final_info["_cost"] = cost, ended
             infos["final_info"], infos["_final_info"] = final_info, ended
         return obs, rew, term, trunc, infos
@@ -138,18 +138,18 @@ class CppoVectorEnv(VectorEnv):
         pass
 
 
-def _step_infos(cost, goal, crash, clr, gd, totals, ended, mask) -> dict:
-    info = {"crash": _CRASH[crash], "_crash": mask, "clearance": clr, "_clearance": mask,
+def _step_infos(names, goal, clr, gd, totals, ended, mask) -> dict:
+    """The step's info dict over ``mask``; with ``totals``, the episode totals of ``ended``
+    (the episodes that ended and are reported under ``mask``: at least one)."""
+    info = {"crash": names, "_crash": mask, "clearance": clr, "_clearance": mask,
             "goal_reached": goal, "_goal_reached": mask, "goal_distance": gd,
             "_goal_distance": mask}
     if totals is not None:
-        em = ended & mask
-        if em.any():
-            r, c, length, g, mc = totals
-            info["episode"] = {"r": r, "_r": em, "c": c, "_c": em, "l": length, "_l": em,
-                               "goal": g, "_goal": em, "min_clearance": mc,
-                               "_min_clearance": em}
-            info["_episode"] = em
+        r, c, length, g, mc = totals
+        info["episode"] = {"r": r, "_r": ended, "c": c, "_c": ended, "l": length, "_l": ended,
+                           "goal": g, "_goal": ended, "min_clearance": mc,
+                           "_min_clearance": ended}
+        info["_episode"] = ended
     return info
 
 

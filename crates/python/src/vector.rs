@@ -5,12 +5,18 @@ use crate::config::{env_config, from_toml, to_toml};
 use crate::convert::{guard, overrides, value_error};
 use crate::env::{crash_code, obs_bounds};
 use cppo_env::{stream_rng, EnvSnapshot, NavEnv, RngState, StepInfo, ACT_DIM};
+use numpy::ndarray::Array2;
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyTuple};
 use rand::RngCore;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+
+/// An array of the wrong length (a bug of this file, not of the caller's input).
+fn shape_error(e: numpy::ndarray::ShapeError) -> PyErr {
+    pyo3::exceptions::PyRuntimeError::new_err(format!("VecCore.step: {e}"))
+}
 
 /// When a finished sub-environment restarts (Gymnasium's `AutoresetMode`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -246,12 +252,17 @@ impl VecCore {
     }
 
     /// One step of every environment with its row of `actions` (N × 4 float32). Returns
-    /// (obs, rewards, terminated, truncated, costs, goal_reached, crash codes, clearance,
-    /// goal_distance, autoreset mask, (final_obs or None, episode totals or None, episode
-    /// seeds or None)); final_obs (SAME_STEP) and the totals (return, cost, length, goal, min
-    /// clearance arrays, rows valid where the episode ended) are only built on a step where
-    /// some episode ended, the episode seeds (valid where an episode started) on a step where
-    /// some environment was reset.
+    /// (obs (N × obs_dim), values (4 × N float64: reward, cost, clearance, goal distance),
+    /// flags (7 × N bool: terminated, truncated, goal reached, autoreset, ended, valid,
+    /// reported end), crash codes (N intp) or None where nobody crashed, whether any reported
+    /// end is set, (final_obs or None, episode totals or None, episode seeds or None)).
+    /// `valid` marks the environments whose step info this step reports (not those reset on
+    /// it: NEXT_STEP's autoreset, SAME_STEP's ended ones, whose info is the final one);
+    /// `reported end` = ended and valid. final_obs (SAME_STEP) and the totals (return, cost,
+    /// length, goal, min clearance arrays, rows valid where the episode ended) are only built
+    /// on a step where some episode ended, the episode seeds (valid where an episode started)
+    /// on a step where some environment was reset. Few arrays, each built once: the Python
+    /// side takes rows of them as views.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -299,17 +310,44 @@ impl VecCore {
                     self.f64s(py, |i| i.ep_min_clearance),
                 )
             });
+            let mut values = Vec::with_capacity(4 * n);
+            for f in [
+                |i: &StepInfo| i.reward,
+                |i: &StepInfo| i.cost,
+                |i: &StepInfo| i.clearance,
+                |i: &StepInfo| i.goal_distance,
+            ] {
+                values.extend(self.infos.iter().map(f));
+            }
+            let mut flags = Vec::with_capacity(7 * n);
+            flags.extend(self.infos.iter().map(|i| i.terminated));
+            flags.extend(self.infos.iter().map(|i| i.truncated));
+            flags.extend(self.infos.iter().map(|i| i.goal_reached));
+            flags.extend_from_slice(&self.autoreset);
+            flags.extend_from_slice(&self.ended);
+            // The rows of this step's info: all, unless some were reset on it.
+            let valid = |i: usize| match self.mode {
+                Autoreset::SameStep => !self.ended[i],
+                Autoreset::NextStep => !self.autoreset[i],
+                Autoreset::Disabled => true,
+            };
+            flags.extend((0..n).map(valid));
+            // Episodes that ended on this step and whose info this step reports.
+            flags.extend((0..n).map(|i| self.ended[i] && valid(i)));
+            let any_reported_end = (0..n).any(|i| self.ended[i] && valid(i));
+            let crashed = self.infos.iter().any(|i| i.crash.is_some());
+            // Codes as intp: numpy indexes with them without a cast.
+            let crash = crashed.then(|| {
+                PyArray1::from_iter(py, self.infos.iter().map(|i| crash_code(i.crash) as isize))
+            });
+            let values = Array2::from_shape_vec((4, n), values).map_err(shape_error)?;
+            let flags = Array2::from_shape_vec((7, n), flags).map_err(shape_error)?;
             (
                 self.rows(py, &self.obs)?,
-                self.f64s(py, |i| i.reward),
-                self.bools(py, |i| i.terminated),
-                self.bools(py, |i| i.truncated),
-                self.f64s(py, |i| i.cost),
-                self.bools(py, |i| i.goal_reached),
-                PyArray1::from_iter(py, self.infos.iter().map(|i| crash_code(i.crash))),
-                self.f64s(py, |i| i.clearance),
-                self.f64s(py, |i| i.goal_distance),
-                PyArray1::from_slice(py, &self.autoreset),
+                PyArray2::from_owned_array(py, values),
+                PyArray2::from_owned_array(py, flags),
+                crash,
+                any_reported_end,
                 (final_obs, totals, reset_seeds),
             )
                 .into_pyobject(py)
