@@ -150,8 +150,9 @@
 //! downwash, which couples them) and several one-drone worlds of one setup
 //! ([`World::step_control_each`], e.g. the environments of a vectorised env) run four per
 //! kernel call, every operation applied to all four lanes, which overlaps their chains: ≈ 3.3 M
-//! control steps/s per core in PYB and ≈ 5.5 M in DYN (x86-64 baseline, two lanes per SIMD
-//! instruction). Where the CPU has AVX2 and FMA the kernels run compiled for them (four lanes
+//! control steps/s per core in PYB and ≈ 5.5 M in DYN on the Intel Xeon of the first
+//! measurements (x86-64 baseline, two lanes per SIMD instruction; 1.1 M and 1.8 M on a 2.0 GHz
+//! AMD EPYC). Where the CPU has AVX2 and FMA the kernels run compiled for them (four lanes
 //! per instruction, `mul_add` one instruction; chosen at run time, see
 //! [`set_portable_kernels`]). Each lane performs exactly the operations of one drone alone, so
 //! the results are bit-identical to stepping the drones one by one, on either path. Worlds
