@@ -118,6 +118,13 @@ impl Setup {
         }
     }
 
+    /// The rotor model as the kernels take it for one lane (`None`: no model).
+    fn motor_lane(&self) -> Option<&[Option<MotorStep>]> {
+        self.motor
+            .is_some()
+            .then_some(std::slice::from_ref(&self.motor))
+    }
+
     /// True if drones of `self` and `other` can share a kernel call: the same settings and
     /// collision body (the airframe constants and the rotor model may differ lane by lane).
     fn same_kernel(&self, other: &Setup) -> bool {
@@ -246,10 +253,7 @@ impl World {
             let ext = self.external_force[i].as_ref();
             let extras = Extras {
                 force: ext.map(std::slice::from_ref),
-                motor: su
-                    .motor
-                    .is_some()
-                    .then_some(std::slice::from_ref(&su.motor)),
+                motor: su.motor_lane(),
             };
             run::<f64>(
                 &[c],
@@ -302,10 +306,7 @@ impl World {
                 for ((s, r), e) in self.drones.iter_mut().zip(rpm).zip(&self.external_force) {
                     let extras = Extras {
                         force: e.as_ref().map(std::slice::from_ref),
-                        motor: su
-                            .motor
-                            .is_some()
-                            .then_some(std::slice::from_ref(&su.motor)),
+                        motor: su.motor_lane(),
                     };
                     let (s, r) = (std::slice::from_mut(s), std::slice::from_ref(r));
                     run::<f64>(&cs[..1], physics, floor, geo, s, r, n, None, extras);
@@ -339,10 +340,10 @@ impl World {
     /// Control steps of several one-drone worlds: the same as `world.step_control(&[rpm])`
     /// for each `(world, rpm)` in turn, bit for bit, but faster: consecutive worlds with the
     /// same settings and collision body (as the environments of a vectorised env, even with
-    /// randomised airframes and rotor models) and with or without external forces alike are stepped together,
-    /// four at a time, so that the processor overlaps their physics (one drone alone leaves
-    /// most of it idle, see the crate docs, "Performance"); other worlds are stepped one by
-    /// one. Panics if a world does not hold exactly one drone.
+    /// randomised airframes and rotor models) and with or without external forces alike are
+    /// stepped together, four at a time, so that the processor overlaps their physics (one
+    /// drone alone leaves most of it idle, see the crate docs, "Performance"); other worlds
+    /// are stepped one by one. Panics if a world does not hold exactly one drone.
     pub fn step_control_each<'a>(items: impl IntoIterator<Item = (&'a mut World, [f64; 4])>) {
         let mut group: [Option<&'a mut World>; MAX_LANES] = std::array::from_fn(|_| None);
         let mut rpm = [[0.0; 4]; MAX_LANES];
