@@ -152,19 +152,37 @@ struct Call<'a, R> {
 }
 
 impl<R: Real> Call<'_, R> {
+    /// The kernel of `physics`.
     #[inline(always)]
     fn go(self) {
-        dispatch::<R>(
-            self.c,
-            self.physics,
-            self.floor,
-            self.geo,
-            self.s,
-            self.rpm,
-            self.n,
-            self.downwash,
-            self.extras,
-        );
+        let Self {
+            c,
+            physics,
+            floor,
+            geo,
+            s,
+            rpm,
+            n,
+            downwash,
+            extras,
+            lanes: _,
+        } = self;
+        let dw = downwash.map(R::splat);
+        match physics {
+            Physics::Dyn => run_dyn::<R>(c, floor, geo, s, rpm, n, extras),
+            Physics::Pyb | Physics::PybDw => {
+                run_pyb::<R, false, false, false>(c, floor, geo, s, rpm, n, dw, extras)
+            }
+            Physics::PybGnd => {
+                run_pyb::<R, true, false, false>(c, floor, geo, s, rpm, n, dw, extras)
+            }
+            Physics::PybDrag => {
+                run_pyb::<R, false, true, false>(c, floor, geo, s, rpm, n, dw, extras)
+            }
+            Physics::PybGndDragDw => {
+                run_pyb::<R, true, true, true>(c, floor, geo, s, rpm, n, dw, extras)
+            }
+        }
     }
 }
 
@@ -173,33 +191,6 @@ impl<R: Real> pulp::WithSimd for Call<'_, R> {
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) {
         self.go();
-    }
-}
-
-/// [`run`] after the checks: the kernel of `physics`.
-#[inline(always)]
-fn dispatch<R: Real>(
-    c: &[&Consts],
-    physics: Physics,
-    floor: Option<&FloorParams>,
-    geo: &FloorGeometry,
-    s: &mut [DroneState],
-    rpm: &[[f64; 4]],
-    n: u32,
-    downwash: Option<f64>,
-    extras: Extras<'_>,
-) {
-    let dw = downwash.map(R::splat);
-    match physics {
-        Physics::Dyn => run_dyn::<R>(c, floor, geo, s, rpm, n, extras),
-        Physics::Pyb | Physics::PybDw => {
-            run_pyb::<R, false, false, false>(c, floor, geo, s, rpm, n, dw, extras)
-        }
-        Physics::PybGnd => run_pyb::<R, true, false, false>(c, floor, geo, s, rpm, n, dw, extras),
-        Physics::PybDrag => run_pyb::<R, false, true, false>(c, floor, geo, s, rpm, n, dw, extras),
-        Physics::PybGndDragDw => {
-            run_pyb::<R, true, true, true>(c, floor, geo, s, rpm, n, dw, extras)
-        }
     }
 }
 
