@@ -114,8 +114,9 @@ pub(crate) fn run<R: Real>(
         extras,
         lanes: std::marker::PhantomData,
     };
-    // DYN's shorter chain measured slower compiled for AVX2 (1.6 M against 2.0 M control
-    // steps/s of 16 worlds, `cargo bench -p cppo-dynamics`): it keeps the baseline.
+    // DYN's shorter chain measured slower compiled for AVX2 (1.61 M against 1.72-1.76 M
+    // control steps/s of 16 worlds, medians of `cargo bench -p cppo-dynamics` on a 2.0 GHz
+    // AMD EPYC): it keeps the baseline.
     #[cfg(target_arch = "x86_64")]
     if physics != Physics::Dyn && !PORTABLE.load(Ordering::Relaxed) {
         if let Some(simd) = pulp::x86::V3::try_new() {
