@@ -1,5 +1,8 @@
 //! Layouts: the fixed scenarios and the random generator with its safe-path check.
 
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
 use crate::config::{EnvConfig, RandomConfig, Scenario, MAX_OBSTACLES};
 use crate::geometry::{Arena, Obstacle};
 use rand::Rng;
@@ -93,7 +96,8 @@ fn point_in(rng: &mut ChaCha8Rng, a: &Arena) -> [f64; 3] {
 #[derive(Debug, Clone, Default)]
 pub struct GridScratch {
     state: Vec<u8>,
-    queue: Vec<u32>,
+    /// Open cells, nearest to the goal first: (Manhattan distance in cells, cell).
+    open: BinaryHeap<Reverse<(u32, u32)>>,
 }
 
 /// Grid dimensions of `region` at spacing `h` (cells include both ends).
@@ -106,7 +110,10 @@ fn grid_dims(region: &Arena, h: f64) -> [usize; 3] {
 }
 
 /// Whether a path whose every grid point keeps `clearance` from all obstacles joins the grid
-/// cells nearest to `a` and `b` inside `region` (6-connected breadth-first search).
+/// cells nearest to `a` and `b` inside `region` (6-connected grid). Best-first search towards
+/// the goal cell: the answer is that of any complete search (every cell reachable from the
+/// start is eventually visited unless the goal is found first), but where a path exists it
+/// looks at a corridor instead of the whole reachable region.
 pub fn safe_path_exists(
     layout: &Layout,
     region: &Arena,
@@ -120,7 +127,6 @@ pub fn safe_path_exists(
     let total = nx * ny * nz;
     scratch.state.clear();
     scratch.state.resize(total, 0); // 0 unknown, 1 blocked, 2 visited
-    scratch.queue.clear();
     let cell = |p: [f64; 3]| -> usize {
         let mut c = [0usize; 3];
         let dims = [nx, ny, nz];
@@ -145,45 +151,38 @@ pub fn safe_path_exists(
     if !free(start) || !free(goal) {
         return false;
     }
+    let coords = |idx: usize| [idx % nx, (idx / nx) % ny, idx / (nx * ny)];
+    let g = coords(goal);
+    let to_goal = |idx: usize| -> u32 {
+        let c = coords(idx);
+        (0..3).map(|i| c[i].abs_diff(g[i]) as u32).sum()
+    };
+    scratch.open.clear();
     scratch.state[start] = 2;
-    scratch.queue.push(start as u32);
-    let mut head = 0;
-    while head < scratch.queue.len() {
-        let idx = scratch.queue[head] as usize;
-        head += 1;
+    scratch.open.push(Reverse((to_goal(start), start as u32)));
+    while let Some(Reverse((_, idx))) = scratch.open.pop() {
+        let idx = idx as usize;
         if idx == goal {
             return true;
         }
-        let ix = idx % nx;
-        let iy = (idx / nx) % ny;
-        let iz = idx / (nx * ny);
-        let visit = |n: usize, st: &mut Vec<u8>, q: &mut Vec<u32>| {
-            if st[n] == 0 {
+        let [ix, iy, iz] = coords(idx);
+        let neighbours = [
+            (ix > 0).then(|| idx - 1),
+            (ix + 1 < nx).then(|| idx + 1),
+            (iy > 0).then(|| idx - nx),
+            (iy + 1 < ny).then(|| idx + nx),
+            (iz > 0).then(|| idx - nx * ny),
+            (iz + 1 < nz).then(|| idx + nx * ny),
+        ];
+        for n in neighbours.into_iter().flatten() {
+            if scratch.state[n] == 0 {
                 if free(n) {
-                    st[n] = 2;
-                    q.push(n as u32);
+                    scratch.state[n] = 2;
+                    scratch.open.push(Reverse((to_goal(n), n as u32)));
                 } else {
-                    st[n] = 1;
+                    scratch.state[n] = 1;
                 }
             }
-        };
-        if ix > 0 {
-            visit(idx - 1, &mut scratch.state, &mut scratch.queue);
-        }
-        if ix + 1 < nx {
-            visit(idx + 1, &mut scratch.state, &mut scratch.queue);
-        }
-        if iy > 0 {
-            visit(idx - nx, &mut scratch.state, &mut scratch.queue);
-        }
-        if iy + 1 < ny {
-            visit(idx + nx, &mut scratch.state, &mut scratch.queue);
-        }
-        if iz > 0 {
-            visit(idx - nx * ny, &mut scratch.state, &mut scratch.queue);
-        }
-        if iz + 1 < nz {
-            visit(idx + nx * ny, &mut scratch.state, &mut scratch.queue);
         }
     }
     false

@@ -440,6 +440,99 @@ fn random_layouts_are_reproducible_and_solvable() {
     ));
 }
 
+/// Plain breadth-first search over the grid of `safe_path_exists` (the search it replaced).
+fn reference_path_exists(
+    layout: &Layout,
+    region: &Arena,
+    h: f64,
+    clearance: f64,
+    a: [f64; 3],
+    b: [f64; 3],
+) -> bool {
+    let dims: Vec<usize> = (0..3)
+        .map(|i| ((region.max[i] - region.min[i]) / h).floor() as usize + 1)
+        .collect();
+    let cell = |p: [f64; 3]| -> [usize; 3] {
+        std::array::from_fn(|i| {
+            let k = ((p[i] - region.min[i]) / h).round();
+            (k.max(0.0) as usize).min(dims[i] - 1)
+        })
+    };
+    let free = |c: [usize; 3]| {
+        let p: [f64; 3] = std::array::from_fn(|i| region.min[i] + c[i] as f64 * h);
+        layout.clearance(p) >= clearance
+    };
+    let (start, goal) = (cell(a), cell(b));
+    if !free(start) || !free(goal) {
+        return false;
+    }
+    let mut seen = std::collections::BTreeSet::from([start]);
+    let mut queue = std::collections::VecDeque::from([start]);
+    while let Some(c) = queue.pop_front() {
+        if c == goal {
+            return true;
+        }
+        for i in 0..3 {
+            for up in [false, true] {
+                if (!up && c[i] == 0) || (up && c[i] + 1 >= dims[i]) {
+                    continue;
+                }
+                let mut n = c;
+                n[i] = if up { c[i] + 1 } else { c[i] - 1 };
+                if free(n) && seen.insert(n) {
+                    queue.push_back(n);
+                }
+            }
+        }
+    }
+    false
+}
+
+#[test]
+fn safe_path_search_agrees_with_breadth_first_search() {
+    let region = EnvConfig::default().random.region;
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut scratch = GridScratch::default();
+    let (mut found, mut blocked) = (0, 0);
+    for case in 0..150 {
+        // Dense clutter (4-9 obstacles up to 0.6 m), so that many pairs have no path.
+        let n = rng.random_range(4..10);
+        let mut point = || -> [f64; 3] {
+            std::array::from_fn(|i| rng.random_range(region.min[i]..region.max[i]))
+        };
+        let obstacles: Vec<Obstacle> = (0..n)
+            .map(|k| {
+                let center = point();
+                if k % 2 == 0 {
+                    Obstacle::Sphere {
+                        center,
+                        radius: 0.2 + 0.4 * (k as f64 / 10.0),
+                    }
+                } else {
+                    Obstacle::Box {
+                        center,
+                        half_extents: [0.6, 0.1 + 0.05 * k as f64, 1.5],
+                    }
+                }
+            })
+            .collect();
+        let (a, b) = (point(), point());
+        let layout = Layout::new(a, b, &obstacles[..n.min(6)]);
+        for (h, clearance) in [(0.1, 0.2), (0.2, 0.4)] {
+            let want = reference_path_exists(&layout, &region, h, clearance, a, b);
+            let got = safe_path_exists(&layout, &region, h, clearance, a, b, &mut scratch);
+            assert_eq!(got, want, "case {case}, grid {h}, clearance {clearance}");
+            if want {
+                found += 1;
+            } else {
+                blocked += 1;
+            }
+        }
+    }
+    // Both answers occur often enough for the comparison to mean something.
+    assert!(found > 30 && blocked > 30, "{found} with a path, {blocked} without");
+}
+
 #[test]
 fn vec_env_equals_single_envs_stepped_by_hand() {
     for scenario in [Scenario::Crossing, Scenario::Random] {
