@@ -180,7 +180,8 @@ pub struct FloorParams {
     /// Fraction of any deeper penetration removed per physics step, dimensionless, in (0, 1]
     /// (default: 0.2, Bullet's default contact ERP).
     pub erp: f64,
-    /// Projected Gauss–Seidel sweeps over the contact points per physics step (default: 16).
+    /// Largest number of projected Gauss–Seidel sweeps over the contact points per physics step;
+    /// they stop early once a sweep changes nothing, bit for bit (default: 32).
     pub iterations: u32,
     /// Largest contact count reported in [`crate::DroneState::contact`] (default: 4, the size
     /// of a Bullet contact manifold).

@@ -32,8 +32,9 @@ impl FloorGeometry {
         Self {
             vertices,
             reach: (radius * radius + 0.25 * height * height).sqrt(),
-            radius,
-            half_height: 0.5 * height,
+            // Magnitudes: the vertices are the same for a negative radius or height.
+            radius: radius.abs(),
+            half_height: 0.5 * height.abs(),
         }
     }
 
@@ -169,11 +170,14 @@ pub(crate) fn solve(
     if lowest_gap > sweep {
         return 0;
     }
-    solve_near(fp, geo, body, vel, omega, dt, sweep)
+    solve_near::<true>(fp, geo, body, vel, omega, dt, sweep).0
 }
 
+/// The solve of [`solve`] for a body near the floor: (contact count, sweeps run).
+/// `FIXED_POINT_EXIT`: stop the sweeps at an exact fixed point (always, outside the test that
+/// checks that this changes nothing).
 #[inline(never)]
-fn solve_near(
+fn solve_near<const FIXED_POINT_EXIT: bool>(
     fp: &FloorParams,
     geo: &FloorGeometry,
     body: &Body<'_>,
@@ -181,11 +185,11 @@ fn solve_near(
     omega: &mut [f64; 3],
     dt: f64,
     sweep: f64,
-) -> u32 {
+) -> (u32, u32) {
     let r = body.rot;
     // The sphere of `reach` came close; the prism at this attitude may not (no candidate).
     if body.pos[2] + geo.lowest_bound(r[2]) - fp.margin + fp.rest_penetration >= sweep {
-        return 0;
+        return (0, 0);
     }
     // World inverse inertia R J⁻¹ Rᵀ.
     let mut iw = [[0.0; 3]; 3];
@@ -222,7 +226,7 @@ fn solve_near(
         }
     }
     if nc == 0 {
-        return 0;
+        return (0, 0);
     }
     let chosen = select_manifold(&cand[..nc]);
 
@@ -247,10 +251,12 @@ fn solve_near(
     }
     let pts = &mut pts[..n];
     let (mut v, mut w) = (*vel, *omega);
+    // A sweep is a function of (v, w, the accumulated impulses) only: once one leaves them
+    // bit for bit unchanged, every later sweep would too, so the rest are skipped.
+    let mut before = sweep_bits(v, w, pts);
+    let mut sweeps = 0;
     for _ in 0..fp.iterations {
-        // A sweep is a function of (v, w, the accumulated impulses) only: once one leaves
-        // them bit for bit unchanged, every later sweep would too, so the rest are skipped.
-        let before = sweep_bits(v, w, pts);
+        sweeps += 1;
         for p in pts.iter_mut() {
             let r = p.r;
             // Normal: vertex velocity along z must reach `target`; impulse only pushes.
@@ -283,13 +289,15 @@ fn solve_near(
                 w[k] += p.wx[k] * dx + p.wy[k] * dy;
             }
         }
-        if sweep_bits(v, w, pts) == before {
+        let after = sweep_bits(v, w, pts);
+        if FIXED_POINT_EXIT && after == before {
             break;
         }
+        before = after;
     }
     *vel = v;
     *omega = w;
-    pts.iter().filter(|p| p.ln > 0.0).count() as u32
+    (pts.iter().filter(|p| p.ln > 0.0).count() as u32, sweeps)
 }
 
 /// The bits of everything a sweep of [`solve_near`] reads and writes: the velocities and
@@ -331,4 +339,89 @@ pub(crate) fn count(
         }
     }
     n.max(loaded).min(fp.max_contacts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::rotation;
+
+    /// Deterministic pseudo-random numbers in [-1, 1) (no RNG crate in this crate).
+    fn uniform(state: &mut u64) -> f64 {
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*state >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
+    fn random_quat(state: &mut u64) -> [f64; 4] {
+        let q: [f64; 4] = std::array::from_fn(|_| uniform(state));
+        let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+        q.map(|x| x / n)
+    }
+
+    #[test]
+    fn lowest_bound_is_below_every_vertex_and_close_to_the_lowest() {
+        let geo = FloorGeometry::new(0.06, 0.025);
+        let mut state = 3;
+        for _ in 0..2000 {
+            let r = rotation(random_quat(&mut state));
+            let lowest = geo
+                .vertices
+                .iter()
+                .map(|v| r[2][0] * v[0] + r[2][1] * v[1] + r[2][2] * v[2])
+                .fold(f64::INFINITY, f64::min);
+            let bound = geo.lowest_bound(r[2]);
+            // Below every vertex; above the lowest by at most the 32-gon's sag (r (1 − cos
+            // π/32) ≈ 0.3 mm) and the slack: a bound that prunes.
+            assert!(bound <= lowest, "{bound} > {lowest}");
+            assert!(lowest - bound < 3e-4, "{bound} far below {lowest}");
+        }
+    }
+
+    #[test]
+    fn stopping_at_the_fixed_point_changes_no_bit() {
+        let fp = FloorParams::default();
+        let geo = FloorGeometry::new(0.06, 0.025);
+        let mut state = 11;
+        let (mut stopped_early, mut in_contact) = (0, 0);
+        for case in 0..3000 {
+            let q = if case % 3 == 0 {
+                [0.0, 0.0, 0.0, 1.0]
+            } else {
+                random_quat(&mut state)
+            };
+            let rot = rotation(q);
+            let body = Body {
+                pos: [0.0, 0.0, 0.0125 + 0.03 * uniform(&mut state).abs()],
+                rot: &rot,
+                inv_mass: 1.0 / 0.027,
+                inv_inertia: [1.0 / 1.4e-5, 1.0 / 1.4e-5, 1.0 / 2.17e-5],
+            };
+            let vel: [f64; 3] = std::array::from_fn(|_| 0.5 * uniform(&mut state));
+            let omega: [f64; 3] = std::array::from_fn(|_| 3.0 * uniform(&mut state));
+            let dt = 1.0 / 240.0;
+            let sweep = 1.0;
+            let (mut v1, mut w1, mut v2, mut w2) = (vel, omega, vel, omega);
+            let (a, sweeps) = solve_near::<true>(&fp, &geo, &body, &mut v1, &mut w1, dt, sweep);
+            let (b, all) = solve_near::<false>(&fp, &geo, &body, &mut v2, &mut w2, dt, sweep);
+            let bits = |x: [f64; 3]| x.map(f64::to_bits);
+            assert_eq!(
+                (a, bits(v1), bits(w1)),
+                (b, bits(v2), bits(w2)),
+                "case {case}"
+            );
+            if a > 0 {
+                in_contact += 1;
+                if sweeps < all {
+                    stopped_early += 1;
+                }
+            }
+        }
+        // The comparison covers contacts solved to the end and contacts stopped early.
+        assert!(
+            in_contact > 500 && stopped_early > 100 && stopped_early < in_contact,
+            "{in_contact} in contact, {stopped_early} of them stopped early"
+        );
+    }
 }

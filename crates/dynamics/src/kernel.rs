@@ -138,7 +138,9 @@ pub fn set_portable_kernels(portable: bool) {
     PORTABLE.store(portable, Ordering::Relaxed);
 }
 
-/// The arguments of [`run`], as one value that [`pulp`] can run with the CPU's features.
+/// The arguments of [`run`], as one value that [`pulp`] can run with the CPU's features. (A
+/// closure handed to `V3::vectorize` was measured not to be inlined into the AVX2 function:
+/// its kernels stayed baseline code. Through `WithSimd` on this struct they are.)
 struct Call<'a, R> {
     c: &'a [&'a Consts],
     physics: Physics,
@@ -673,7 +675,7 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
 }
 
 /// `n` physics steps in DYN: gym-pybullet-drones' `_dynamics`, in NumPy's arithmetic.
-#[inline(always)]
+#[inline(never)] // DYN keeps the baseline kernel (see `run`): not copied into the AVX2 one.
 fn run_dyn<R: Real>(
     c: &[&Consts],
     floor: Option<&FloorParams>,

@@ -88,7 +88,8 @@
 //!   (`rest_penetration` = 11 µm inside the margin) instead of passing through it; a vertex
 //!   already deeper is pushed out by the fraction `erp` of the excess per step. The touching
 //!   vertices are reduced to at most four spanning the largest support area (as a Bullet
-//!   contact manifold), and the impulses are solved by 32 sweeps of projected Gauss–Seidel.
+//!   contact manifold), and the impulses are solved by up to 32 sweeps of projected
+//!   Gauss–Seidel (fewer once a sweep changes nothing).
 //! - [`DroneState::contact`] counts the vertices that carried a normal impulse during the step
 //!   or end it inside the margin, capped at 4; 0 = airborne.
 //!
@@ -152,9 +153,9 @@
 //! kernel call, every operation applied to all four lanes, which overlaps their chains: ≈ 3.3 M
 //! control steps/s per core in PYB and ≈ 5.5 M in DYN on the Intel Xeon of the first
 //! measurements (x86-64 baseline, two lanes per SIMD instruction; 1.1 M and 1.8 M on a 2.0 GHz
-//! AMD EPYC). Where the CPU has AVX2 and FMA the kernels run compiled for them (four lanes
-//! per instruction, `mul_add` one instruction; chosen at run time, see
-//! [`set_portable_kernels`]). Each lane performs exactly the operations of one drone alone, so
+//! AMD EPYC). Where the CPU has AVX2 and FMA the PYB kernels run compiled for them (four
+//! lanes per instruction, `mul_add` one instruction; chosen at run time, see
+//! [`set_portable_kernels`]; DYN measured slower that way and keeps the baseline). Each lane performs exactly the operations of one drone alone, so
 //! the results are bit-identical to stepping the drones one by one, on either path. Worlds
 //! whose rotor models differ (a lag drawn per episode) share kernel calls too.
 //!

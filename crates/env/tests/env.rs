@@ -495,8 +495,9 @@ fn safe_path_search_agrees_with_breadth_first_search() {
     let mut scratch = GridScratch::default();
     let (mut found, mut blocked) = (0, 0);
     for case in 0..150 {
-        // Dense clutter (4-9 obstacles up to 0.6 m), so that many pairs have no path.
-        let n = rng.random_range(4..10);
+        // Dense clutter (4-6 obstacles: spheres of 0.2-0.36 m, long boxes), so that many pairs
+        // have no path.
+        let n = rng.random_range(4..=6);
         let mut point = || -> [f64; 3] {
             std::array::from_fn(|i| rng.random_range(region.min[i]..region.max[i]))
         };
@@ -517,7 +518,7 @@ fn safe_path_search_agrees_with_breadth_first_search() {
             })
             .collect();
         let (a, b) = (point(), point());
-        let layout = Layout::new(a, b, &obstacles[..n.min(6)]);
+        let layout = Layout::new(a, b, &obstacles);
         for (h, clearance) in [(0.1, 0.2), (0.2, 0.4)] {
             let want = reference_path_exists(&layout, &region, h, clearance, a, b);
             let got = safe_path_exists(&layout, &region, h, clearance, a, b, &mut scratch);
@@ -530,7 +531,10 @@ fn safe_path_search_agrees_with_breadth_first_search() {
         }
     }
     // Both answers occur often enough for the comparison to mean something.
-    assert!(found > 30 && blocked > 30, "{found} with a path, {blocked} without");
+    assert!(
+        found > 30 && blocked > 30,
+        "{found} with a path, {blocked} without"
+    );
 }
 
 #[test]

@@ -326,15 +326,17 @@ impl VecCore {
             flags.extend_from_slice(&self.autoreset);
             flags.extend_from_slice(&self.ended);
             // The rows of this step's info: all, unless some were reset on it.
-            let valid = |i: usize| match self.mode {
+            flags.extend((0..n).map(|i| match self.mode {
                 Autoreset::SameStep => !self.ended[i],
                 Autoreset::NextStep => !self.autoreset[i],
                 Autoreset::Disabled => true,
-            };
-            flags.extend((0..n).map(valid));
+            }));
             // Episodes that ended on this step and whose info this step reports.
-            flags.extend((0..n).map(|i| self.ended[i] && valid(i)));
-            let any_reported_end = (0..n).any(|i| self.ended[i] && valid(i));
+            let valid_row = 5 * n;
+            for i in 0..n {
+                flags.push(self.ended[i] && flags[valid_row + i]);
+            }
+            let any_reported_end = flags[6 * n..].iter().any(|&e| e);
             let crashed = self.infos.iter().any(|i| i.crash.is_some());
             // Codes as intp: numpy indexes with them without a cast.
             let crash = crashed.then(|| {
