@@ -59,6 +59,7 @@ pub enum CostKind {
 /// ```text
 /// r = w_exp·e^(−exp_rate·d) − w_dist·d − low_penalty·[z < low_z] − far_penalty·[d > far_distance]
 ///     + hover_bonus·e^(−|v|)·[d < hover_radius] + goal_bonus·[goal reached] − crash_penalty·[crash]
+///     − speed.weight·max(0, |v| − speed.limit)
 /// ```
 /// (`[…]` is 1 when the condition holds, else 0).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -86,6 +87,21 @@ pub struct RewardConfig {
     pub goal_bonus: f64,
     /// One-off penalty on a crash (default: 0).
     pub crash_penalty: f64,
+    /// Penalty on flying faster than a limit (`[env.reward.speed]`; absent = none, the
+    /// default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub speed: Option<SpeedPenalty>,
+}
+
+/// A penalty per step on the speed above a limit: a drone that dashes at the goal cannot
+/// brake for an obstacle it comes upon (`[env.reward.speed]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedPenalty {
+    /// Speed above which the penalty applies, m/s.
+    pub limit: f64,
+    /// Penalty per step and per m/s above the limit.
+    pub weight: f64,
 }
 
 impl Default for RewardConfig {
@@ -102,6 +118,7 @@ impl Default for RewardConfig {
             hover_radius: 0.5,
             goal_bonus: 0.0,
             crash_penalty: 0.0,
+            speed: None,
         }
     }
 }
@@ -541,6 +558,14 @@ impl EnvConfig {
             ("reward.crash_penalty", r.crash_penalty),
         ] {
             check(key, v, fin_nonneg(v), "a finite number >= 0")?;
+        }
+        if let Some(sp) = r.speed {
+            for (key, v) in [
+                ("reward.speed.limit", sp.limit),
+                ("reward.speed.weight", sp.weight),
+            ] {
+                check(key, v, fin_nonneg(v), "a finite number >= 0")?;
+            }
         }
         check(
             "cost.safe_distance",

@@ -82,8 +82,8 @@ pub mod vec_env;
 
 pub use config::{
     ActionMode, BudgetObs, CostConfig, CostKind, CrashCost, CustomLayout, EnvConfig,
-    EnvConfigError, ObsConfig, RandomConfig, RewardConfig, Scenario, StartNoise, TerminationConfig,
-    MAX_OBSTACLES,
+    EnvConfigError, ObsConfig, RandomConfig, RewardConfig, Scenario, SpeedPenalty, StartNoise,
+    TerminationConfig, MAX_OBSTACLES,
 };
 pub use cppo_dynamics::InvalidSetting;
 pub use geometry::{Arena, Obstacle, SurfaceQuery};

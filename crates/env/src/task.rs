@@ -433,6 +433,9 @@ impl NavEnv {
         if crash.is_some() {
             reward -= r.crash_penalty;
         }
+        if let Some(sp) = r.speed {
+            reward -= sp.weight * (speed - sp.limit).max(0.0);
+        }
 
         let sd = self.cfg.cost.safe_distance;
         let mut cost = match self.cfg.cost.kind {

@@ -80,6 +80,45 @@ fn reward_and_cost_at_hand_computed_states() {
 }
 
 #[test]
+fn speed_penalty_charges_the_speed_above_the_limit() {
+    // Full thrust climbs from rest: the speed crosses the limit within the episode.
+    let base = custom([0.0, 0.0, 1.0], [0.0, 0.0, 2.5], vec![]);
+    let mut cfg = base.clone();
+    cfg.reward.speed = Some(SpeedPenalty {
+        limit: 0.5,
+        weight: 2.0,
+    });
+    let (mut a, mut b) = (NavEnv::new(&base).unwrap(), NavEnv::new(&cfg).unwrap());
+    let mut obs = vec![0.0; a.obs_dim()];
+    a.reset(3, &mut obs);
+    b.reset(3, &mut obs);
+    let mut charged = 0;
+    for _ in 0..40 {
+        let ra = a.step(&[1.0; 4], &mut obs).reward;
+        let rb = b.step(&[1.0; 4], &mut obs).reward;
+        let v = b.drone().vel;
+        let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let want = 2.0 * (speed - 0.5).max(0.0);
+        assert!(
+            (ra - rb - want).abs() < 1e-12,
+            "{ra} - {rb} != {want} at {speed} m/s"
+        );
+        charged += usize::from(want > 0.0);
+    }
+    assert!(
+        charged > 5 && charged < 40,
+        "the limit was crossed during the climb: {charged}"
+    );
+    // Bad values name the key.
+    cfg.reward.speed = Some(SpeedPenalty {
+        limit: -1.0,
+        weight: 2.0,
+    });
+    let err = NavEnv::new(&cfg).unwrap_err().to_string();
+    assert!(err.contains("reward.speed.limit"), "{err}");
+}
+
+#[test]
 fn smooth_cost_is_proportional_to_intrusion() {
     let sphere = Obstacle::Sphere {
         center: [1.0, 0.0, 1.0],
