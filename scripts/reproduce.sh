@@ -41,9 +41,20 @@ touch "$out/timings.txt"
 if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; then
   mkdir -p "$out/tuning"
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget \
-      random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum robust-warmup \
+      random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum \
+      random-fixed random-proximity random-speed robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
+  done
+  # How the obstacle crashes on random layouts happen: the evaluation's crash episodes
+  # replayed with the Python package (built into a venv of its own, as scripts/test-python.sh does).
+  venv=target/python-venv
+  [[ -x $venv/bin/python ]] || python3 -m venv "$venv"
+  "$venv/bin/python" -m pip install -q "maturin>=1.5,<2" numpy "gymnasium>=1.1"
+  "$venv/bin/python" -m pip install -q --force-reinstall --no-deps ./python
+  for tv in random-fixed/std-fixed0.25 random-fixed/std-fixed1 random-speed/ppo-speed1; do
+    "$venv/bin/python" scripts/crash_replay.py "$out/tuning/${tv%%/*}/runs/${tv#*/}/seed100" \
+      > "$out/tuning/${tv%%/*}/crash-replay-${tv#*/}.txt"
   done
   # The robust flagship's tuning checkpoints over the default stress set (eval seed 7).
   for tv in robust-budget/robust-600ep robust-latency/robust-latency-600ep \

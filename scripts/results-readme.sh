@@ -60,6 +60,21 @@ section() { # name title command
   section tuning/random-bound2 "Tuning: standardised cost advantage with λ ≤ 2 and ≤ 4 (random layouts)" "cppo compare --config configs/tuning/random-bound2.toml"
   section tuning/random-capacity "Tuning: a wider network and 10 M steps (random layouts)" "cppo compare --config configs/tuning/random-capacity.toml"
   section tuning/random-curriculum "Tuning: a curriculum over the number of obstacles (random layouts)" "cppo compare --config configs/tuning/random-curriculum.toml"
+  section tuning/random-fixed "Tuning: a fixed price on cost, λ = 0.25 to 2 (random layouts)" "cppo compare --config configs/tuning/random-fixed.toml"
+  echo "How the obstacle crashes of \`std-fixed0.25\` end (\`python scripts/crash_replay.py results/tuning/random-fixed/runs/std-fixed0.25/seed100\`):"
+  echo
+  echo '```'
+  cat "$out/tuning/random-fixed/crash-replay-std-fixed0.25.txt"
+  echo '```'
+  echo
+  section tuning/random-proximity "Diagnostic: no crash charge, λ = 1 fixed (random layouts)" "cppo compare --config configs/tuning/random-proximity.toml"
+  section tuning/random-speed "Tuning: a penalty on speed above 1 m/s (random layouts)" "cppo compare --config configs/tuning/random-speed.toml"
+  echo "How the obstacle crashes of \`ppo-speed1\` end (\`python scripts/crash_replay.py results/tuning/random-speed/runs/ppo-speed1/seed100\`):"
+  echo
+  echo '```'
+  cat "$out/tuning/random-speed/crash-replay-ppo-speed1.txt"
+  echo '```'
+  echo
   section tuning/robust-warmup "Tuning: the multiplier's warm-up for the robust flagship (crossing, every perturbation)" "cppo compare --config configs/tuning/robust-warmup.toml"
   section tuning/robust-diagnose "Tuning: which perturbation stops the robust flagship from learning (crossing)" "cppo compare --config configs/tuning/robust-diagnose.toml"
   section tuning/robust-budget "Tuning: PPO and twice the budget for the robust flagship (crossing)" "cppo compare --config configs/tuning/robust-budget.toml"

@@ -20,6 +20,10 @@ pub fn default_table() -> toml::Table {
     }
 }
 
+/// The optional tables of `[env]`: absent from the defaults (so not in [`default_table`]), a
+/// key below them starts the table, and serde then asks for all its fields.
+const OPTIONAL_TABLES: [&[&str]; 2] = [&["reward", "speed"], &["obs", "safety_budget"]];
+
 fn key_name(path: &[String]) -> String {
     format!("env.{}", path.join("."))
 }
@@ -37,6 +41,17 @@ fn merge(
         return Err(format!("{}: empty key", key_name(at)));
     };
     let here: Vec<String> = at.iter().chain([head]).cloned().collect();
+    let optional = |path: &[String]| OPTIONAL_TABLES.iter().any(|o| o.iter().eq(path.iter()));
+    if !table.contains_key(head) {
+        if optional(at) && rest.is_empty() {
+            // A field of an optional table: serde checks its name and value.
+            table.insert(head.clone(), value);
+            return Ok(());
+        }
+        if optional(&here) {
+            table.insert(head.clone(), Value::Table(toml::Table::new()));
+        }
+    }
     let Some(slot) = table.get_mut(head) else {
         let known: Vec<&str> = table.keys().map(String::as_str).collect();
         return Err(format!(
@@ -161,6 +176,50 @@ mod tests {
         assert!(e.starts_with("env.action_scale: got 2, expected"), "{e}");
         let e = env_config(&[ov("reward.w_exp.x", Value::Float(2.0))]).unwrap_err();
         assert!(e.contains("env.reward.w_exp is not a table"), "{e}");
+    }
+
+    #[test]
+    fn optional_tables_can_be_set_and_are_all_listed() {
+        let cfg = env_config(&[
+            ov("reward.speed.limit", Value::Float(1.0)),
+            ov("reward.speed.weight", Value::Float(0.5)),
+        ])
+        .unwrap();
+        let sp = cfg.reward.speed.expect("speed penalty set");
+        assert_eq!((sp.limit, sp.weight), (1.0, 0.5));
+        let e = env_config(&[ov("reward.speed.limit", Value::Float(1.0))]).unwrap_err();
+        assert!(
+            e.contains("env.reward.speed") && e.contains("weight"),
+            "{e}"
+        );
+        let e = env_config(&[ov("reward.sped.limit", Value::Float(1.0))]).unwrap_err();
+        assert!(e.starts_with("env.reward.sped: unknown key"), "{e}");
+        // Every table a full configuration has beyond the defaults is in OPTIONAL_TABLES.
+        let mut full = EnvConfig::default();
+        full.reward.speed = Some(cppo_env::SpeedPenalty {
+            limit: 1.0,
+            weight: 1.0,
+        });
+        full.obs.safety_budget = Some(cppo_env::BudgetObs {
+            limit: 5.0,
+            gamma: 0.999,
+        });
+        let defaults = default_table();
+        let Ok(Value::Table(t)) = Value::try_from(full) else {
+            panic!("serialises to a table")
+        };
+        for (section, inner) in &t {
+            let (Value::Table(inner), Some(Value::Table(d))) = (inner, defaults.get(section))
+            else {
+                continue;
+            };
+            for key in inner.keys().filter(|k| !d.contains_key(*k)) {
+                assert!(
+                    OPTIONAL_TABLES.contains(&[section.as_str(), key.as_str()].as_slice()),
+                    "{section}.{key} is optional but not in OPTIONAL_TABLES"
+                );
+            }
+        }
     }
 
     #[test]
