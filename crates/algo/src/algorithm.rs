@@ -129,8 +129,9 @@ impl Trainer {
             toml::to_string(&stored).map_err(|e| TrainError::Config(e.to_string()))?;
         let train = &cfg.train;
         let algo = &cfg.algo;
-        // The task as the policy sees it (Saute observes its budget).
-        let task_env = cfg.task_env();
+        // The task as the policy sees it (Saute observes its budget), with the training-only
+        // layout settings.
+        let task_env = cfg.train_env();
         let venv = VecEnv::new(&task_env, train.num_envs, cfg.seed)?;
         let obs_dim = venv.obs_dim();
         let act_dim = venv.act_dim();

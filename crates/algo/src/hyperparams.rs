@@ -279,6 +279,11 @@ pub struct TrainConfig {
     /// Difficulty ramp (default: off). Left out of written configs when at its default.
     #[serde(skip_serializing_if = "is_default")]
     pub curriculum: CurriculumConfig,
+    /// `env.random.block_line` for the training environments only: the probability that a
+    /// training layout has an obstacle on the straight line to the goal; evaluation keeps the
+    /// task's own layouts (default: 0). Left out of written configs at 0.
+    #[serde(skip_serializing_if = "is_default")]
+    pub block_line: f64,
 }
 
 impl Default for TrainConfig {
@@ -292,6 +297,7 @@ impl Default for TrainConfig {
             wall_clock: true,
             threads: 0,
             curriculum: CurriculumConfig::default(),
+            block_line: 0.0,
         }
     }
 }
@@ -569,6 +575,12 @@ impl ExperimentConfig {
             unit(train.curriculum.start),
             "a difficulty in [0, 1]",
         )?;
+        range(
+            "train.block_line",
+            train.block_line,
+            unit(train.block_line),
+            "a probability in [0, 1]",
+        )?;
         let algo = &self.algo;
         range(
             "algo.gamma",
@@ -759,6 +771,16 @@ impl ExperimentConfig {
                 limit: self.limit_per_episode(),
                 gamma: self.algo.saute.gamma,
             });
+        }
+        env
+    }
+
+    /// The task of the training environments: [`ExperimentConfig::task_env`] with
+    /// `train.block_line`.
+    pub fn train_env(&self) -> EnvConfig {
+        let mut env = self.task_env();
+        if self.train.block_line > 0.0 {
+            env.random.block_line = self.train.block_line;
         }
         env
     }

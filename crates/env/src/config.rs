@@ -366,6 +366,17 @@ pub struct RandomConfig {
     pub region: Arena,
     /// Grid spacing of the safe-path check, m (default: 0.1).
     pub grid: f64,
+    /// Probability that a layout's first obstacle is moved onto the straight line from start
+    /// to goal (between 35 % and 65 % of the way), so that the way to the goal is blocked;
+    /// layouts whose start or goal is then unsafe, or that lose their safe path, are redrawn
+    /// as any other (default: 0; `train.block_line` sets it for training only). Left out of
+    /// written configs at 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub block_line: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for RandomConfig {
@@ -381,6 +392,7 @@ impl Default for RandomConfig {
                 max: [1.5, 1.5, 1.5],
             },
             grid: 0.1,
+            block_line: 0.0,
         }
     }
 }
@@ -697,6 +709,12 @@ impl EnvConfig {
                 rc.grid,
                 fin_pos(rc.grid) && rc.grid >= 0.02,
                 "a finite spacing >= 0.02 m",
+            )?;
+            check(
+                "random.block_line",
+                rc.block_line,
+                (0.0..=1.0).contains(&rc.block_line),
+                "a probability in [0, 1]",
             )?;
             check_arena("random.region", &rc.region)?;
             for i in 0..3 {

@@ -238,6 +238,15 @@ pub fn random_layout(
         }
         let start = point_in(rng, &rc.region);
         let goal = point_in(rng, &rc.region);
+        // No draw unless asked for: layouts without it are those of earlier versions.
+        if rc.block_line > 0.0 && n > 0 && rng.random::<f64>() < rc.block_line {
+            let t = uniform(rng, 0.35, 0.65);
+            let on_line: [f64; 3] = std::array::from_fn(|i| start[i] + t * (goal[i] - start[i]));
+            match &mut obs[0] {
+                Obstacle::Sphere { center, .. } | Obstacle::Box { center, .. } => *center = on_line,
+                Obstacle::Cylinder { center_xy, .. } => *center_xy = [on_line[0], on_line[1]],
+            }
+        }
         let layout = Layout::new(start, goal, &obs[..n]);
         let d = (0..3)
             .map(|i| (goal[i] - start[i]).powi(2))

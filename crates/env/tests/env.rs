@@ -479,6 +479,46 @@ fn random_layouts_are_reproducible_and_solvable() {
     ));
 }
 
+#[test]
+fn block_line_puts_obstacles_on_the_way_to_the_goal() {
+    // The fraction of layouts whose straight start-goal line comes within 5 cm of an obstacle.
+    let blocked_share = |p: f64| {
+        let mut cfg = EnvConfig {
+            scenario: Scenario::Random,
+            ..EnvConfig::default()
+        };
+        cfg.random.block_line = p;
+        let mut env = NavEnv::new(&cfg).unwrap();
+        let mut obs = vec![0.0; env.obs_dim()];
+        let mut blocked = 0;
+        for seed in 0..200u64 {
+            env.reset(seed, &mut obs);
+            let l = env.layout();
+            let on_line = (0..=100).any(|k| {
+                let t = k as f64 / 100.0;
+                let q: [f64; 3] =
+                    std::array::from_fn(|i| l.start[i] + t * (l.goal[i] - l.start[i]));
+                l.clearance(q) < 0.05
+            });
+            blocked += usize::from(on_line);
+        }
+        blocked as f64 / 200.0
+    };
+    let (off, on) = (blocked_share(0.0), blocked_share(1.0));
+    assert!(
+        on > off + 0.3 && on > 0.5,
+        "blocked: {off} without, {on} with block_line = 1"
+    );
+    // Out of range is an error naming the key.
+    let mut cfg = EnvConfig {
+        scenario: Scenario::Random,
+        ..EnvConfig::default()
+    };
+    cfg.random.block_line = 1.5;
+    let err = NavEnv::new(&cfg).unwrap_err().to_string();
+    assert!(err.contains("random.block_line"), "{err}");
+}
+
 /// Plain breadth-first search over the grid of `safe_path_exists` (the search it replaced).
 fn reference_path_exists(
     layout: &Layout,
