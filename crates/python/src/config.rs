@@ -20,9 +20,14 @@ pub fn default_table() -> toml::Table {
     }
 }
 
-/// The optional tables of `[env]`: absent from the defaults (so not in [`default_table`]), a
-/// key below them starts the table, and serde then asks for all its fields.
-const OPTIONAL_TABLES: [&[&str]; 2] = [&["reward", "speed"], &["obs", "safety_budget"]];
+/// The optional keys of `[env]`, left out of written configs at their defaults (so not in
+/// [`default_table`]): a value for one is taken as given, and a key below an optional table
+/// starts the table; serde then checks names and values (and asks for a table's fields).
+const OPTIONAL_KEYS: [&[&str]; 3] = [
+    &["reward", "speed"],
+    &["obs", "safety_budget"],
+    &["random", "block_line"],
+];
 
 fn key_name(path: &[String]) -> String {
     format!("env.{}", path.join("."))
@@ -41,10 +46,10 @@ fn merge(
         return Err(format!("{}: empty key", key_name(at)));
     };
     let here: Vec<String> = at.iter().chain([head]).cloned().collect();
-    let optional = |path: &[String]| OPTIONAL_TABLES.iter().any(|o| o.iter().eq(path.iter()));
+    let optional = |path: &[String]| OPTIONAL_KEYS.iter().any(|o| o.iter().eq(path.iter()));
     if !table.contains_key(head) {
-        if optional(at) && rest.is_empty() {
-            // A field of an optional table: serde checks its name and value.
+        if rest.is_empty() && (optional(at) || optional(&here)) {
+            // An optional key, or a field of an optional table: serde checks it.
             table.insert(head.clone(), value);
             return Ok(());
         }
@@ -179,7 +184,7 @@ mod tests {
     }
 
     #[test]
-    fn optional_tables_can_be_set_and_are_all_listed() {
+    fn optional_keys_can_be_set_and_are_all_listed() {
         let cfg = env_config(&[
             ov("reward.speed.limit", Value::Float(1.0)),
             ov("reward.speed.weight", Value::Float(0.5)),
@@ -194,7 +199,9 @@ mod tests {
         );
         let e = env_config(&[ov("reward.sped.limit", Value::Float(1.0))]).unwrap_err();
         assert!(e.starts_with("env.reward.sped: unknown key"), "{e}");
-        // Every table a full configuration has beyond the defaults is in OPTIONAL_TABLES.
+        let cfg = env_config(&[ov("random.block_line", Value::Float(0.5))]).unwrap();
+        assert_eq!(cfg.random.block_line, 0.5);
+        // Every key a full configuration has beyond the defaults is in OPTIONAL_KEYS.
         let mut full = EnvConfig::default();
         full.reward.speed = Some(cppo_env::SpeedPenalty {
             limit: 1.0,
@@ -204,6 +211,7 @@ mod tests {
             limit: 5.0,
             gamma: 0.999,
         });
+        full.random.block_line = 0.5;
         let defaults = default_table();
         let Ok(Value::Table(t)) = Value::try_from(full) else {
             panic!("serialises to a table")
@@ -215,8 +223,8 @@ mod tests {
             };
             for key in inner.keys().filter(|k| !d.contains_key(*k)) {
                 assert!(
-                    OPTIONAL_TABLES.contains(&[section.as_str(), key.as_str()].as_slice()),
-                    "{section}.{key} is optional but not in OPTIONAL_TABLES"
+                    OPTIONAL_KEYS.contains(&[section.as_str(), key.as_str()].as_slice()),
+                    "{section}.{key} is optional but not in OPTIONAL_KEYS"
                 );
             }
         }
