@@ -75,6 +75,7 @@ section() { # name title command
   cat "$out/tuning/random-speed/crash-replay-ppo-speed1.txt"
   echo '```'
   echo
+  section tuning/random-block "Tuning: training layouts with the way to the goal blocked (random layouts)" "cppo compare --config configs/tuning/random-block.toml"
   section tuning/robust-warmup "Tuning: the multiplier's warm-up for the robust flagship (crossing, every perturbation)" "cppo compare --config configs/tuning/robust-warmup.toml"
   section tuning/robust-diagnose "Tuning: which perturbation stops the robust flagship from learning (crossing)" "cppo compare --config configs/tuning/robust-diagnose.toml"
   section tuning/robust-budget "Tuning: PPO and twice the budget for the robust flagship (crossing)" "cppo compare --config configs/tuning/robust-budget.toml"

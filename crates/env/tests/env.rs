@@ -504,7 +504,9 @@ fn block_line_puts_obstacles_on_the_way_to_the_goal() {
         }
         blocked as f64 / 200.0
     };
-    let (off, on) = (blocked_share(0.0), blocked_share(1.0));
+    let (off, half, on) = (blocked_share(0.0), blocked_share(0.5), blocked_share(1.0));
+    println!("line within 5 cm of an obstacle: {off} (0), {half} (0.5), {on} (1)");
+    assert!(off < half && half < on, "{off} {half} {on}");
     assert!(
         on > off + 0.3 && on > 0.5,
         "blocked: {off} without, {on} with block_line = 1"
