@@ -388,14 +388,16 @@ fn reference_config_names_every_key() {
     key_paths(&reference, "", &mut have);
     let missing: Vec<&String> = want.iter().filter(|k| !have.contains(k)).collect();
     assert!(missing.is_empty(), "undocumented keys: {missing:?}");
-    // The baselines' sections and the curriculum are written only when they differ from their
-    // defaults (so that older configs and run ids stay as they were); the reference documents
-    // them anyway.
+    // The baselines' sections, the curriculum and the blocked-line layouts are written only
+    // when they differ from their defaults (so that older configs and run ids stay as they
+    // were); the reference documents them anyway.
     let only_when_set = [
         "algo.cup",
         "algo.early_terminated",
         "algo.saute",
         "train.curriculum",
+        "train.block_line",
+        "env.random.block_line",
     ];
     let extra: Vec<&String> = have
         .iter()
