@@ -2,7 +2,7 @@
 Python package and prints how each one ends: the step, the speed, how far the obstacle was
 when it first came within the safe distance, and whether the drone was braking.
 
-    python scripts/crash_replay.py RUN_DIR [--policy deterministic] [--kind obstacle]
+    python scripts/crash_replay.py RUN_DIR [--kind obstacle]
 
 RUN_DIR holds config.toml, checkpoint.json and episodes.csv (a run of `cppo compare`, e.g.
 results/tuning/random-fixed/runs/std-fixed0.25/seed100 after scripts/reproduce.sh has
@@ -22,7 +22,6 @@ import cppo
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=pathlib.Path)
-    ap.add_argument("--policy", default="deterministic", choices=["deterministic"])
     ap.add_argument("--kind", default="obstacle", help="crash cause to replay ('' = all)")
     a = ap.parse_args()
     cfg = tomllib.loads((a.run / "config.toml").read_text())["env"]
@@ -31,8 +30,8 @@ def main():
     policy = cppo.load_policy(str(a.run / "checkpoint.json"))
     sd = env.unwrapped.config["cost"]["safe_distance"]
     rows = [r for r in csv.DictReader(open(a.run / "episodes.csv"))
-            if r["policy"] == a.policy and r["crash"] and (not a.kind or r["crash"] == a.kind)]
-    print(f"{len(rows)} {a.kind or 'all'} crashes of the {a.policy} policy in {a.run}")
+            if r["policy"] == "deterministic" and r["crash"] and (not a.kind or r["crash"] == a.kind)]
+    print(f"{len(rows)} {a.kind or 'all'} crashes of the deterministic policy in {a.run}")
     print("episode_seed, crash step, speed at the crash (m/s), steps from the safe distance "
           "to the crash, speed when it was crossed, goal distance at the start (m)")
     for r in rows:
