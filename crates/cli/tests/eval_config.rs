@@ -398,6 +398,9 @@ fn reference_config_names_every_key() {
         "train.curriculum",
         "train.block_line",
         "env.random.block_line",
+        "env.velocity_limit",
+        "env.obs.frame",
+        "env.reward.approach",
     ];
     let extra: Vec<&String> = have
         .iter()

@@ -402,3 +402,46 @@ fn bad_input_gives_one_line_errors_and_no_files() {
     );
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "x");
 }
+
+#[test]
+fn velocity_and_heading_policies_are_refused_with_the_reason() {
+    // The exports map actions to RPMs and observe in the world frame; a velocity-command
+    // policy needs the firmware's velocity controller and a heading-frame policy other
+    // observations, so `cppo export` says so instead of writing a wrong mapping.
+    let dir = tempfile::tempdir().unwrap();
+    for (name, extra, needle) in [
+        (
+            "vel",
+            "action = \"velocity\"\nvelocity_limit = 1.0\n",
+            "env.action = \"velocity\" cannot be exported",
+        ),
+        (
+            "heading",
+            "[env.obs]\nframe = \"heading\"\n",
+            "env.obs.frame = \"heading\" cannot be exported",
+        ),
+    ] {
+        let cfg = dir.path().join(format!("{name}.toml"));
+        std::fs::write(&cfg, format!("{TINY}{extra}")).unwrap();
+        let run = dir.path().join(name);
+        let o = cppo(&["train", "--config", s(&cfg), "--out", s(&run), "--quiet"]);
+        assert!(o.status.success(), "train: {}", text(&o.stderr));
+        let out = dir.path().join("out");
+        let ck = run.join("checkpoint.json");
+        for format in ["c", "onnx"] {
+            expect_error(
+                &[
+                    "export",
+                    "--checkpoint",
+                    s(&ck),
+                    "--format",
+                    format,
+                    "--out",
+                    s(&out),
+                ],
+                &out,
+                needle,
+            );
+        }
+    }
+}

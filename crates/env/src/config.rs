@@ -42,6 +42,11 @@ pub enum ActionMode {
     HoverDelta,
     /// RPM = MAX_RPM · (a + 1) / 2: the full range, zero to maximum.
     Absolute,
+    /// A velocity command flown by gym-pybullet-drones' DSLPIDControl, as its
+    /// `ActionType.VEL`: desired velocity = `velocity_limit` · |a₃| · a₀..₂ / ‖a₀..₂‖ (m/s,
+    /// world frame); the controller (`cppo_env::control`) turns it into RPMs every control
+    /// step. `action_scale` is not used.
+    Velocity,
 }
 
 /// Shape of the per-step cost.
@@ -91,6 +96,44 @@ pub struct RewardConfig {
     /// default).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub speed: Option<SpeedPenalty>,
+    /// Penalty on approaching an obstacle faster than the drone could brake before its safe
+    /// margin (`[env.reward.approach]`; absent = none, the default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub approach: Option<ApproachPenalty>,
+}
+
+/// A penalty per step on the closing speed towards an obstacle above the speed from which
+/// the drone can still stop short of it (`[env.reward.approach]`): a clearance-dependent
+/// speed limit. For each obstacle at distance `d` (to its surface) the closing speed
+/// `v·n` (`n` the unit vector to the nearest surface point) may be at most
+/// `sqrt(2·decel·max(0, d − margin))`; the penalty is `weight` × the largest excess over the
+/// obstacles. Flying past an obstacle (velocity across `n`) is not charged.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ApproachPenalty {
+    /// Deceleration the limit assumes, m/s², > 0.
+    pub decel: f64,
+    /// Distance to the surface at which the closing speed must be 0, m, >= 0.
+    pub margin: f64,
+    /// Penalty per step and per m/s above the limit, >= 0.
+    pub weight: f64,
+}
+
+impl ApproachPenalty {
+    /// The excess of the closing speed over the braking limit for one obstacle at signed
+    /// distance `distance` whose nearest surface point is `to_surface` away, at velocity
+    /// `vel` (m/s; 0 when moving away or past).
+    #[inline]
+    pub fn excess(&self, vel: [f64; 3], distance: f64, to_surface: [f64; 3]) -> f64 {
+        let n = (to_surface[0].powi(2) + to_surface[1].powi(2) + to_surface[2].powi(2)).sqrt();
+        if n == 0.0 {
+            return 0.0;
+        }
+        let closing =
+            (vel[0] * to_surface[0] + vel[1] * to_surface[1] + vel[2] * to_surface[2]) / n;
+        let limit = (2.0 * self.decel * (distance - self.margin).max(0.0)).sqrt();
+        (closing - limit).max(0.0)
+    }
 }
 
 /// A penalty per step on the speed above a limit: a drone that dashes at the goal cannot
@@ -119,6 +162,7 @@ impl Default for RewardConfig {
             goal_bonus: 0.0,
             crash_penalty: 0.0,
             speed: None,
+            approach: None,
         }
     }
 }
@@ -277,6 +321,29 @@ pub struct ObsConfig {
     /// `algo.cost_limit` and `[algo.saute]`, so it is normally left out of a file.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub safety_budget: Option<BudgetObs>,
+    /// Frame of the observed vectors (default: world). Left out of written configs at the
+    /// default.
+    #[serde(skip_serializing_if = "ObsFrame::is_world")]
+    pub frame: ObsFrame,
+}
+
+/// Frame of the observation's velocity, angular velocity, goal and obstacle vectors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ObsFrame {
+    /// World axes (z up), as gym-pybullet-drones observes.
+    #[default]
+    World,
+    /// World axes turned by the drone's (observed) yaw about z: x ahead, y to the left,
+    /// z up. The position and the Euler angles stay in the world frame. A policy that
+    /// commands rotor speeds then need not turn its commands with its heading.
+    Heading,
+}
+
+impl ObsFrame {
+    fn is_world(&self) -> bool {
+        *self == ObsFrame::World
+    }
 }
 
 /// The Saute safety state `z` observed by the policy (`[env.obs.safety_budget]`).
@@ -320,6 +387,7 @@ impl Default for ObsConfig {
             nearest_obstacles: 3,
             last_actions: 0,
             safety_budget: None,
+            frame: ObsFrame::World,
         }
     }
 }
@@ -379,6 +447,13 @@ fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
 
+/// gym-pybullet-drones' `ActionType.VEL` speed limit, m/s: 0.03 · 30 km/h.
+pub const DEFAULT_VELOCITY_LIMIT: f64 = 0.25;
+
+fn is_default_velocity_limit(v: &f64) -> bool {
+    *v == DEFAULT_VELOCITY_LIMIT
+}
+
 impl Default for RandomConfig {
     fn default() -> Self {
         Self {
@@ -433,6 +508,10 @@ pub struct EnvConfig {
     pub ctrl_hz: u32,
     /// Action mapping (default: hover_delta).
     pub action: ActionMode,
+    /// Speed of a full `velocity` action, m/s, > 0 (default: 0.25, gym-pybullet-drones'
+    /// `ActionType.VEL` limit: 3 % of 30 km/h). Left out of written configs at the default.
+    #[serde(skip_serializing_if = "is_default_velocity_limit")]
+    pub velocity_limit: f64,
     /// Authority s of `hover_delta`: RPM = HOVER_RPM·(1 + s·a) (default: 0.05).
     pub action_scale: f64,
     /// Observation contents.
@@ -467,6 +546,7 @@ impl Default for EnvConfig {
             pyb_hz: 240,
             ctrl_hz: 30,
             action: ActionMode::HoverDelta,
+            velocity_limit: DEFAULT_VELOCITY_LIMIT,
             action_scale: 0.05,
             obs: ObsConfig::default(),
             reward: RewardConfig::default(),
@@ -555,6 +635,12 @@ impl EnvConfig {
             fin_pos(self.action_scale) && self.action_scale <= 1.0,
             "a finite number in (0, 1]",
         )?;
+        check(
+            "velocity_limit",
+            self.velocity_limit,
+            fin_pos(self.velocity_limit),
+            "a finite speed > 0 (m/s)",
+        )?;
         let r = &self.reward;
         for (key, v) in [
             ("reward.w_exp", r.w_exp),
@@ -575,6 +661,20 @@ impl EnvConfig {
             for (key, v) in [
                 ("reward.speed.limit", sp.limit),
                 ("reward.speed.weight", sp.weight),
+            ] {
+                check(key, v, fin_nonneg(v), "a finite number >= 0")?;
+            }
+        }
+        if let Some(ap) = r.approach {
+            check(
+                "reward.approach.decel",
+                ap.decel,
+                fin_pos(ap.decel),
+                "a finite number > 0",
+            )?;
+            for (key, v) in [
+                ("reward.approach.margin", ap.margin),
+                ("reward.approach.weight", ap.weight),
             ] {
                 check(key, v, fin_nonneg(v), "a finite number >= 0")?;
             }

@@ -74,6 +74,7 @@
 //! ```
 
 pub mod config;
+pub mod control;
 pub mod geometry;
 pub mod perturb;
 pub mod scenario;
@@ -81,9 +82,9 @@ pub mod task;
 pub mod vec_env;
 
 pub use config::{
-    ActionMode, BudgetObs, CostConfig, CostKind, CrashCost, CustomLayout, EnvConfig,
-    EnvConfigError, ObsConfig, RandomConfig, RewardConfig, Scenario, SpeedPenalty, StartNoise,
-    TerminationConfig, MAX_OBSTACLES,
+    ActionMode, ApproachPenalty, BudgetObs, CostConfig, CostKind, CrashCost, CustomLayout,
+    EnvConfig, EnvConfigError, ObsConfig, ObsFrame, RandomConfig, RewardConfig, Scenario,
+    SpeedPenalty, StartNoise, TerminationConfig, MAX_OBSTACLES,
 };
 pub use cppo_dynamics::InvalidSetting;
 pub use geometry::{Arena, Obstacle, SurfaceQuery};

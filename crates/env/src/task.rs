@@ -1,6 +1,7 @@
 //! One navigation environment: a drone, a layout, reward, cost and episode ends.
 
-use crate::config::{ActionMode, CostKind, EnvConfig, EnvConfigError, Scenario};
+use crate::config::{ActionMode, CostKind, EnvConfig, EnvConfigError, ObsFrame, Scenario};
+use crate::control::{velocity_target, VelocityController};
 use crate::perturb::{PerturbSnapshot, Perturber};
 use crate::scenario::{fixed_layout, random_layout, GridScratch, Layout};
 use cppo_dynamics::{quat_from_rpy, reported_quat, DroneParams, DroneState, SimConfig, World};
@@ -102,6 +103,10 @@ pub struct EnvSnapshot {
     /// The Saute safety state `z` (absent when `env.obs.safety_budget` is not set).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safety_budget: Option<f64>,
+    /// The velocity controller's last Euler angles and attitude integral (6 values; absent
+    /// unless `env.action = "velocity"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_ctrl: Option<Vec<f64>>,
 }
 
 /// One environment. Step with [`NavEnv::step`], start episodes with [`NavEnv::reset`].
@@ -125,6 +130,8 @@ pub struct NavEnv {
     last_actions: Vec<f32>,
     /// Saute safety state `z` (1 at reset; unused without `obs.safety_budget`).
     budget_z: f64,
+    /// The `velocity` action mode's flight controller (unused in the RPM modes).
+    vel_ctrl: VelocityController,
     /// Its normaliser `B` ([`crate::BudgetObs::budget`] of the horizon).
     budget_norm: f64,
     /// Difficulty applied at the next resets ([`NavEnv::set_difficulty`]).
@@ -147,11 +154,23 @@ pub fn obs_layout(cfg: &EnvConfig) -> Vec<String> {
     .iter()
     .map(|s| s.to_string())
     .collect();
+    // Vectors in the heading frame are named with a `_h` suffix: an adapter written for
+    // world-frame entries must not take them for those.
+    let h = |n: &str| match cfg.obs.frame {
+        ObsFrame::World => n.to_string(),
+        ObsFrame::Heading => format!("{n}_h"),
+    };
+    for n in &mut names[6..12] {
+        *n = h(n);
+    }
     if cfg.obs.goal_relative {
-        names.extend(["goal_dx", "goal_dy", "goal_dz"].map(String::from));
+        names.extend(["goal_dx", "goal_dy", "goal_dz"].map(h));
     }
     for k in 0..cfg.obs.nearest_obstacles {
-        for f in ["dx", "dy", "dz", "dist", "size", "present"] {
+        for f in ["dx", "dy", "dz"] {
+            names.push(h(&format!("obst{k}_{f}")));
+        }
+        for f in ["dist", "size", "present"] {
             names.push(format!("obst{k}_{f}"));
         }
     }
@@ -201,6 +220,7 @@ impl NavEnv {
             ep_min_clearance: f64::INFINITY,
             last_actions: vec![0.0; ACT_DIM * cfg.obs.last_actions],
             budget_z: 1.0,
+            vel_ctrl: VelocityController::default(),
             budget_norm: cfg
                 .obs
                 .safety_budget
@@ -299,24 +319,31 @@ impl NavEnv {
         self.ep_min_clearance = self.layout.clearance(pos);
         self.last_actions.fill(0.0);
         self.budget_z = 1.0;
+        self.vel_ctrl.reset(self.world.drone(0).rpy());
         self.write_obs(obs);
     }
 
-    /// Maps a normalised action (clipped to [−1, 1]) to rotor RPMs.
-    pub fn action_to_rpm(&self, action: &[f32]) -> [f64; 4] {
-        let mut rpm = [0.0; 4];
+    /// Maps a normalised action (clipped to [−1, 1]) to rotor RPMs. In the `velocity` mode
+    /// this runs the flight controller, whose state advances: call it once per control step.
+    pub fn action_to_rpm(&mut self, action: &[f32]) -> [f64; 4] {
+        let mut a = [0.0; ACT_DIM];
         for i in 0..ACT_DIM {
-            let a = (action[i] as f64).clamp(-1.0, 1.0);
+            let v = (action[i] as f64).clamp(-1.0, 1.0);
             // NaN actions become hover (the clamp keeps NaN): never feed NaN to the physics.
-            let a = if a.is_nan() { 0.0 } else { a };
-            rpm[i] = match self.cfg.action {
-                ActionMode::HoverDelta => {
-                    self.params.hover_rpm() * (1.0 + self.cfg.action_scale * a)
-                }
-                ActionMode::Absolute => self.params.max_rpm() * (a + 1.0) / 2.0,
-            };
+            a[i] = if v.is_nan() { 0.0 } else { v };
         }
-        rpm
+        match self.cfg.action {
+            ActionMode::HoverDelta => {
+                a.map(|v| self.params.hover_rpm() * (1.0 + self.cfg.action_scale * v))
+            }
+            ActionMode::Absolute => a.map(|v| self.params.max_rpm() * (v + 1.0) / 2.0),
+            ActionMode::Velocity => {
+                let target = velocity_target(a, self.cfg.velocity_limit);
+                let dt = 1.0 / f64::from(self.cfg.ctrl_hz);
+                self.vel_ctrl
+                    .rpm(&self.params, self.world.drone(0), target, dt)
+            }
+        }
     }
 
     /// Applies `action` for one control step; writes the next observation.
@@ -436,6 +463,18 @@ impl NavEnv {
         if let Some(sp) = r.speed {
             reward -= sp.weight * (speed - sp.limit).max(0.0);
         }
+        if let Some(ap) = r.approach {
+            let excess = self
+                .layout
+                .obstacles()
+                .iter()
+                .map(|o| {
+                    let q = o.query(p);
+                    ap.excess(st.vel, q.distance, q.to_surface)
+                })
+                .fold(0.0, f64::max);
+            reward -= ap.weight * excess;
+        }
 
         let sd = self.cfg.cost.safe_distance;
         let mut cost = match self.cfg.cost.kind {
@@ -531,13 +570,40 @@ impl NavEnv {
             st.ang_vel[1],
             st.ang_vel[2],
         ];
+        // Vectors in the observation frame: world, or turned by −yaw about z.
+        let heading = self.cfg.obs.frame == ObsFrame::Heading;
+        let (sin_yaw, cos_yaw) = if heading {
+            rpy[2].sin_cos()
+        } else {
+            (0.0, 1.0)
+        };
+        let turn = |v: [f64; 3]| -> [f64; 3] {
+            if heading {
+                [
+                    cos_yaw * v[0] + sin_yaw * v[1],
+                    -sin_yaw * v[0] + cos_yaw * v[1],
+                    v[2],
+                ]
+            } else {
+                v
+            }
+        };
+        let mut kin = kin;
+        if heading {
+            for g in [6, 9] {
+                let v = turn([kin[g], kin[g + 1], kin[g + 2]]);
+                kin[g..g + 3].copy_from_slice(&v);
+            }
+        }
         for i in 0..12 {
             obs[i] = kin[i] as f32;
         }
         let mut k = 12;
         if self.cfg.obs.goal_relative {
+            let g = self.layout.goal;
+            let v = turn([g[0] - p[0], g[1] - p[1], g[2] - p[2]]);
             for i in 0..3 {
-                obs[k + i] = (self.layout.goal[i] - p[i]) as f32;
+                obs[k + i] = v[i] as f32;
             }
             k += 3;
         }
@@ -556,9 +622,10 @@ impl NavEnv {
                 if s < n {
                     let o = &obstacles[order[s].1];
                     let q = o.query(p);
-                    out[0] = q.to_surface[0] as f32;
-                    out[1] = q.to_surface[1] as f32;
-                    out[2] = q.to_surface[2] as f32;
+                    let to = turn(q.to_surface);
+                    out[0] = to[0] as f32;
+                    out[1] = to[1] as f32;
+                    out[2] = to[2] as f32;
                     out[3] = q.distance as f32;
                     out[4] = o.size() as f32;
                     out[5] = 1.0;
@@ -607,6 +674,12 @@ impl NavEnv {
                 .safety_budget
                 .is_some()
                 .then_some(self.budget_z),
+            velocity_ctrl: (self.cfg.action == ActionMode::Velocity).then(|| {
+                let c = &self.vel_ctrl;
+                let mut v = c.last_rpy.to_vec();
+                v.extend_from_slice(&c.integral_rpy);
+                v
+            }),
         }
     }
 
@@ -618,6 +691,8 @@ impl NavEnv {
             || snap.last_actions.len() != self.last_actions.len()
             || snap.safety_budget.is_some() != self.cfg.obs.safety_budget.is_some()
             || snap.safety_budget.is_some_and(|z| !z.is_finite())
+            || snap.velocity_ctrl.as_ref().map(Vec::len)
+                != (self.cfg.action == ActionMode::Velocity).then_some(6)
         {
             return Err("environment snapshot does not match the configuration".into());
         }
@@ -644,6 +719,10 @@ impl NavEnv {
         self.ep_min_clearance = min_clearance.unwrap_or(f64::INFINITY);
         self.last_actions.copy_from_slice(&snap.last_actions);
         self.budget_z = snap.safety_budget.unwrap_or(1.0);
+        if let Some(v) = &snap.velocity_ctrl {
+            self.vel_ctrl.last_rpy = [v[0], v[1], v[2]];
+            self.vel_ctrl.integral_rpy = [v[3], v[4], v[5]];
+        }
         Ok(())
     }
 }

@@ -119,6 +119,189 @@ fn speed_penalty_charges_the_speed_above_the_limit() {
 }
 
 #[test]
+fn approach_penalty_charges_closing_speed_above_the_braking_limit() {
+    // Full thrust climbs from rest towards a sphere overhead; a box beside the path is passed,
+    // not approached head-on, and must not dominate.
+    let sphere = Obstacle::Sphere {
+        center: [0.0, 0.0, 2.2],
+        radius: 0.2,
+    };
+    let obstacles = vec![
+        sphere,
+        Obstacle::Box {
+            center: [1.5, 0.0, 1.0],
+            half_extents: [0.1, 0.1, 0.1],
+        },
+    ];
+    let mut base = custom([0.0, 0.0, 1.0], [0.0, 0.0, 0.5], obstacles);
+    base.action_scale = 0.15;
+    let mut cfg = base.clone();
+    let (decel, margin, weight) = (2.0, 0.3, 3.0);
+    cfg.reward.approach = Some(ApproachPenalty {
+        decel,
+        margin,
+        weight,
+    });
+    let (mut a, mut b) = (NavEnv::new(&base).unwrap(), NavEnv::new(&cfg).unwrap());
+    let mut obs = vec![0.0; a.obs_dim()];
+    a.reset(3, &mut obs);
+    b.reset(3, &mut obs);
+    let mut charged = 0;
+    for _ in 0..60 {
+        let ia = a.step(&[1.0; 4], &mut obs);
+        let ib = b.step(&[1.0; 4], &mut obs);
+        let st = b.drone();
+        // Straight up under the sphere: the closing speed is the vertical speed, the distance
+        // the gap to the sphere's bottom.
+        let gap = 2.0 - st.pos[2];
+        let want_sphere = (st.vel[2] - (2.0 * decel * (gap - margin).max(0.0)).sqrt()).max(0.0);
+        let want = weight * want_sphere;
+        assert!(
+            (ia.reward - ib.reward - want).abs() < 1e-6,
+            "{} - {} != {want} at {gap} m, {} m/s",
+            ia.reward,
+            ib.reward,
+            st.vel[2]
+        );
+        charged += usize::from(want > 0.0);
+        if ib.terminated {
+            break;
+        }
+    }
+    assert!(charged > 3, "the climb outran the braking limit: {charged}");
+    // Moving away is never charged.
+    let away = ApproachPenalty {
+        decel,
+        margin,
+        weight,
+    };
+    assert_eq!(away.excess([0.0, 0.0, -3.0], 0.35, [0.0, 0.0, 0.35]), 0.0);
+    assert_eq!(away.excess([3.0, 0.0, 0.0], 0.35, [0.0, 0.0, 0.35]), 0.0);
+    // Bad values name the key.
+    cfg.reward.approach = Some(ApproachPenalty {
+        decel: 0.0,
+        margin,
+        weight,
+    });
+    let err = NavEnv::new(&cfg).unwrap_err().to_string();
+    assert!(err.contains("reward.approach.decel"), "{err}");
+}
+
+#[test]
+fn velocity_mode_holds_still_and_tracks_a_commanded_velocity() {
+    let mut cfg = custom([0.0, 0.0, 1.0], [3.0, 0.0, 1.0], vec![]);
+    cfg.action = ActionMode::Velocity;
+    cfg.velocity_limit = 1.0;
+    cfg.termination.max_goal_distance = 100.0;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    // A zero command hovers in place: after 4 s the drone is within a few cm of the start.
+    env.reset(1, &mut obs);
+    for _ in 0..120 {
+        let info = env.step(&[0.0; 4], &mut obs);
+        assert!(info.crash.is_none(), "{:?}", info.crash);
+    }
+    let p = env.drone().pos;
+    assert!(
+        p[0].abs() < 0.05 && p[1].abs() < 0.05 && (p[2] - 1.0).abs() < 0.05,
+        "drifted to {p:?}"
+    );
+    // Full speed along +x (the direction's length does not matter): after 2 s the drone
+    // flies at about 1 m/s along x, level.
+    env.reset(1, &mut obs);
+    for _ in 0..60 {
+        env.step(&[0.5, 0.0, 0.0, 1.0], &mut obs);
+    }
+    let st = env.drone();
+    assert!((st.vel[0] - 1.0).abs() < 0.1, "{:?}", st.vel);
+    assert!(
+        st.vel[1].abs() < 0.05 && st.vel[2].abs() < 0.05,
+        "{:?}",
+        st.vel
+    );
+    // Half the speed fraction gives half the speed.
+    env.reset(1, &mut obs);
+    for _ in 0..60 {
+        env.step(&[0.0, -1.0, 0.0, -0.5], &mut obs);
+    }
+    let v = env.drone().vel;
+    assert!((v[1] + 0.5).abs() < 0.05 && v[0].abs() < 0.05, "{v:?}");
+    // The controller's state is in the snapshot: a restored copy continues bit for bit.
+    let snap = env.snapshot();
+    let mut copy = NavEnv::new(&cfg).unwrap();
+    copy.reset(2, &mut obs);
+    copy.restore(&snap).unwrap();
+    let mut obs2 = obs.clone();
+    for _ in 0..10 {
+        env.step(&[0.3, 0.2, -0.1, 0.8], &mut obs);
+        copy.step(&[0.3, 0.2, -0.1, 0.8], &mut obs2);
+    }
+    assert_eq!(obs, obs2);
+    // Bad values name the key.
+    cfg.velocity_limit = 0.0;
+    let err = NavEnv::new(&cfg).unwrap_err().to_string();
+    assert!(err.contains("velocity_limit"), "{err}");
+}
+
+#[test]
+fn heading_frame_turns_the_observed_vectors_by_minus_yaw() {
+    let obstacles = vec![Obstacle::Box {
+        center: [1.0, 0.5, 1.2],
+        half_extents: [0.1, 0.2, 0.3],
+    }];
+    let mut world = custom([0.0, 0.0, 1.0], [2.0, 1.0, 1.5], obstacles);
+    world.start_noise = StartNoise {
+        pos: 0.0,
+        rpy: 0.6,
+        vel: 0.4,
+    };
+    let mut heading = world.clone();
+    heading.obs.frame = ObsFrame::Heading;
+    let (mut a, mut b) = (NavEnv::new(&world).unwrap(), NavEnv::new(&heading).unwrap());
+    let (mut oa, mut ob) = (vec![0.0; a.obs_dim()], vec![0.0; b.obs_dim()]);
+    a.reset(5, &mut oa);
+    b.reset(5, &mut ob);
+    for step in 0..20 {
+        let yaw = f64::from(oa[5]);
+        assert!(
+            step > 0 || yaw.abs() > 0.05,
+            "the start yaw is drawn: {yaw}"
+        );
+        // Unturned: position, Euler angles, distances, sizes, presence flags.
+        for i in [0, 1, 2, 3, 4, 5, 18, 19, 20] {
+            assert_eq!(oa[i], ob[i], "entry {i}");
+        }
+        for g in [6, 9, 12, 15] {
+            let (x, y) = (f64::from(oa[g]), f64::from(oa[g + 1]));
+            let want = [
+                yaw.cos() * x + yaw.sin() * y,
+                -yaw.sin() * x + yaw.cos() * y,
+            ];
+            for j in 0..2 {
+                assert!(
+                    (f64::from(ob[g + j]) - want[j]).abs() < 1e-5,
+                    "group {g}: {} vs {}",
+                    ob[g + j],
+                    want[j]
+                );
+            }
+            assert_eq!(oa[g + 2], ob[g + 2]);
+        }
+        // The same physics: only the observation differs.
+        a.step(&[0.3, -0.2, 0.1, 0.0], &mut oa);
+        b.step(&[0.3, -0.2, 0.1, 0.0], &mut ob);
+        assert_eq!(a.drone().pos, b.drone().pos);
+    }
+    // The names say which entries are turned.
+    let names = obs_layout(&heading);
+    assert_eq!(&names[6..9], ["vx_h", "vy_h", "vz_h"]);
+    assert_eq!(&names[12..15], ["goal_dx_h", "goal_dy_h", "goal_dz_h"]);
+    assert_eq!(names[15], "obst0_dx_h");
+    assert_eq!(names[18], "obst0_dist");
+    assert_eq!(obs_layout(&world)[6], "vx");
+}
+
+#[test]
 fn smooth_cost_is_proportional_to_intrusion() {
     let sphere = Obstacle::Sphere {
         center: [1.0, 0.0, 1.0],

@@ -151,7 +151,7 @@ fn airframe_factors_stay_in_range_and_hover_follows_the_nominal_airframe() {
         assert_eq!([f[1], f[3], f[4]], [1.0; 3]);
         lo = lo.min(f[0]);
         hi = hi.max(f[0]);
-        let p = env.world().params();
+        let p = *env.world().params();
         assert_eq!(p.mass, 0.027 * f[0]);
         // The command for a = 0 is the nominal hover RPM, not the true airframe's.
         assert_eq!(env.action_to_rpm(&[0.0; 4]), [HOVER_RPM; 4]);

@@ -23,8 +23,11 @@ pub fn default_table() -> toml::Table {
 /// The optional keys of `[env]`, left out of written configs at their defaults (so not in
 /// [`default_table`]): a value for one is taken as given, and a key below an optional table
 /// starts the table; serde then checks names and values (and asks for a table's fields).
-const OPTIONAL_KEYS: [&[&str]; 3] = [
+const OPTIONAL_KEYS: [&[&str]; 6] = [
+    &["obs", "frame"],
+    &["velocity_limit"],
     &["reward", "speed"],
+    &["reward", "approach"],
     &["obs", "safety_budget"],
     &["random", "block_line"],
 ];
@@ -201,10 +204,26 @@ mod tests {
         assert!(e.starts_with("env.reward.sped: unknown key"), "{e}");
         let cfg = env_config(&[ov("random.block_line", Value::Float(0.5))]).unwrap();
         assert_eq!(cfg.random.block_line, 0.5);
+        let cfg = env_config(&[
+            ov("action", Value::String("velocity".into())),
+            ov("velocity_limit", Value::Float(1.5)),
+            ov("reward.approach.decel", Value::Float(2.0)),
+            ov("reward.approach.margin", Value::Float(0.4)),
+            ov("reward.approach.weight", Value::Float(1.0)),
+        ])
+        .unwrap();
+        assert_eq!(cfg.action, cppo_env::ActionMode::Velocity);
+        assert_eq!(cfg.velocity_limit, 1.5);
+        assert!(cfg.reward.approach.is_some());
         // Every key a full configuration has beyond the defaults is in OPTIONAL_KEYS.
         let mut full = EnvConfig::default();
         full.reward.speed = Some(cppo_env::SpeedPenalty {
             limit: 1.0,
+            weight: 1.0,
+        });
+        full.reward.approach = Some(cppo_env::ApproachPenalty {
+            decel: 2.0,
+            margin: 0.4,
             weight: 1.0,
         });
         full.obs.safety_budget = Some(cppo_env::BudgetObs {
@@ -212,6 +231,8 @@ mod tests {
             gamma: 0.999,
         });
         full.random.block_line = 0.5;
+        full.velocity_limit = 1.0;
+        full.obs.frame = cppo_env::ObsFrame::Heading;
         let defaults = default_table();
         let Ok(Value::Table(t)) = Value::try_from(full) else {
             panic!("serialises to a table")
@@ -227,6 +248,12 @@ mod tests {
                     "{section}.{key} is optional but not in OPTIONAL_KEYS"
                 );
             }
+        }
+        for key in t.keys().filter(|k| !defaults.contains_key(*k)) {
+            assert!(
+                OPTIONAL_KEYS.contains(&[key.as_str()].as_slice()),
+                "{key} is optional but not in OPTIONAL_KEYS"
+            );
         }
     }
 

@@ -185,20 +185,22 @@ pub struct RpmMap {
 }
 
 impl RpmMap {
-    /// The mapping of a task's `env.action` and `env.action_scale` on the CF2.x airframe.
-    pub fn of(cfg: &cppo_env::EnvConfig) -> Self {
+    /// The mapping of a task's `env.action` and `env.action_scale` on the CF2.x airframe;
+    /// `None` for the `velocity` mode, whose RPMs come from a flight controller.
+    pub fn of(cfg: &cppo_env::EnvConfig) -> Option<Self> {
         let p = DroneParams::cf2x();
         match cfg.action {
-            ActionMode::HoverDelta => RpmMap {
+            ActionMode::HoverDelta => Some(RpmMap {
                 mode: "hover_delta",
                 offset: p.hover_rpm(),
                 gain: p.hover_rpm() * cfg.action_scale,
-            },
-            ActionMode::Absolute => RpmMap {
+            }),
+            ActionMode::Absolute => Some(RpmMap {
                 mode: "absolute",
                 offset: p.max_rpm() / 2.0,
                 gain: p.max_rpm() / 2.0,
-            },
+            }),
+            ActionMode::Velocity => None,
         }
     }
 }
@@ -266,10 +268,27 @@ impl ExportModel {
         } else {
             None
         };
+        // The exported code maps actions to RPMs itself; a velocity command needs the
+        // firmware's own velocity controller instead, which the export does not target yet.
+        let rpm = RpmMap::of(&cfg.env).ok_or_else(|| {
+            anyhow!(
+                "{}: env.action = \"velocity\" cannot be exported: the C and ONNX exports map \
+                 actions to rotor RPMs (\"hover_delta\" or \"absolute\"); feed this policy's \
+                 velocity commands to the flight controller's velocity setpoint instead",
+                path.display()
+            )
+        })?;
+        if cfg.env.obs.frame != cppo_env::ObsFrame::World {
+            bail!(
+                "{}: env.obs.frame = \"heading\" cannot be exported: the flight controller's \
+                 observation adapter writes world-frame vectors",
+                path.display()
+            );
+        }
         let config_toml = state.config_toml.clone();
         Ok(Self {
             checkpoint: path.display().to_string(),
-            rpm: RpmMap::of(&cfg.env),
+            rpm,
             obs_layout: model.obs_layout.clone(),
             config_hash: format!("fnv1a64:{:016x}", fnv1a64(config_toml.as_bytes())),
             model,
@@ -407,7 +426,7 @@ pub fn collect_rollouts(m: &ExportModel, n: usize, seed: u64) -> Result<Rollouts
                 .copied()
                 .collect();
             if step as usize % SAMPLE_EVERY == 0 && out.len() < n {
-                let st = env.drone();
+                let st = *env.drone();
                 let q = st.reported_quat();
                 let w = st.body_ang_vel();
                 let g = env.layout().goal;
@@ -629,8 +648,8 @@ mod tests {
                 action_scale: scale,
                 ..Default::default()
             };
-            let env = NavEnv::new(&cfg).unwrap();
-            let map = RpmMap::of(&cfg);
+            let mut env = NavEnv::new(&cfg).unwrap();
+            let map = RpmMap::of(&cfg).unwrap();
             for a in [-3.0f32, -1.0, -0.25, 0.0, 0.7, 1.0, 2.0] {
                 let rpm = env.action_to_rpm(&[a; 4]);
                 let mine = map.offset + map.gain * f64::from(a).clamp(-1.0, 1.0);
