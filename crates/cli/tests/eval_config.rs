@@ -400,6 +400,7 @@ fn reference_config_names_every_key() {
         "env.random.block_line",
         "env.velocity_limit",
         "env.obs.frame",
+        "env.obs.goal_line",
         "env.reward.approach",
     ];
     let extra: Vec<&String> = have

@@ -420,6 +420,11 @@ fn velocity_and_heading_policies_are_refused_with_the_reason() {
             "[env.obs]\nframe = \"heading\"\n",
             "env.obs.frame = \"heading\" cannot be exported",
         ),
+        (
+            "line",
+            "[env.obs]\ngoal_line = true\n",
+            "env.obs.goal_line = true cannot be exported",
+        ),
     ] {
         let cfg = dir.path().join(format!("{name}.toml"));
         std::fs::write(&cfg, format!("{TINY}{extra}")).unwrap();

@@ -325,6 +325,13 @@ pub struct ObsConfig {
     /// default.
     #[serde(skip_serializing_if = "ObsFrame::is_world")]
     pub frame: ObsFrame,
+    /// Observe what lies on the straight way to the goal (5 values after the obstacle slots):
+    /// the smallest clearance of the segment from the drone to the goal (m, clipped to
+    /// [−1, 2]; 2 without obstacles), where along it that is (0 at the drone, 1 at the goal),
+    /// and the vector from that point to the nearest obstacle surface (m, in `frame`; zeros
+    /// without obstacles) (default: false). Left out of written configs when false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub goal_line: bool,
 }
 
 /// Frame of the observation's velocity, angular velocity, goal and obstacle vectors.
@@ -388,6 +395,7 @@ impl Default for ObsConfig {
             last_actions: 0,
             safety_budget: None,
             frame: ObsFrame::World,
+            goal_line: false,
         }
     }
 }

@@ -8,6 +8,9 @@ use cppo_dynamics::{quat_from_rpy, reported_quat, DroneParams, DroneState, SimCo
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// Observation values of `obs.goal_line`: clearance, position along the line, vector (3).
+pub const GOAL_LINE_FEATURES: usize = 5;
+
 /// Name of the Saute safety-state entry in [`obs_layout`].
 pub const SAFETY_BUDGET_OBS: &str = "safety_budget";
 /// Number of actions (one per rotor).
@@ -142,6 +145,11 @@ pub struct NavEnv {
 pub fn obs_dim(cfg: &EnvConfig) -> usize {
     12 + if cfg.obs.goal_relative { 3 } else { 0 }
         + OBSTACLE_FEATURES * cfg.obs.nearest_obstacles
+        + if cfg.obs.goal_line {
+            GOAL_LINE_FEATURES
+        } else {
+            0
+        }
         + ACT_DIM * cfg.obs.last_actions
         + usize::from(cfg.obs.safety_budget.is_some())
 }
@@ -173,6 +181,10 @@ pub fn obs_layout(cfg: &EnvConfig) -> Vec<String> {
         for f in ["dist", "size", "present"] {
             names.push(format!("obst{k}_{f}"));
         }
+    }
+    if cfg.obs.goal_line {
+        names.extend(["line_clearance", "line_at"].map(String::from));
+        names.extend(["line_dx", "line_dy", "line_dz"].map(h));
     }
     for k in 0..cfg.obs.last_actions {
         for r in 0..ACT_DIM {
@@ -634,6 +646,44 @@ impl NavEnv {
                 }
             }
             k += slots * OBSTACLE_FEATURES;
+        }
+        if self.cfg.obs.goal_line {
+            let out = &mut obs[k..k + GOAL_LINE_FEATURES];
+            let obstacles = self.layout.obstacles();
+            if obstacles.is_empty() {
+                out.copy_from_slice(&[2.0, 0.0, 0.0, 0.0, 0.0]);
+            } else {
+                // The segment sampled at 17 points: cheap, and fine enough for obstacles of
+                // 0.1 m and more on ways of a few metres.
+                let g = self.layout.goal;
+                let (mut worst, mut at, mut point) = (f64::INFINITY, 0.0, p);
+                for i in 0..=16 {
+                    let t = f64::from(i) / 16.0;
+                    let q = [
+                        p[0] + t * (g[0] - p[0]),
+                        p[1] + t * (g[1] - p[1]),
+                        p[2] + t * (g[2] - p[2]),
+                    ];
+                    let c = obstacles
+                        .iter()
+                        .map(|o| o.distance(q))
+                        .fold(f64::INFINITY, f64::min);
+                    if c < worst {
+                        (worst, at, point) = (c, t, q);
+                    }
+                }
+                let nearest = obstacles
+                    .iter()
+                    .map(|o| o.query(point))
+                    .min_by(|a, b| a.distance.total_cmp(&b.distance))
+                    .map_or([0.0; 3], |q| turn(q.to_surface));
+                out[0] = worst.clamp(-1.0, 2.0) as f32;
+                out[1] = at as f32;
+                for i in 0..3 {
+                    out[2 + i] = nearest[i] as f32;
+                }
+            }
+            k += GOAL_LINE_FEATURES;
         }
         obs[k..k + self.last_actions.len()].copy_from_slice(&self.last_actions);
         if self.cfg.obs.safety_budget.is_some() {

@@ -302,6 +302,54 @@ fn heading_frame_turns_the_observed_vectors_by_minus_yaw() {
 }
 
 #[test]
+fn goal_line_observes_the_worst_point_of_the_straight_way() {
+    // A sphere of radius 0.2 centred 0.05 m beside the way from (0, 0, 1) to (2, 0, 1), at
+    // x = 1: the way passes 0.15 m inside it, halfway.
+    let sphere = Obstacle::Sphere {
+        center: [1.0, 0.05, 1.0],
+        radius: 0.2,
+    };
+    let mut cfg = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![sphere]);
+    cfg.obs.goal_line = true;
+    let env_dim = obs_dim(&cfg);
+    let names = obs_layout(&cfg);
+    assert_eq!(names.len(), env_dim);
+    let k = names.iter().position(|n| n == "line_clearance").unwrap();
+    assert_eq!(k, 12 + 3 + 3 * OBSTACLE_FEATURES);
+    assert_eq!(
+        &names[k + 1..k + 5],
+        ["line_at", "line_dx", "line_dy", "line_dz"]
+    );
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env_dim];
+    env.reset(0, &mut obs);
+    assert!((obs[k] - (0.05 - 0.2)).abs() < 1e-6, "clearance {}", obs[k]);
+    assert_eq!(obs[k + 1], 0.5);
+    // From the way's worst point (1, 0, 1) the nearest surface is 0.15 m towards −y.
+    for (i, want) in [0.0, -0.15, 0.0].into_iter().enumerate() {
+        assert!((obs[k + 2 + i] - want).abs() < 1e-6, "{:?}", &obs[k..k + 5]);
+    }
+    // The rest of the observation is the one without the entries.
+    let mut plain = cfg.clone();
+    plain.obs.goal_line = false;
+    let mut env2 = NavEnv::new(&plain).unwrap();
+    let mut obs2 = vec![0.0; obs_dim(&plain)];
+    env2.reset(0, &mut obs2);
+    assert_eq!(&obs[..k], &obs2[..]);
+    // Without obstacles: clearance 2, the rest zero.
+    let mut empty = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![]);
+    empty.obs.goal_line = true;
+    let mut env3 = NavEnv::new(&empty).unwrap();
+    let mut obs3 = vec![0.0; obs_dim(&empty)];
+    env3.reset(0, &mut obs3);
+    let k3 = obs_layout(&empty)
+        .iter()
+        .position(|n| n == "line_clearance")
+        .unwrap();
+    assert_eq!(&obs3[k3..k3 + 5], [2.0, 0.0, 0.0, 0.0, 0.0]);
+}
+
+#[test]
 fn smooth_cost_is_proportional_to_intrusion() {
     let sphere = Obstacle::Sphere {
         center: [1.0, 0.0, 1.0],

@@ -23,7 +23,8 @@ pub fn default_table() -> toml::Table {
 /// The optional keys of `[env]`, left out of written configs at their defaults (so not in
 /// [`default_table`]): a value for one is taken as given, and a key below an optional table
 /// starts the table; serde then checks names and values (and asks for a table's fields).
-const OPTIONAL_KEYS: [&[&str]; 6] = [
+const OPTIONAL_KEYS: [&[&str]; 7] = [
+    &["obs", "goal_line"],
     &["obs", "frame"],
     &["velocity_limit"],
     &["reward", "speed"],
@@ -233,6 +234,7 @@ mod tests {
         full.random.block_line = 0.5;
         full.velocity_limit = 1.0;
         full.obs.frame = cppo_env::ObsFrame::Heading;
+        full.obs.goal_line = true;
         let defaults = default_table();
         let Ok(Value::Table(t)) = Value::try_from(full) else {
             panic!("serialises to a table")

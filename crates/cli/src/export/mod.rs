@@ -285,6 +285,13 @@ impl ExportModel {
                 path.display()
             );
         }
+        if cfg.env.obs.goal_line {
+            bail!(
+                "{}: env.obs.goal_line = true cannot be exported: the flight controller's \
+                 observation adapter does not compute the goal-line entries",
+                path.display()
+            );
+        }
         let config_toml = state.config_toml.clone();
         Ok(Self {
             checkpoint: path.display().to_string(),
