@@ -42,7 +42,8 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   mkdir -p "$out/tuning"
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget \
       random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum \
-      random-fixed random-proximity random-speed random-block robust-warmup \
+      random-fixed random-proximity random-speed random-block random-approach random-velocity \
+      random-heading random-heading2 random-heading3 robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
@@ -56,6 +57,8 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
     "$venv/bin/python" scripts/crash_replay.py "$out/tuning/${tv%%/*}/runs/${tv#*/}/seed100" \
       > "$out/tuning/${tv%%/*}/crash-replay-${tv#*/}.txt"
   done
+  # Which evaluation layouts the tuning runs crash on (every random-layout tuning compare).
+  "$venv/bin/python" scripts/hard_layouts.py "$out/tuning" > "$out/tuning/hard-layouts.txt"
   # The robust flagship's tuning checkpoints over the default stress set (eval seed 7).
   for tv in robust-budget/robust-600ep robust-latency/robust-latency-600ep \
       robust-latency/robust-latency-wide-600ep robust-latency-small/robust-latsmall-1200ep \
@@ -70,6 +73,7 @@ fi
 run_compare crossing configs/compare-crossing.toml
 run_compare report-fixed configs/compare-report-fixed.toml
 run_compare random configs/compare-random.toml
+run_compare random-heading configs/compare-random-heading.toml
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml
 run_compare ablations configs/compare-ablations.toml

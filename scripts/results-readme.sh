@@ -33,6 +33,7 @@ section() { # name title command
   echo "![ppo paths](crossing/eval-ppo-seed0/trajectories.svg)"
   echo
   section random "Random layouts (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random.toml"
+  section random-heading "Random layouts in the heading frame with an entropy bonus (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-heading.toml"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
@@ -76,6 +77,17 @@ section() { # name title command
   echo '```'
   echo
   section tuning/random-block "Tuning: training layouts with the way to the goal blocked (random layouts)" "cppo compare --config configs/tuning/random-block.toml"
+  section tuning/random-approach "Tuning: a speed limit that depends on the clearance (random layouts)" "cppo compare --config configs/tuning/random-approach.toml"
+  section tuning/random-velocity "Tuning: velocity commands flown by DSLPIDControl (random layouts)" "cppo compare --config configs/tuning/random-velocity.toml"
+  section tuning/random-heading "Tuning: observations in the heading frame (random layouts)" "cppo compare --config configs/tuning/random-heading.toml"
+  section tuning/random-heading2 "Tuning: heading frame with an entropy bonus, or with blocked training layouts (random layouts)" "cppo compare --config configs/tuning/random-heading2.toml"
+  section tuning/random-heading3 "Tuning: heading frame and entropy bonus for CPPO; the goal-line observation (random layouts)" "cppo compare --config configs/tuning/random-heading3.toml"
+  echo "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):"
+  echo
+  echo '```'
+  cat "$out/tuning/hard-layouts.txt"
+  echo '```'
+  echo
   section tuning/robust-warmup "Tuning: the multiplier's warm-up for the robust flagship (crossing, every perturbation)" "cppo compare --config configs/tuning/robust-warmup.toml"
   section tuning/robust-diagnose "Tuning: which perturbation stops the robust flagship from learning (crossing)" "cppo compare --config configs/tuning/robust-diagnose.toml"
   section tuning/robust-budget "Tuning: PPO and twice the budget for the robust flagship (crossing)" "cppo compare --config configs/tuning/robust-budget.toml"
