@@ -119,6 +119,28 @@ def test_settings_are_the_toml_keys():
     assert cppo.make(**c).config == c
 
 
+def test_new_task_options_reach_python():
+    # The velocity mode flies: a zero command hovers near the start, in the gym contract.
+    env = cppo.make("crossing", action="velocity", velocity_limit=1.0)
+    assert env.config["action"] == "velocity" and env.config["velocity_limit"] == 1.0
+    obs, _ = env.reset(seed=3)
+    start = obs[:3].copy()
+    for _ in range(60):
+        obs, _, term, trunc, info = env.step(np.zeros(4, np.float32))
+        assert not term and not info["crash"]
+    assert np.abs(obs[:3] - start).max() < 0.05
+    # The heading frame renames the turned entries; the goal line adds five.
+    plain = cppo.make("random")
+    env = cppo.make("random", obs={"frame": "heading", "goal_line": True})
+    names = env.unwrapped.obs_layout
+    assert names[6:9] == ["vx_h", "vy_h", "vz_h"] and "line_clearance" in names
+    assert env.observation_space.shape[0] == plain.observation_space.shape[0] + 5
+    with pytest.raises(ValueError, match="env.velocity_limit"):
+        cppo.make("crossing", velocity_limit=0.0)
+    with pytest.raises(ValueError, match="env.obs.frame"):
+        cppo.make("crossing", obs={"frame": "body"})
+
+
 def test_seeding_is_deterministic_and_replayable():
     a, b = cppo.make("random"), cppo.make("random")
     oa, ia = a.reset(seed=42)
