@@ -4,9 +4,11 @@ eval seed 7, so the same 100 layouts in each), and for the layouts crashed most 
 clearance of the straight line from start to goal (negative: the line passes through an
 obstacle) next to that of the start and the goal.
 
-    python scripts/hard_layouts.py [RESULTS_DIR] [--top N]
+    python scripts/hard_layouts.py [RESULTS_DIR] [--runs GLOB] [--top N]
 
-RESULTS_DIR defaults to results/tuning. Needs `pip install ./python` (the layouts are drawn by
+RESULTS_DIR defaults to results/tuning, GLOB (the runs' episodes.csv under it) to the
+random-layout tuning compares, random*/runs/*/seed100/episodes.csv; a reported compare is
+e.g. `results/random-heading --runs 'runs/*/seed*/episodes.csv'`. Needs `pip install ./python` (the layouts are drawn by
 the package from the episode seeds, exactly as the evaluation drew them).
 """
 
@@ -41,12 +43,13 @@ def clearance(obstacles, p):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", nargs="?", type=pathlib.Path, default=pathlib.Path("results/tuning"))
+    ap.add_argument("--runs", default="random*/runs/*/seed100/episodes.csv")
     ap.add_argument("--top", type=int, default=10)
     a = ap.parse_args()
     crashes = collections.Counter()
     runs = 0
     layouts = None
-    for f in sorted(a.results.glob("random*/runs/*/seed100/episodes.csv")):
+    for f in sorted(a.results.glob(a.runs)):
         rows = [r for r in csv.DictReader(open(f)) if r["policy"] == "deterministic"]
         seeds = [r["episode_seed"] for r in rows]
         if layouts is None:
@@ -56,7 +59,7 @@ def main():
         runs += 1
         crashes.update(r["episode_seed"] for r in rows if r["crash"] == "obstacle")
     if not runs:
-        raise SystemExit(f"no random-layout tuning runs under {a.results}")
+        raise SystemExit(f"no runs {a.runs} under {a.results}")
     total = sum(crashes.values())
     top = crashes.most_common(a.top)
     print(f"{runs} runs x {len(layouts)} layouts: {total} obstacle crashes on {len(crashes)} layouts;"
@@ -72,6 +75,15 @@ def main():
         line = min(clearance(obs, s + t * (g - s)) for t in np.linspace(0.0, 1.0, 401))
         print(f"{seed}, {c}, {len(obs)}, {np.linalg.norm(g - s):.2f}, "
               f"{line:.2f} / {clearance(obs, s):.2f} / {clearance(obs, g):.2f}")
+    # The crashed layouts against all layouts.
+    def line_clearance(seed):
+        env.reset(options={"episode_seed": int(seed)})
+        lay = env.unwrapped.layout()
+        s, g = np.array(lay["start"]), np.array(lay["goal"])
+        return min(clearance(lay["obstacles"], s + t * (g - s)) for t in np.linspace(0.0, 1.0, 401))
+    crashed = np.array([line_clearance(seed) for seed in crashes])
+    print(f"crashed layouts ({len(crashed)}): straight line through an obstacle in {np.sum(crashed < 0)},"
+          f" within 0.06 m in {np.sum(crashed < 0.06)}, within 0.4 m in {np.sum(crashed < 0.4)}")
     # The same for every layout, to compare.
     lines = []
     for seed in layouts:

@@ -16,6 +16,13 @@ if [[ "${1:-}" == "--quick" ]]; then
   quick=(quick)
 fi
 
+venv=target/python-venv
+python_venv() { # the Python package in a venv of its own, as scripts/test-python.sh builds it
+  [[ -x $venv/bin/python ]] || python3 -m venv "$venv"
+  "$venv/bin/python" -m pip install -q "maturin>=1.5,<2" numpy "gymnasium>=1.1"
+  "$venv/bin/python" -m pip install -q --force-reinstall --no-deps ./python
+}
+
 run_compare() { # name config
   local name=$1 cfg=$2 file=$2
   if [[ -n "${ONLY:-}" && " $ONLY " != *" $name "* ]]; then return; fi
@@ -49,10 +56,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   done
   # How the obstacle crashes on random layouts happen: the evaluation's crash episodes
   # replayed with the Python package (built into a venv of its own, as scripts/test-python.sh does).
-  venv=target/python-venv
-  [[ -x $venv/bin/python ]] || python3 -m venv "$venv"
-  "$venv/bin/python" -m pip install -q "maturin>=1.5,<2" numpy "gymnasium>=1.1"
-  "$venv/bin/python" -m pip install -q --force-reinstall --no-deps ./python
+  python_venv
   for tv in random-fixed/std-fixed0.25 random-fixed/std-fixed1 random-speed/ppo-speed1; do
     "$venv/bin/python" scripts/crash_replay.py "$out/tuning/${tv%%/*}/runs/${tv#*/}/seed100" \
       > "$out/tuning/${tv%%/*}/crash-replay-${tv#*/}.txt"
@@ -74,6 +78,12 @@ run_compare crossing configs/compare-crossing.toml
 run_compare report-fixed configs/compare-report-fixed.toml
 run_compare random configs/compare-random.toml
 run_compare random-heading configs/compare-random-heading.toml
+if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-heading "* ) ]]; then
+  # Which held-out layouts the reported random-heading runs crash on.
+  python_venv
+  "$venv/bin/python" scripts/hard_layouts.py "$out/random-heading" --runs 'runs/*/seed*/episodes.csv' \
+    > "$out/random-heading/hard-layouts.txt"
+fi
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml
 run_compare ablations configs/compare-ablations.toml

@@ -34,6 +34,12 @@ section() { # name title command
   echo
   section random "Random layouts (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random.toml"
   section random-heading "Random layouts in the heading frame with an entropy bonus (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-heading.toml"
+  echo "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-heading --runs 'runs/*/seed*/episodes.csv'\`):"
+  echo
+  echo '```'
+  cat "$out/random-heading/hard-layouts.txt"
+  echo '```'
+  echo
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"

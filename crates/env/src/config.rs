@@ -329,7 +329,9 @@ pub struct ObsConfig {
     /// the smallest clearance of the segment from the drone to the goal (m, clipped to
     /// [−1, 2]; 2 without obstacles), where along it that is (0 at the drone, 1 at the goal),
     /// and the vector from that point to the nearest obstacle surface (m, in `frame`; zeros
-    /// without obstacles) (default: false). Left out of written configs when false.
+    /// without obstacles); the segment is sampled at 17 points, so a way through a small
+    /// obstacle can show a small positive clearance (default: false). Left out of written
+    /// configs when false.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub goal_line: bool,
 }
@@ -341,9 +343,10 @@ pub enum ObsFrame {
     /// World axes (z up), as gym-pybullet-drones observes.
     #[default]
     World,
-    /// World axes turned by the drone's (observed) yaw about z: x ahead, y to the left,
-    /// z up. The position and the Euler angles stay in the world frame. A policy that
-    /// commands rotor speeds then need not turn its commands with its heading.
+    /// Vectors turned by −yaw (the observed yaw) about z: x ahead, y to the left, z up —
+    /// velocity, angular velocity, goal, obstacle and goal-line vectors. The position and the
+    /// Euler angles stay in the world frame. A policy that commands rotor speeds then need not
+    /// turn its commands with its heading; `velocity` commands stay in the world frame.
     Heading,
 }
 

@@ -8,7 +8,10 @@
 //! gym-pybullet-drones creates the controller once and never resets it; the target rotation is
 //! used as a matrix, without the reference's round trip through Euler angles and a
 //! quaternion (equal up to rounding). The controller knows only the nominal airframe (mass and
-//! KF), as a real one does: with `[env.perturb.airframe]` on, the drone it flies differs.
+//! KF), as a real one does: with `[env.perturb.airframe]` on, the drone it flies differs. It
+//! flies on the true state: `[env.perturb.obs_noise]` reaches only the policy's observation
+//! (a real controller would see the estimator's noise too), and an action delay delays its
+//! RPM output.
 
 use cppo_dynamics::{euler_from_quat, rotation_matrix, DroneParams, DroneState};
 
@@ -110,10 +113,12 @@ impl VelocityController {
         let x_c = [rpy[2].cos(), rpy[2].sin(), 0.0];
         let y_raw = cross(z_ax, x_c);
         let yn = norm(y_raw);
+        // z along the commanded heading x_c (a horizontal force, not reachable with the
+        // clips above) leaves y undefined: take the horizontal normal of x_c.
         let y_ax = if yn > 0.0 {
             y_raw.map(|v| v / yn)
         } else {
-            [0.0, 1.0, 0.0]
+            [-x_c[1], x_c[0], 0.0]
         };
         let x_ax = cross(y_ax, z_ax);
         // Columns x_ax, y_ax, z_ax.

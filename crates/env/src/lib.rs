@@ -13,6 +13,8 @@
 //!   `custom`.
 //! - **Action**: a ∈ [−1, 1]⁴, clipped. `hover_delta`: RPM = HOVER_RPM·(1 + s·a), s = 0.05 by
 //!   default, exactly gym-pybullet-drones' `ActionType.RPM`. `absolute`: RPM = MAX_RPM·(a+1)/2.
+//!   `velocity`: a velocity command (`velocity_limit`·|a₃|·a₀..₂/‖a₀..₂‖, world frame) flown by
+//!   gym-pybullet-drones' DSLPIDControl ([`control`]) on the true state.
 //!   The report's text says "max 2400 RPM": that cannot be right for this airframe, whose
 //!   hover needs 14,468 RPM (2400 RPM gives 2.8 % of the weight), and its code did not clip at
 //!   all; we keep gym-pybullet-drones' ±5 % mapping as the default, because a policy that
@@ -35,6 +37,9 @@
 //! `obs.nearest_obstacles` nearest obstacles (nearest first): the vector from the drone to
 //! the nearest surface point (3), the signed distance to the surface (1), the size (radius or
 //! largest half extent) (1), and a present flag (1) — zeros for missing obstacles; then, if
+//! `obs.goal_line`, the straight way to the goal (5: its smallest clearance, where along it,
+//! the vector from there to the nearest surface); with `obs.frame = "heading"` every vector
+//! (velocities, goal, obstacles, goal line) is turned by −yaw about z; then, if
 //! `obs.last_actions` = k > 0, the last k clipped actions, oldest first (cleared at reset,
 //! unlike gym-pybullet-drones' buffer); then, if `obs.safety_budget` is set, the Saute safety
 //! state `safety_budget` ([`BudgetObs`]). [`obs_layout`] names every entry; checkpoints store it.

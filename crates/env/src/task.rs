@@ -336,7 +336,9 @@ impl NavEnv {
     }
 
     /// Maps a normalised action (clipped to [−1, 1]) to rotor RPMs. In the `velocity` mode
-    /// this runs the flight controller, whose state advances: call it once per control step.
+    /// this runs the flight controller, whose state advances: call it once per control step
+    /// (it is [`NavEnv::step`]'s own first half; calling it beside `step` advances the
+    /// controller twice).
     pub fn action_to_rpm(&mut self, action: &[f32]) -> [f64; 4] {
         let mut a = [0.0; ACT_DIM];
         for i in 0..ACT_DIM {
@@ -653,8 +655,9 @@ impl NavEnv {
             if obstacles.is_empty() {
                 out.copy_from_slice(&[2.0, 0.0, 0.0, 0.0, 0.0]);
             } else {
-                // The segment sampled at 17 points: cheap, and fine enough for obstacles of
-                // 0.1 m and more on ways of a few metres.
+                // The segment sampled at 17 points: cheap, but coarse on long ways (0.27 m
+                // apart on 4.4 m), so a way through a small obstacle can show a small
+                // positive clearance.
                 let g = self.layout.goal;
                 let (mut worst, mut at, mut point) = (f64::INFINITY, 0.0, p);
                 for i in 0..=16 {
@@ -743,6 +746,10 @@ impl NavEnv {
             || snap.safety_budget.is_some_and(|z| !z.is_finite())
             || snap.velocity_ctrl.as_ref().map(Vec::len)
                 != (self.cfg.action == ActionMode::Velocity).then_some(6)
+            || snap
+                .velocity_ctrl
+                .as_ref()
+                .is_some_and(|v| v.iter().any(|x| !x.is_finite()))
         {
             return Err("environment snapshot does not match the configuration".into());
         }
