@@ -17,6 +17,14 @@ section() { # name title command
   echo "![more training curves]($1/curves_more.svg)"
   echo
 }
+listing() { # caption file: a caption line and the file as a fenced block
+  echo "$1"
+  echo
+  echo '```'
+  cat "$2"
+  echo '```'
+  echo
+}
 {
   echo "# Results"
   echo
@@ -34,12 +42,7 @@ section() { # name title command
   echo
   section random "Random layouts (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random.toml"
   section random-heading "Random layouts in the heading frame with an entropy bonus (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-heading.toml"
-  echo "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-heading --runs 'runs/*/seed*/episodes.csv'\`):"
-  echo
-  echo '```'
-  cat "$out/random-heading/hard-layouts.txt"
-  echo '```'
-  echo
+  listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-heading --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-heading/hard-layouts.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
@@ -68,32 +71,17 @@ section() { # name title command
   section tuning/random-capacity "Tuning: a wider network and 10 M steps (random layouts)" "cppo compare --config configs/tuning/random-capacity.toml"
   section tuning/random-curriculum "Tuning: a curriculum over the number of obstacles (random layouts)" "cppo compare --config configs/tuning/random-curriculum.toml"
   section tuning/random-fixed "Tuning: a fixed price on cost, λ = 0.25 to 2 (random layouts)" "cppo compare --config configs/tuning/random-fixed.toml"
-  echo "How the obstacle crashes of \`std-fixed0.25\` end (\`python scripts/crash_replay.py results/tuning/random-fixed/runs/std-fixed0.25/seed100\`):"
-  echo
-  echo '```'
-  cat "$out/tuning/random-fixed/crash-replay-std-fixed0.25.txt"
-  echo '```'
-  echo
+  listing "How the obstacle crashes of \`std-fixed0.25\` end (\`python scripts/crash_replay.py results/tuning/random-fixed/runs/std-fixed0.25/seed100\`):" "$out/tuning/random-fixed/crash-replay-std-fixed0.25.txt"
   section tuning/random-proximity "Diagnostic: no crash charge, λ = 1 fixed (random layouts)" "cppo compare --config configs/tuning/random-proximity.toml"
   section tuning/random-speed "Tuning: a penalty on speed above 1 m/s (random layouts)" "cppo compare --config configs/tuning/random-speed.toml"
-  echo "How the obstacle crashes of \`ppo-speed1\` end (\`python scripts/crash_replay.py results/tuning/random-speed/runs/ppo-speed1/seed100\`):"
-  echo
-  echo '```'
-  cat "$out/tuning/random-speed/crash-replay-ppo-speed1.txt"
-  echo '```'
-  echo
+  listing "How the obstacle crashes of \`ppo-speed1\` end (\`python scripts/crash_replay.py results/tuning/random-speed/runs/ppo-speed1/seed100\`):" "$out/tuning/random-speed/crash-replay-ppo-speed1.txt"
   section tuning/random-block "Tuning: training layouts with the way to the goal blocked (random layouts)" "cppo compare --config configs/tuning/random-block.toml"
   section tuning/random-approach "Tuning: a speed limit that depends on the clearance (random layouts)" "cppo compare --config configs/tuning/random-approach.toml"
   section tuning/random-velocity "Tuning: velocity commands flown by DSLPIDControl (random layouts)" "cppo compare --config configs/tuning/random-velocity.toml"
   section tuning/random-heading "Tuning: observations in the heading frame (random layouts)" "cppo compare --config configs/tuning/random-heading.toml"
   section tuning/random-heading2 "Tuning: heading frame with an entropy bonus, or with blocked training layouts (random layouts)" "cppo compare --config configs/tuning/random-heading2.toml"
   section tuning/random-heading3 "Tuning: heading frame and entropy bonus for CPPO; the goal-line observation (random layouts)" "cppo compare --config configs/tuning/random-heading3.toml"
-  echo "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):"
-  echo
-  echo '```'
-  cat "$out/tuning/hard-layouts.txt"
-  echo '```'
-  echo
+  listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   section tuning/robust-warmup "Tuning: the multiplier's warm-up for the robust flagship (crossing, every perturbation)" "cppo compare --config configs/tuning/robust-warmup.toml"
   section tuning/robust-diagnose "Tuning: which perturbation stops the robust flagship from learning (crossing)" "cppo compare --config configs/tuning/robust-diagnose.toml"
   section tuning/robust-budget "Tuning: PPO and twice the budget for the robust flagship (crossing)" "cppo compare --config configs/tuning/robust-budget.toml"
