@@ -81,6 +81,7 @@ listing() { # caption file: a caption line and the file as a fenced block
   section tuning/random-heading "Tuning: observations in the heading frame (random layouts)" "cppo compare --config configs/tuning/random-heading.toml"
   section tuning/random-heading2 "Tuning: heading frame with an entropy bonus, or with blocked training layouts (random layouts)" "cppo compare --config configs/tuning/random-heading2.toml"
   section tuning/random-heading3 "Tuning: heading frame and entropy bonus for CPPO; the goal-line observation (random layouts)" "cppo compare --config configs/tuning/random-heading3.toml"
+  section tuning/random-heading4 "Tuning: a multiplier with more room in the heading frame (random layouts)" "cppo compare --config configs/tuning/random-heading4.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   section tuning/robust-warmup "Tuning: the multiplier's warm-up for the robust flagship (crossing, every perturbation)" "cppo compare --config configs/tuning/robust-warmup.toml"
   section tuning/robust-diagnose "Tuning: which perturbation stops the robust flagship from learning (crossing)" "cppo compare --config configs/tuning/robust-diagnose.toml"
