@@ -9,7 +9,8 @@
 //!
 //! `vec_env_step_perturbed` is `vec_env_step` on `crossing` with every robustness effect of
 //! `configs/cppo-robust.toml` on (motor lag, action delay, airframe spread, wind with gusts,
-//! observation noise): its cost over `vec_env_step` is the price of robust training.
+//! observation noise): its cost over `vec_env_step` is the price of robust training, and
+//! `vec_env_step_one_effect` turns the effects on one at a time to show where it goes.
 //!
 //! `step_many` does the same work as `vec_env_step` (same episodes, same automatic resets) with
 //! [`NavEnv::step_many`], which steps the physics of four environments at a time; it is what
@@ -92,6 +93,37 @@ fn perturbed() -> EnvConfig {
 #[divan::bench]
 fn vec_env_step_perturbed(bencher: Bencher) {
     let mut env = VecEnv::new(&perturbed(), ENVS, 1).unwrap();
+    env.reset();
+    let actions = actions();
+    bencher
+        .counter(ItemsCount::new(ENVS * STEPS))
+        .bench_local(|| {
+            for _ in 0..STEPS {
+                env.step(black_box(&actions));
+            }
+            black_box(env.rewards()[0])
+        });
+}
+
+/// `crossing` with one effect of [`perturbed`] alone: where the price of robust training goes.
+fn perturbed_only(effect: &str) -> EnvConfig {
+    let all = perturbed().perturb;
+    let mut cfg = config("crossing");
+    let p = &mut cfg.perturb;
+    match effect {
+        "motor" => p.motor = all.motor,
+        "delay" => (p.action_delay, p.action_delay_max) = (all.action_delay, all.action_delay_max),
+        "airframe" => p.airframe = all.airframe,
+        "wind" => p.wind = all.wind,
+        "noise" => p.obs_noise = all.obs_noise,
+        other => panic!("unknown effect {other}"),
+    }
+    cfg
+}
+
+#[divan::bench(args = ["motor", "delay", "airframe", "wind", "noise"])]
+fn vec_env_step_one_effect(bencher: Bencher, effect: &str) {
+    let mut env = VecEnv::new(&perturbed_only(effect), ENVS, 1).unwrap();
     env.reset();
     let actions = actions();
     bencher

@@ -410,11 +410,12 @@ impl PerturbConfig {
     }
 }
 
-/// A standard normal sample (Box–Muller, one value per two uniforms).
+/// A standard normal sample: `rand_distr`'s ziggurat, one `u64` of the stream per sample
+/// except in the rare wedge and tail draws (a Box–Muller sample, two uniforms, a `ln` and a
+/// `cos`, took 2–3× as long and was a third of a perturbed environment step).
+#[inline]
 pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
-    let u1 = 1.0 - rng.random::<f64>(); // (0, 1]
-    let u2 = rng.random::<f64>();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    rng.sample(rand_distr::StandardNormal)
 }
 
 /// Snapshot of a [`Perturber`] (absent from checkpoints when every effect is off).
