@@ -55,7 +55,7 @@ listing() { # caption file: a caption line and the file as a fenced block
     sed -e 's#](nominal/#](robustness/nominal/#; s#](robust/#](robustness/robust/#' "$out/robustness/README.md"
     echo
   fi
-  echo "# Tuning runs (seeds 100-104 / 100-101, eval seed 7; never the reported seeds)"
+  echo "# Tuning runs (seeds 100-109 / 100-101, eval seed 7; never the reported seeds)"
   echo
   section tuning/crossing-kl "Tuning: where the KL stop is checked (crossing)" "cppo compare --config configs/tuning/crossing-kl.toml"
   section tuning/crossing-multiplier "Tuning: margins of the mean-cost multiplier (crossing)" "cppo compare --config configs/tuning/crossing-multiplier.toml"
@@ -63,6 +63,7 @@ listing() { # caption file: a caption line and the file as a fenced block
   section tuning/crossing-entropy "Tuning: an entropy bonus and 240 epochs against the flagship on 10 seeds (crossing)" "cppo compare --config configs/tuning/crossing-entropy.toml"
   section tuning/crossing-lambda "Tuning: a warm-up and a bound on λ on 10 seeds (crossing)" "cppo compare --config configs/tuning/crossing-lambda.toml"
   section tuning/crossing-settle "Tuning: annealed learning rates and a longer quantile window on 10 seeds (crossing)" "cppo compare --config configs/tuning/crossing-settle.toml"
+  section tuning/crossing-tail "Tuning: the chance constraint aimed below 10 %, q = 0.93 and 0.95, on 10 seeds (crossing)" "cppo compare --config configs/tuning/crossing-tail.toml"
   section tuning/random "Tuning: the multiplier's warm-up (random layouts)" "cppo compare --config configs/tuning/random.toml"
   section tuning/random-bound "Tuning: warm-up with a bound on λ (random layouts)" "cppo compare --config configs/tuning/random-bound.toml"
   section tuning/crossing-standardized "Tuning: standardised cost advantage (crossing)" "cppo compare --config configs/tuning/crossing-standardized.toml"
@@ -85,6 +86,7 @@ listing() { # caption file: a caption line and the file as a fenced block
   section tuning/random-heading2 "Tuning: heading frame with an entropy bonus, or with blocked training layouts (random layouts)" "cppo compare --config configs/tuning/random-heading2.toml"
   section tuning/random-heading3 "Tuning: heading frame and entropy bonus for CPPO; the goal-line observation (random layouts)" "cppo compare --config configs/tuning/random-heading3.toml"
   section tuning/random-heading4 "Tuning: a multiplier with more room in the heading frame (random layouts)" "cppo compare --config configs/tuning/random-heading4.toml"
+  section tuning/random-heading5 "Tuning: the reported heading-frame variants at 10 M steps (random layouts)" "cppo compare --config configs/tuning/random-heading5.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
