@@ -51,9 +51,9 @@ fn actions() -> Vec<f32> {
         .collect()
 }
 
-#[divan::bench(args = ["crossing", "random"])]
-fn vec_env_step(bencher: Bencher, scenario: &str) {
-    let mut env = VecEnv::new(&config(scenario), ENVS, 1).unwrap();
+/// `STEPS` steps of `ENVS` environments of `cfg` with automatic resets, per sample.
+fn bench_vec_env(bencher: Bencher, cfg: &EnvConfig) {
+    let mut env = VecEnv::new(cfg, ENVS, 1).unwrap();
     env.reset();
     let actions = actions();
     bencher
@@ -64,6 +64,11 @@ fn vec_env_step(bencher: Bencher, scenario: &str) {
             }
             black_box(env.rewards()[0])
         });
+}
+
+#[divan::bench(args = ["crossing", "random"])]
+fn vec_env_step(bencher: Bencher, scenario: &str) {
+    bench_vec_env(bencher, &config(scenario));
 }
 
 /// `crossing` with the perturbations of `configs/cppo-robust.toml`.
@@ -92,17 +97,7 @@ fn perturbed() -> EnvConfig {
 
 #[divan::bench]
 fn vec_env_step_perturbed(bencher: Bencher) {
-    let mut env = VecEnv::new(&perturbed(), ENVS, 1).unwrap();
-    env.reset();
-    let actions = actions();
-    bencher
-        .counter(ItemsCount::new(ENVS * STEPS))
-        .bench_local(|| {
-            for _ in 0..STEPS {
-                env.step(black_box(&actions));
-            }
-            black_box(env.rewards()[0])
-        });
+    bench_vec_env(bencher, &perturbed());
 }
 
 /// `crossing` with one effect of [`perturbed`] alone: where the price of robust training goes.
@@ -123,17 +118,7 @@ fn perturbed_only(effect: &str) -> EnvConfig {
 
 #[divan::bench(args = ["motor", "delay", "airframe", "wind", "noise"])]
 fn vec_env_step_one_effect(bencher: Bencher, effect: &str) {
-    let mut env = VecEnv::new(&perturbed_only(effect), ENVS, 1).unwrap();
-    env.reset();
-    let actions = actions();
-    bencher
-        .counter(ItemsCount::new(ENVS * STEPS))
-        .bench_local(|| {
-            for _ in 0..STEPS {
-                env.step(black_box(&actions));
-            }
-            black_box(env.rewards()[0])
-        });
+    bench_vec_env(bencher, &perturbed_only(effect));
 }
 
 #[divan::bench(args = ["crossing", "random"])]
