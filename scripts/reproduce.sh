@@ -43,7 +43,7 @@ run_compare() { # name config
 [[ -n "${ONLY:-}" ]] || : > "$out/timings.txt"
 touch "$out/timings.txt"
 # --- Tuning (issue 10): every choice of the flagship and random configs was made here, on
-# seeds 100-104 and eval seed 7, never on the reported seeds 0-4 / eval seed 1000000.
+# seeds 100-104 (100-109 for the latest crossing compares) and eval seed 7, never on the reported seeds 0-4 / eval seed 1000000.
 # `ONLY=tuning` reruns just these; skipped by --quick.
 if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; then
   mkdir -p "$out/tuning"

@@ -447,7 +447,15 @@ pub struct PerturbSnapshot {
     /// per episode (`perturb.motor.tau_max`; absent: `perturb.motor.tau`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tau: Option<f64>,
+    /// How the stream's normal variates are drawn ([`NORMAL_SAMPLER`]; absent: Box–Muller, the
+    /// sampler of checkpoints written before 22 December 2026, which cannot be resumed
+    /// without changing the rest of their run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normals: Option<String>,
 }
+
+/// The normal sampler of [`standard_normal`], as checkpoints name it.
+pub const NORMAL_SAMPLER: &str = "ziggurat";
 
 /// The per-environment state of the perturbations.
 #[derive(Debug, Clone)]
@@ -785,6 +793,7 @@ impl Perturber {
             difficulty: (self.difficulty != 1.0).then_some(self.difficulty),
             action_delay_on: (self.difficulty < 1.0 && n > 0).then_some(self.delay_ep),
             tau: self.cfg.motor.tau_varies().then_some(self.tau_ep),
+            normals: Some(NORMAL_SAMPLER.into()),
         })
     }
 
@@ -823,6 +832,13 @@ impl Perturber {
             || snap.tau.is_some() != self.cfg.motor.tau_varies()
         {
             return Err("the perturbation snapshot does not match env.perturb".into());
+        }
+        if snap.normals.as_deref() != Some(NORMAL_SAMPLER) {
+            return Err(format!(
+                "the perturbation snapshot's normal variates were drawn by {} (expected \"{NORMAL_SAMPLER}\"): \
+                 a checkpoint of cppo before 22 December 2026, resume it with that version or retrain",
+                snap.normals.as_deref().map_or("Box–Muller".to_string(), |n| format!("\"{n}\""))
+            ));
         }
         let d = snap.difficulty.unwrap_or(1.0);
         let delay_steps = snap.delayed.len() / 4;

@@ -312,6 +312,28 @@ fn resume_from_a_snapshot_is_byte_exact() {
     assert!(plain.restore(&back).is_err());
     let plain_snap = plain.snapshot();
     assert!(resumed.restore(&plain_snap).is_err());
+    // A checkpoint whose streams were drawn by the Box–Muller sampler (no `normals` field)
+    // cannot be resumed by this one: it is refused, with the reason.
+    let tag = format!(",\"normals\":\"{NORMAL_SAMPLER}\"");
+    assert!(json.contains(&tag));
+    let old: VecEnvSnapshot = serde_json::from_str(&json.replace(&tag, "")).unwrap();
+    let err = resumed.restore(&old).unwrap_err();
+    assert!(err.contains("Box–Muller"), "{err}");
+}
+
+/// The first normal variates of one stream, pinned: a change of sampler (or of `rand_distr`'s
+/// ziggurat) changes every perturbation stream and must be a deliberate one.
+#[test]
+fn the_normal_sampler_draws_the_pinned_values() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let got: Vec<f64> = (0..4).map(|_| standard_normal(&mut rng)).collect();
+    let pinned = [
+        -0.7753719332177971,
+        -1.3834217200084091,
+        0.8897130187430372,
+        0.3597790583440233,
+    ];
+    assert_eq!(got, pinned);
 }
 
 #[test]
