@@ -411,8 +411,8 @@ impl PerturbConfig {
 }
 
 /// A standard normal sample: `rand_distr`'s ziggurat, one `u64` of the stream per sample
-/// except in the rare wedge and tail draws (a Box–Muller sample, two uniforms, a `ln` and a
-/// `cos`, took 2–3× as long and was a third of a perturbed environment step).
+/// except in the rare wedge and tail draws (the Box–Muller samples it replaced, two uniforms,
+/// a `ln` and a `cos` each, were a third of a perturbed environment step).
 #[inline]
 pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     rng.sample(rand_distr::StandardNormal)
