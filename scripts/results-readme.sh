@@ -87,6 +87,8 @@ listing() { # caption file: a caption line and the file as a fenced block
   section tuning/random-heading3 "Tuning: heading frame and entropy bonus for CPPO; the goal-line observation (random layouts)" "cppo compare --config configs/tuning/random-heading3.toml"
   section tuning/random-heading4 "Tuning: a multiplier with more room in the heading frame (random layouts)" "cppo compare --config configs/tuning/random-heading4.toml"
   section tuning/random-heading5 "Tuning: the reported heading-frame variants at 10 M steps (random layouts)" "cppo compare --config configs/tuning/random-heading5.toml"
+  section tuning/random-block2 "Tuning: blocked training layouts at 10 M steps in the heading frame (random layouts)" "cppo compare --config configs/tuning/random-block2.toml"
+  section tuning/random-velocity2 "Tuning: a velocity command proportional to the action (random layouts)" "cppo compare --config configs/tuning/random-velocity2.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"

@@ -416,6 +416,11 @@ fn velocity_and_heading_policies_are_refused_with_the_reason() {
             "env.action = \"velocity\" cannot be exported",
         ),
         (
+            "vel-linear",
+            "action = \"velocity_linear\"\n",
+            "env.action = \"velocity_linear\" cannot be exported",
+        ),
+        (
             "heading",
             "[env.obs]\nframe = \"heading\"\n",
             "env.obs.frame = \"heading\" cannot be exported",

@@ -15,6 +15,11 @@
 //! `step_many` does the same work as `vec_env_step` (same episodes, same automatic resets) with
 //! [`NavEnv::step_many`], which steps the physics of four environments at a time; it is what
 //! `VecEnv::step` achieves once it calls `NavEnv::step_many`.
+//!
+//! `step_many_random_actions` is the Python benchmark's workload (`python/benchmarks/bench_env.py`,
+//! the vector env's step without the Python layer): 64 environments on `crossing`, actions drawn
+//! uniformly from [−1, 1] (a pool of 256 batches, cycled), so the drones tumble into tilt and
+//! floor crashes after about 27 steps and are reset.
 
 use cppo_env::{stream_rng, EnvConfig, NavEnv, Scenario, StepInfo, VecEnv};
 use divan::counter::ItemsCount;
@@ -143,6 +148,46 @@ fn step_many(bencher: Bencher, scenario: &str) {
         .bench_local(|| {
             for _ in 0..STEPS {
                 NavEnv::step_many(&mut envs, black_box(&actions), &mut obs, &mut infos);
+                for (i, info) in infos.iter().enumerate() {
+                    if info.terminated || info.truncated {
+                        let s = seeders[i].next_u64();
+                        envs[i].reset(s, &mut obs[i * d..(i + 1) * d]);
+                    }
+                }
+            }
+            black_box(obs[0])
+        });
+}
+
+/// Environments of the Python benchmark's vector env.
+const PY_ENVS: usize = 64;
+
+#[divan::bench]
+fn step_many_random_actions(bencher: Bencher) {
+    let cfg = config("crossing");
+    let env = NavEnv::new(&cfg).unwrap();
+    let d = env.obs_dim();
+    let mut envs = vec![env; PY_ENVS];
+    let mut seeders: Vec<ChaCha8Rng> = (0..PY_ENVS as u64).map(|i| stream_rng(i, 0)).collect();
+    let mut obs = vec![0.0f32; PY_ENVS * d];
+    for (i, e) in envs.iter_mut().enumerate() {
+        let s = seeders[i].next_u64();
+        e.reset(s, &mut obs[i * d..(i + 1) * d]);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let pool: Vec<f32> = (0..256 * PY_ENVS * 4)
+        .map(|_| rng.random_range(-1.0f32..1.0))
+        .collect();
+    let mut infos = vec![StepInfo::default(); PY_ENVS];
+    let mut t = 0;
+    bencher
+        .counter(ItemsCount::new(PY_ENVS * STEPS))
+        .bench_local(|| {
+            for _ in 0..STEPS {
+                let b = t % 256 * PY_ENVS * 4;
+                t += 1;
+                let actions = &pool[b..b + PY_ENVS * 4];
+                NavEnv::step_many(&mut envs, black_box(actions), &mut obs, &mut infos);
                 for (i, info) in infos.iter().enumerate() {
                     if info.terminated || info.truncated {
                         let s = seeders[i].next_u64();

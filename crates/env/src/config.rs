@@ -47,6 +47,29 @@ pub enum ActionMode {
     /// world frame); the controller (`cppo_env::control`) turns it into RPMs every control
     /// step. `action_scale` is not used.
     Velocity,
+    /// A velocity command flown by the same controller, proportional to the action: desired
+    /// velocity = `velocity_limit` · a₀..₂, scaled back onto the unit ball where ‖a₀..₂‖ > 1
+    /// (m/s, world frame); a₃ is not used. Not a gym-pybullet-drones mode: the mean of a
+    /// Gaussian policy maps to the velocity directly (in `velocity` the direction of a small
+    /// mean is mostly noise), and a zero action hovers.
+    VelocityLinear,
+}
+
+impl ActionMode {
+    /// The name used in configuration files.
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionMode::HoverDelta => "hover_delta",
+            ActionMode::Absolute => "absolute",
+            ActionMode::Velocity => "velocity",
+            ActionMode::VelocityLinear => "velocity_linear",
+        }
+    }
+
+    /// True for the modes flown by the velocity controller.
+    pub fn is_velocity(self) -> bool {
+        matches!(self, ActionMode::Velocity | ActionMode::VelocityLinear)
+    }
 }
 
 /// Shape of the per-step cost.

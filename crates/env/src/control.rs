@@ -69,6 +69,19 @@ pub fn velocity_target(a: [f64; 4], speed_limit: f64) -> [f64; 3] {
     [a[0] * s, a[1] * s, a[2] * s]
 }
 
+/// The desired velocity of an action `a` ∈ [−1, 1]⁴ in `velocity_linear` mode:
+/// `speed_limit · a[0..3]`, scaled back to the speed limit where ‖a[0..3]‖ > 1; `a[3]` is not
+/// used, m/s.
+pub fn linear_velocity_target(a: [f64; 4], speed_limit: f64) -> [f64; 3] {
+    let n = norm([a[0], a[1], a[2]]);
+    let s = if n > 1.0 {
+        speed_limit / n
+    } else {
+        speed_limit
+    };
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+
 impl VelocityController {
     /// Clears the integral and sets the rate estimate's last angles to the drone's `rpy`, so
     /// that an episode does not start with a rate kick.

@@ -14,7 +14,8 @@
 //! - **Action**: a ∈ [−1, 1]⁴, clipped. `hover_delta`: RPM = HOVER_RPM·(1 + s·a), s = 0.05 by
 //!   default, exactly gym-pybullet-drones' `ActionType.RPM`. `absolute`: RPM = MAX_RPM·(a+1)/2.
 //!   `velocity`: a velocity command (`velocity_limit`·|a₃|·a₀..₂/‖a₀..₂‖, world frame) flown by
-//!   gym-pybullet-drones' DSLPIDControl ([`control`]) on the true state.
+//!   gym-pybullet-drones' DSLPIDControl ([`control`]) on the true state; `velocity_linear`:
+//!   the same controller flying `velocity_limit`·a₀..₂ (scaled back onto the unit ball).
 //!   The report's text says "max 2400 RPM": that cannot be right for this airframe, whose
 //!   hover needs 14,468 RPM (2400 RPM gives 2.8 % of the weight), and its code did not clip at
 //!   all; we keep gym-pybullet-drones' ±5 % mapping as the default, because a policy that

@@ -1,7 +1,7 @@
 //! One navigation environment: a drone, a layout, reward, cost and episode ends.
 
 use crate::config::{ActionMode, CostKind, EnvConfig, EnvConfigError, ObsFrame, Scenario};
-use crate::control::{velocity_target, VelocityController};
+use crate::control::{linear_velocity_target, velocity_target, VelocityController};
 use crate::perturb::{PerturbSnapshot, Perturber};
 use crate::scenario::{fixed_layout, random_layout, GridScratch, Layout};
 use cppo_dynamics::{quat_from_rpy, reported_quat, DroneParams, DroneState, SimConfig, World};
@@ -351,8 +351,12 @@ impl NavEnv {
                 a.map(|v| self.params.hover_rpm() * (1.0 + self.cfg.action_scale * v))
             }
             ActionMode::Absolute => a.map(|v| self.params.max_rpm() * (v + 1.0) / 2.0),
-            ActionMode::Velocity => {
-                let target = velocity_target(a, self.cfg.velocity_limit);
+            ActionMode::Velocity | ActionMode::VelocityLinear => {
+                let target = if self.cfg.action == ActionMode::Velocity {
+                    velocity_target(a, self.cfg.velocity_limit)
+                } else {
+                    linear_velocity_target(a, self.cfg.velocity_limit)
+                };
                 let dt = 1.0 / f64::from(self.cfg.ctrl_hz);
                 self.vel_ctrl
                     .rpm(&self.params, self.world.drone(0), target, dt)
@@ -379,29 +383,62 @@ impl NavEnv {
         obs: &mut [f32],
         infos: &mut [StepInfo],
     ) {
+        Self::step_many_where(envs, actions, obs, infos, |_| true);
+    }
+
+    /// [`NavEnv::step_many`] of the environments `i` for which `active(i)` holds; the others
+    /// are not stepped and their rows of `obs` and `infos` are left as they are (a vector
+    /// env's sub-environments that are reset on this step instead). The stepped ones get bit
+    /// for bit what [`NavEnv::step`] gives them.
+    pub fn step_many_where(
+        envs: &mut [NavEnv],
+        actions: &[f32],
+        obs: &mut [f32],
+        infos: &mut [StepInfo],
+        active: impl Fn(usize) -> bool,
+    ) {
         let n = envs.len();
         let d = envs.first().map_or(0, |e| e.obs_dim);
         assert!(
             actions.len() == n * ACT_DIM && obs.len() == n * d && infos.len() == n,
             "step_many: sizes do not match {n} environments"
         );
+        // Eight active environments at a time: their physics runs in two groups of four.
         const GROUP: usize = 8;
-        for (g, chunk) in envs.chunks_mut(GROUP).enumerate() {
-            let base = g * GROUP;
-            let mut rpm = [[0.0; 4]; GROUP];
-            for (j, e) in chunk.iter_mut().enumerate() {
-                assert_eq!(e.obs_dim, d, "step_many: observation lengths differ");
-                let i = base + j;
-                let r = e.action_to_rpm(&actions[i * ACT_DIM..(i + 1) * ACT_DIM]);
-                rpm[j] = e.perturb.command(r, &mut e.world);
+        let mut todo = envs.iter_mut().enumerate().filter(|(i, _)| active(*i));
+        loop {
+            let mut group: [Option<(usize, &mut NavEnv)>; GROUP] = Default::default();
+            let mut len = 0;
+            for slot in &mut group {
+                let Some(next) = todo.next() else { break };
+                *slot = Some(next);
+                len += 1;
             }
-            World::step_control_each(chunk.iter_mut().zip(rpm).map(|(e, r)| (&mut e.world, r)));
-            for (j, e) in chunk.iter_mut().enumerate() {
-                let i = base + j;
+            if len == 0 {
+                break;
+            }
+            let mut rpm = [[0.0; 4]; GROUP];
+            for ((i, e), r) in group.iter_mut().flatten().zip(&mut rpm) {
+                assert_eq!(e.obs_dim, d, "step_many: observation lengths differ");
+                let cmd = e.action_to_rpm(&actions[*i * ACT_DIM..(*i + 1) * ACT_DIM]);
+                *r = e.perturb.command(cmd, &mut e.world);
+            }
+            World::step_control_each(
+                group
+                    .iter_mut()
+                    .flatten()
+                    .zip(rpm)
+                    .map(|((_, e), r)| (&mut e.world, r)),
+            );
+            for (i, e) in group.iter_mut().flatten() {
+                let i = *i;
                 infos[i] = e.finish_step(
                     &actions[i * ACT_DIM..(i + 1) * ACT_DIM],
                     &mut obs[i * d..(i + 1) * d],
                 );
+            }
+            if len < GROUP {
+                break;
             }
         }
     }
@@ -727,7 +764,7 @@ impl NavEnv {
                 .safety_budget
                 .is_some()
                 .then_some(self.budget_z),
-            velocity_ctrl: (self.cfg.action == ActionMode::Velocity).then(|| {
+            velocity_ctrl: self.cfg.action.is_velocity().then(|| {
                 let c = &self.vel_ctrl;
                 let mut v = c.last_rpy.to_vec();
                 v.extend_from_slice(&c.integral_rpy);
@@ -745,7 +782,7 @@ impl NavEnv {
             || snap.safety_budget.is_some() != self.cfg.obs.safety_budget.is_some()
             || snap.safety_budget.is_some_and(|z| !z.is_finite())
             || snap.velocity_ctrl.as_ref().map(Vec::len)
-                != (self.cfg.action == ActionMode::Velocity).then_some(6)
+                != self.cfg.action.is_velocity().then_some(6)
             || snap
                 .velocity_ctrl
                 .as_ref()

@@ -1,5 +1,6 @@
 //! Integration tests of the navigation task.
 
+use cppo_env::control::linear_velocity_target;
 use cppo_env::*;
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -241,6 +242,60 @@ fn velocity_mode_holds_still_and_tracks_a_commanded_velocity() {
     cfg.velocity_limit = 0.0;
     let err = NavEnv::new(&cfg).unwrap_err().to_string();
     assert!(err.contains("velocity_limit"), "{err}");
+}
+
+#[test]
+fn linear_velocity_mode_flies_the_action_as_the_velocity() {
+    let mut cfg = custom([0.0, 0.0, 1.0], [3.0, 0.0, 1.0], vec![]);
+    cfg.action = ActionMode::VelocityLinear;
+    cfg.velocity_limit = 1.0;
+    cfg.termination.max_goal_distance = 100.0;
+    // The mapping: proportional inside the unit ball, the limit outside; a3 not used.
+    assert_eq!(
+        linear_velocity_target([0.5, -0.25, 0.0, -1.0], 2.0),
+        [1.0, -0.5, 0.0]
+    );
+    let v = linear_velocity_target([3.0, 0.0, 4.0, 0.3], 1.0);
+    assert!(
+        (v[0] - 0.6).abs() < 1e-12 && v[1] == 0.0 && (v[2] - 0.8).abs() < 1e-12,
+        "{v:?}"
+    );
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    // Half an action along −y: after 2 s the drone flies at about 0.5 m/s along −y, level,
+    // whatever a3 says (in `velocity` mode a3 = 0 would hover).
+    env.reset(1, &mut obs);
+    for _ in 0..60 {
+        let info = env.step(&[0.0, -0.5, 0.0, 0.0], &mut obs);
+        assert!(info.crash.is_none(), "{:?}", info.crash);
+    }
+    let v = env.drone().vel;
+    assert!(
+        (v[1] + 0.5).abs() < 0.05 && v[0].abs() < 0.05 && v[2].abs() < 0.05,
+        "{v:?}"
+    );
+    // An action beyond the unit ball flies at the limit.
+    env.reset(1, &mut obs);
+    for _ in 0..60 {
+        env.step(&[1.0, 0.0, 1.0, 0.0], &mut obs);
+    }
+    let v = env.drone().vel;
+    let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    assert!(
+        (speed - 1.0).abs() < 0.1 && (v[0] - v[2]).abs() < 0.1,
+        "{v:?}"
+    );
+    // The controller's state is in the snapshot here too.
+    let snap = env.snapshot();
+    let mut copy = NavEnv::new(&cfg).unwrap();
+    copy.reset(2, &mut obs);
+    copy.restore(&snap).unwrap();
+    let mut obs2 = obs.clone();
+    for _ in 0..10 {
+        env.step(&[0.3, 0.2, -0.1, 0.8], &mut obs);
+        copy.step(&[0.3, 0.2, -0.1, 0.8], &mut obs2);
+    }
+    assert_eq!(obs, obs2);
 }
 
 #[test]
@@ -891,6 +946,53 @@ fn vec_env_equals_single_envs_stepped_by_hand() {
         }
         assert!(episodes > 3, "{scenario:?}: {episodes} episodes");
     }
+}
+
+/// `step_many_where` steps exactly the active environments, bit for bit as `step` one by one,
+/// and leaves the rows of the others untouched; 19 environments with a mask that changes
+/// every step, so groups of every size from 1 to 8 occur.
+#[test]
+fn step_many_where_steps_only_the_active_environments() {
+    let cfg = EnvConfig::default();
+    let n = 19;
+    let mut many: Vec<NavEnv> = (0..n).map(|_| NavEnv::new(&cfg).unwrap()).collect();
+    let d = many[0].obs_dim();
+    let mut obs = vec![0.0f32; n * d];
+    for (i, e) in many.iter_mut().enumerate() {
+        e.reset(i as u64, &mut obs[i * d..(i + 1) * d]);
+    }
+    let mut one = many.clone();
+    let mut obs_one = obs.clone();
+    let mut infos = vec![StepInfo::default(); n];
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let (mut stepped, mut skipped) = (0, 0);
+    for k in 0..200 {
+        let actions: Vec<f32> = (0..n * 4).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let active: Vec<bool> = (0..n).map(|_| rng.random_bool(0.7)).collect();
+        let (obs_before, infos_before) = (obs.clone(), infos.clone());
+        NavEnv::step_many_where(&mut many, &actions, &mut obs, &mut infos, |i| active[i]);
+        for i in 0..n {
+            let row = i * d..(i + 1) * d;
+            if active[i] {
+                stepped += 1;
+                let info = one[i].step(&actions[i * 4..i * 4 + 4], &mut obs_one[row.clone()]);
+                assert_eq!(infos[i], info, "step {k} env {i}");
+                assert_eq!(obs[row.clone()], obs_one[row.clone()], "step {k} env {i}");
+                if info.terminated || info.truncated {
+                    many[i].reset(1000 + k, &mut obs[row.clone()]);
+                    one[i].reset(1000 + k, &mut obs_one[row]);
+                }
+            } else {
+                skipped += 1;
+                assert_eq!(infos[i], infos_before[i], "step {k} env {i}");
+                assert_eq!(obs[row.clone()], obs_before[row], "step {k} env {i}");
+            }
+        }
+    }
+    assert!(
+        stepped > 2000 && skipped > 800,
+        "{stepped} stepped, {skipped} skipped"
+    );
 }
 
 #[test]

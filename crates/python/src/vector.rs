@@ -106,13 +106,16 @@ impl VecCore {
     /// The batched step, without Python objects (runs with the GIL released).
     fn step_inner(&mut self) {
         let d = self.obs_dim;
-        // The physics of all sub-environments in one batched call; those to be reset are
-        // stepped too (cheaper than splitting the batch) and then fully reset below.
-        NavEnv::step_many(
+        // The physics of all sub-environments in one batched call, but for those that NEXT_STEP
+        // resets on this step instead (below).
+        let next_step = self.mode == Autoreset::NextStep;
+        let pending = &self.pending;
+        NavEnv::step_many_where(
             &mut self.envs,
             &self.actions,
             &mut self.obs,
             &mut self.infos,
+            |i| !(next_step && pending[i]),
         );
         for i in 0..self.envs.len() {
             let row = i * d..(i + 1) * d;

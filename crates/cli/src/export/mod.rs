@@ -186,7 +186,7 @@ pub struct RpmMap {
 
 impl RpmMap {
     /// The mapping of a task's `env.action` and `env.action_scale` on the CF2.x airframe;
-    /// `None` for the `velocity` mode, whose RPMs come from a flight controller.
+    /// `None` for the `velocity` modes, whose RPMs come from a flight controller.
     pub fn of(cfg: &cppo_env::EnvConfig) -> Option<Self> {
         let p = DroneParams::cf2x();
         match cfg.action {
@@ -200,7 +200,7 @@ impl RpmMap {
                 offset: p.max_rpm() / 2.0,
                 gain: p.max_rpm() / 2.0,
             }),
-            ActionMode::Velocity => None,
+            ActionMode::Velocity | ActionMode::VelocityLinear => None,
         }
     }
 }
@@ -272,10 +272,11 @@ impl ExportModel {
         // firmware's own velocity controller instead, which the export does not target yet.
         let rpm = RpmMap::of(&cfg.env).ok_or_else(|| {
             anyhow!(
-                "{}: env.action = \"velocity\" cannot be exported: the C and ONNX exports map \
+                "{}: env.action = \"{}\" cannot be exported: the C and ONNX exports map \
                  actions to rotor RPMs (\"hover_delta\" or \"absolute\"); feed this policy's \
                  velocity commands to the flight controller's velocity setpoint instead",
-                path.display()
+                path.display(),
+                cfg.env.action.name()
             )
         })?;
         if cfg.env.obs.frame != cppo_env::ObsFrame::World {
