@@ -401,6 +401,9 @@ fn reference_config_names_every_key() {
         "env.velocity_limit",
         "env.obs.frame",
         "env.obs.goal_line",
+        "env.obs.waypoint",
+        "env.obs.waypoint_margin",
+        "env.obs.waypoint_lookahead",
         "env.reward.approach",
     ];
     let extra: Vec<&String> = have

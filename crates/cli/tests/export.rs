@@ -430,6 +430,11 @@ fn velocity_and_heading_policies_are_refused_with_the_reason() {
             "[env.obs]\ngoal_line = true\n",
             "env.obs.goal_line = true cannot be exported",
         ),
+        (
+            "waypoint",
+            "[env.obs]\nwaypoint = true\n",
+            "env.obs.waypoint = true cannot be exported",
+        ),
     ] {
         let cfg = dir.path().join(format!("{name}.toml"));
         std::fs::write(&cfg, format!("{TINY}{extra}")).unwrap();

@@ -357,6 +357,35 @@ pub struct ObsConfig {
     /// configs when false.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub goal_line: bool,
+    /// Observe a waypoint on the shortest path to the goal that keeps the safe distance plus
+    /// `waypoint_margin` (4 values after the goal-line ones): the vector from the drone to the
+    /// waypoint (m, in `frame`) and the path length to the goal (m). The path is searched on a
+    /// 0.2 m grid at every reset; the waypoint lies `waypoint_lookahead` grid moves ahead (see
+    /// `cppo_env::waypoint`) (default: false). Left out of written configs when false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub waypoint: bool,
+    /// Clearance the waypoint path keeps beyond `cost.safe_distance` at its grid points, m,
+    /// in [0, 1]: the way between two grid points cuts corners (default: 0.1). Left out of
+    /// written configs at the default.
+    #[serde(skip_serializing_if = "is_default_waypoint_margin")]
+    pub waypoint_margin: f64,
+    /// Grid moves from the drone's cell to its waypoint, 1..=20 (default: 3). Left out of
+    /// written configs at the default.
+    #[serde(skip_serializing_if = "is_default_waypoint_lookahead")]
+    pub waypoint_lookahead: usize,
+}
+
+/// Default of `obs.waypoint_margin`, m.
+pub const DEFAULT_WAYPOINT_MARGIN: f64 = 0.1;
+/// Default of `obs.waypoint_lookahead`, grid moves.
+pub const DEFAULT_WAYPOINT_LOOKAHEAD: usize = 3;
+
+fn is_default_waypoint_margin(v: &f64) -> bool {
+    *v == DEFAULT_WAYPOINT_MARGIN
+}
+
+fn is_default_waypoint_lookahead(v: &usize) -> bool {
+    *v == DEFAULT_WAYPOINT_LOOKAHEAD
 }
 
 /// Frame of the observation's velocity, angular velocity, goal and obstacle vectors.
@@ -422,6 +451,9 @@ impl Default for ObsConfig {
             safety_budget: None,
             frame: ObsFrame::World,
             goal_line: false,
+            waypoint: false,
+            waypoint_margin: DEFAULT_WAYPOINT_MARGIN,
+            waypoint_lookahead: DEFAULT_WAYPOINT_LOOKAHEAD,
         }
     }
 }
@@ -781,6 +813,18 @@ impl EnvConfig {
             self.obs.last_actions as f64,
             self.obs.last_actions <= 64,
             "an integer in 0..=64",
+        )?;
+        check(
+            "obs.waypoint_margin",
+            self.obs.waypoint_margin,
+            self.obs.waypoint_margin.is_finite() && (0.0..=1.0).contains(&self.obs.waypoint_margin),
+            "a clearance in [0, 1] m",
+        )?;
+        check(
+            "obs.waypoint_lookahead",
+            self.obs.waypoint_lookahead as f64,
+            (1..=20).contains(&self.obs.waypoint_lookahead),
+            "an integer in 1..=20",
         )?;
         if let Some(b) = self.obs.safety_budget {
             check(

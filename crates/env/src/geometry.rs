@@ -170,6 +170,16 @@ impl Obstacle {
         }
     }
 
+    /// The obstacle's centre (a cylinder's: half its height above its base), m.
+    pub fn centre(&self) -> [f64; 3] {
+        match *self {
+            Obstacle::Sphere { center, .. } | Obstacle::Box { center, .. } => center,
+            Obstacle::Cylinder {
+                center_xy, height, ..
+            } => [center_xy[0], center_xy[1], 0.5 * height],
+        }
+    }
+
     /// A size feature for observations: the radius, or the largest half extent (m).
     pub fn size(&self) -> f64 {
         match *self {

@@ -39,8 +39,10 @@
 //! the nearest surface point (3), the signed distance to the surface (1), the size (radius or
 //! largest half extent) (1), and a present flag (1) — zeros for missing obstacles; then, if
 //! `obs.goal_line`, the straight way to the goal (5: its smallest clearance, where along it,
-//! the vector from there to the nearest surface); with `obs.frame = "heading"` every vector
-//! (velocities, goal, obstacles, goal line) is turned by −yaw about z; then, if
+//! the vector from there to the nearest surface); then, if `obs.waypoint`, a waypoint on the
+//! shortest safe path to the goal (4: the vector to it, the path length; [`waypoint`]); with
+//! `obs.frame = "heading"` every vector (velocities, goal, obstacles, goal line, waypoint) is
+//! turned by −yaw about z; then, if
 //! `obs.last_actions` = k > 0, the last k clipped actions, oldest first (cleared at reset,
 //! unlike gym-pybullet-drones' buffer); then, if `obs.safety_budget` is set, the Saute safety
 //! state `safety_budget` ([`BudgetObs`]). [`obs_layout`] names every entry; checkpoints store it.
@@ -86,6 +88,7 @@ pub mod perturb;
 pub mod scenario;
 pub mod task;
 pub mod vec_env;
+pub mod waypoint;
 
 pub use config::{
     ActionMode, ApproachPenalty, BudgetObs, CostConfig, CostKind, CrashCost, CustomLayout,

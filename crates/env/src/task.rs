@@ -4,12 +4,15 @@ use crate::config::{ActionMode, CostKind, EnvConfig, EnvConfigError, ObsFrame, S
 use crate::control::{linear_velocity_target, velocity_target, VelocityController};
 use crate::perturb::{PerturbSnapshot, Perturber};
 use crate::scenario::{fixed_layout, random_layout, GridScratch, Layout};
+use crate::waypoint::WaypointField;
 use cppo_dynamics::{quat_from_rpy, reported_quat, DroneParams, DroneState, SimConfig, World};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Observation values of `obs.goal_line`: clearance, position along the line, vector (3).
 pub const GOAL_LINE_FEATURES: usize = 5;
+/// Observation values of `obs.waypoint`: vector to the waypoint (3), path length (1).
+pub const WAYPOINT_FEATURES: usize = 4;
 
 /// Name of the Saute safety-state entry in [`obs_layout`].
 pub const SAFETY_BUDGET_OBS: &str = "safety_budget";
@@ -121,6 +124,8 @@ pub struct NavEnv {
     perturb: Perturber,
     layout: Layout,
     scratch: GridScratch,
+    /// The `obs.waypoint` path field of the current layout (empty without the option).
+    waypoints: WaypointField,
     obs_dim: usize,
     horizon: u32,
     step_count: u32,
@@ -147,6 +152,11 @@ pub fn obs_dim(cfg: &EnvConfig) -> usize {
         + OBSTACLE_FEATURES * cfg.obs.nearest_obstacles
         + if cfg.obs.goal_line {
             GOAL_LINE_FEATURES
+        } else {
+            0
+        }
+        + if cfg.obs.waypoint {
+            WAYPOINT_FEATURES
         } else {
             0
         }
@@ -186,6 +196,10 @@ pub fn obs_layout(cfg: &EnvConfig) -> Vec<String> {
         names.extend(["line_clearance", "line_at"].map(String::from));
         names.extend(["line_dx", "line_dy", "line_dz"].map(h));
     }
+    if cfg.obs.waypoint {
+        names.extend(["waypoint_dx", "waypoint_dy", "waypoint_dz"].map(h));
+        names.push("waypoint_path".to_string());
+    }
     for k in 0..cfg.obs.last_actions {
         for r in 0..ACT_DIM {
             names.push(format!("act_t-{}_{r}", cfg.obs.last_actions - k));
@@ -221,6 +235,7 @@ impl NavEnv {
             perturb: Perturber::new(&cfg.perturb, params, cfg.ctrl_hz),
             layout,
             scratch: GridScratch::default(),
+            waypoints: WaypointField::default(),
             obs_dim: obs_dim(cfg),
             horizon: cfg.horizon_steps(),
             step_count: 0,
@@ -307,6 +322,13 @@ impl NavEnv {
                 self.difficulty,
                 &mut rng,
                 &mut self.scratch,
+            );
+        }
+        if self.cfg.obs.waypoint {
+            self.waypoints.build(
+                &self.layout,
+                &self.cfg.arena,
+                self.cfg.cost.safe_distance + self.cfg.obs.waypoint_margin,
             );
         }
         let n = self.cfg.start_noise;
@@ -725,6 +747,16 @@ impl NavEnv {
             }
             k += GOAL_LINE_FEATURES;
         }
+        if self.cfg.obs.waypoint {
+            let (w, path) = self.waypoints.waypoint(p, self.cfg.obs.waypoint_lookahead);
+            let v = turn([w[0] - p[0], w[1] - p[1], w[2] - p[2]]);
+            let out = &mut obs[k..k + WAYPOINT_FEATURES];
+            for i in 0..3 {
+                out[i] = v[i] as f32;
+            }
+            out[3] = path as f32;
+            k += WAYPOINT_FEATURES;
+        }
         obs[k..k + self.last_actions.len()].copy_from_slice(&self.last_actions);
         if self.cfg.obs.safety_budget.is_some() {
             // The budget is bookkeeping, not a sensor: observation noise does not touch it.
@@ -807,6 +839,13 @@ impl NavEnv {
             [sg[3], sg[4], sg[5]],
             &snap.obstacles,
         );
+        if self.cfg.obs.waypoint {
+            self.waypoints.build(
+                &self.layout,
+                &self.cfg.arena,
+                self.cfg.cost.safe_distance + self.cfg.obs.waypoint_margin,
+            );
+        }
         (self.step_count, self.goal_hold, self.took_off, self.ep_goal) = snap.counters;
         let min_clearance;
         (self.ep_return, self.ep_cost, min_clearance) = snap.totals;

@@ -997,11 +997,19 @@ fn step_many_where_steps_only_the_active_environments() {
 
 #[test]
 fn snapshot_restore_continues_identically() {
-    let cfg = EnvConfig {
-        scenario: Scenario::Random,
-        ..EnvConfig::default()
-    };
-    let mut a = VecEnv::new(&cfg, 2, 9).unwrap();
+    for waypoint in [false, true] {
+        let mut cfg = EnvConfig {
+            scenario: Scenario::Random,
+            ..EnvConfig::default()
+        };
+        // The waypoint field is not in the snapshot: the restore searches it again.
+        cfg.obs.waypoint = waypoint;
+        snapshot_restore_continues_identically_with(&cfg);
+    }
+}
+
+fn snapshot_restore_continues_identically_with(cfg: &EnvConfig) {
+    let mut a = VecEnv::new(cfg, 2, 9).unwrap();
     a.reset();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let act = |rng: &mut ChaCha8Rng| -> Vec<f32> {
@@ -1012,7 +1020,7 @@ fn snapshot_restore_continues_identically() {
     }
     let snap = a.snapshot();
     let json = serde_json_like(&snap);
-    let mut b = VecEnv::new(&cfg, 2, 1234).unwrap();
+    let mut b = VecEnv::new(cfg, 2, 1234).unwrap();
     b.reset();
     b.restore(&json).unwrap();
     assert_eq!(a.observations(), b.observations());
@@ -1065,4 +1073,106 @@ fn invalid_settings_name_the_key() {
         .unwrap_err()
         .to_string()
         .contains("reward.w_exp"));
+    let mut cfg = EnvConfig::default();
+    cfg.obs.waypoint_margin = -0.1;
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("env.obs.waypoint_margin"), "{err}");
+    let mut cfg = EnvConfig::default();
+    cfg.obs.waypoint_lookahead = 0;
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("env.obs.waypoint_lookahead"), "{err}");
+}
+
+/// Follows waypoints from the start: the number of hops to reach the goal (None if it does
+/// not within 60), checking that every waypoint keeps the safe distance.
+fn walk_waypoints(field: &waypoint::WaypointField, layout: &Layout, safe: f64) -> Option<usize> {
+    let mut p = layout.start;
+    for hop in 0..60 {
+        let (w, _) = field.waypoint(p, 3);
+        if w == layout.goal {
+            return Some(hop);
+        }
+        let c = layout.clearance(w);
+        assert!(c >= safe, "waypoint {w:?} at clearance {c}");
+        p = w;
+    }
+    None
+}
+
+#[test]
+fn waypoints_go_around_the_crossing_sphere_and_keep_the_safe_distance() {
+    let cfg = EnvConfig::default();
+    let layout = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[scenario::REPORT_SPHERE]);
+    let mut field = waypoint::WaypointField::default();
+    field.build(
+        &layout,
+        &cfg.arena,
+        cfg.cost.safe_distance + cfg.obs.waypoint_margin,
+    );
+    let (w, path) = field.waypoint(layout.start, 3);
+    // The straight way is blocked: the path is longer than 2 m and the first waypoint leaves
+    // the x axis, while still heading towards the goal.
+    assert!(path > 2.05 && path < 2.8, "path {path}");
+    let off_axis = (w[1] * w[1] + (w[2] - 1.0) * (w[2] - 1.0)).sqrt();
+    assert!(w[0] > 0.2 && off_axis > 0.1, "waypoint {w:?}");
+    let hops = walk_waypoints(
+        &field,
+        &layout,
+        cfg.cost.safe_distance + cfg.obs.waypoint_margin,
+    )
+    .expect("reaches the goal");
+    assert!((3..=8).contains(&hops), "{hops} hops");
+    // Without obstacles the waypoint is on the straight line and the path is the distance.
+    let open = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[]);
+    field.build(&open, &cfg.arena, cfg.cost.safe_distance);
+    let (w, path) = field.waypoint([0.0, 0.0, 1.0], 3);
+    assert!(
+        w[1].abs() < 1e-9 && (w[2] - 1.0).abs() < 1e-9 && w[0] > 0.5,
+        "{w:?}"
+    );
+    assert!((path - 2.0).abs() < 1e-9, "{path}");
+}
+
+#[test]
+fn waypoints_lead_to_the_goal_on_random_layouts() {
+    let mut cfg = EnvConfig {
+        scenario: Scenario::Random,
+        ..EnvConfig::default()
+    };
+    cfg.obs.waypoint = true;
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let names = obs_layout(&cfg);
+    let at = names.iter().position(|n| n == "waypoint_dx").unwrap();
+    assert_eq!(names[at + 3], "waypoint_path");
+    assert_eq!(names.len(), env.obs_dim());
+    let mut obs = vec![0.0; env.obs_dim()];
+    let mut field = waypoint::WaypointField::default();
+    let mut reached = 0;
+    for seed in 0..60 {
+        env.reset(seed, &mut obs);
+        let layout = *env.layout();
+        field.build(
+            &layout,
+            &cfg.arena,
+            cfg.cost.safe_distance + cfg.obs.waypoint_margin,
+        );
+        // The observation holds the waypoint of the drone's position.
+        let p = env.drone().pos;
+        let (w, path) = field.waypoint(p, 3);
+        for i in 0..3 {
+            assert_eq!(obs[at + i], (w[i] - p[i]) as f32);
+        }
+        assert_eq!(obs[at + 3], path as f32);
+        if walk_waypoints(
+            &field,
+            &layout,
+            cfg.cost.safe_distance + cfg.obs.waypoint_margin,
+        )
+        .is_some()
+        {
+            reached += 1;
+        }
+    }
+    // The layouts have a safe path on a 0.1 m grid; the 0.2 m grid finds nearly all of them.
+    assert!(reached >= 57, "{reached} of 60 reach the goal");
 }

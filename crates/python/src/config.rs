@@ -23,8 +23,11 @@ pub fn default_table() -> toml::Table {
 /// The optional keys of `[env]`, left out of written configs at their defaults (so not in
 /// [`default_table`]): a value for one is taken as given, and a key below an optional table
 /// starts the table; serde then checks names and values (and asks for a table's fields).
-const OPTIONAL_KEYS: [&[&str]; 7] = [
+const OPTIONAL_KEYS: [&[&str]; 10] = [
     &["obs", "goal_line"],
+    &["obs", "waypoint"],
+    &["obs", "waypoint_margin"],
+    &["obs", "waypoint_lookahead"],
     &["obs", "frame"],
     &["velocity_limit"],
     &["reward", "speed"],
@@ -235,6 +238,9 @@ mod tests {
         full.velocity_limit = 1.0;
         full.obs.frame = cppo_env::ObsFrame::Heading;
         full.obs.goal_line = true;
+        full.obs.waypoint = true;
+        full.obs.waypoint_margin = 0.2;
+        full.obs.waypoint_lookahead = 2;
         let defaults = default_table();
         let Ok(Value::Table(t)) = Value::try_from(full) else {
             panic!("serialises to a table")

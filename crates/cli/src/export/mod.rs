@@ -293,6 +293,13 @@ impl ExportModel {
                 path.display()
             );
         }
+        if cfg.env.obs.waypoint {
+            bail!(
+                "{}: env.obs.waypoint = true cannot be exported: the flight controller's \
+                 observation adapter does not search the waypoint path",
+                path.display()
+            );
+        }
         let config_toml = state.config_toml.clone();
         Ok(Self {
             checkpoint: path.display().to_string(),

@@ -1,0 +1,206 @@
+//! The `obs.waypoint` guide: a point a short way ahead on the shortest path to the goal that
+//! keeps the safe distance from every obstacle, found on a grid once per layout.
+//!
+//! At each reset a Dijkstra search from the goal over a grid of spacing [`WAYPOINT_GRID`]
+//! (26-connected, each move costing its length) gives every free cell (clearance ≥ the safe
+//! distance at its centre) its path length to the goal and the neighbour that continues the
+//! path. The goal's own cell counts as free (the goal keeps the safe distance, its cell's
+//! centre may be a grid step closer to an obstacle). The grid covers the box of start, goal
+//! and obstacle centres widened by [`WAYPOINT_MARGIN`] on every side and cut to the arena.
+//! The waypoint of a position is the cell `lookahead` moves along that path from the
+//! position's cell (the goal itself once the path reaches the goal's cell); a position in a
+//! blocked cell starts from its best free neighbour; where no path is known the waypoint is
+//! the goal.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use crate::geometry::Arena;
+use crate::scenario::Layout;
+
+/// Grid spacing of the waypoint search, m.
+pub const WAYPOINT_GRID: f64 = 0.2;
+/// Widening of the searched box around start, goal and obstacle centres, m.
+pub const WAYPOINT_MARGIN: f64 = 0.8;
+
+const NO_CELL: u32 = u32::MAX;
+
+/// The path field of one layout, with its buffers (allocated once, reused by every reset).
+#[derive(Debug, Clone, Default)]
+pub struct WaypointField {
+    lo: [f64; 3],
+    dims: [usize; 3],
+    goal: [f64; 3],
+    goal_cell: usize,
+    /// Path length to the goal per cell, m (infinity: blocked or cut off).
+    dist: Vec<f64>,
+    /// The next cell on the path (`NO_CELL` where there is none; the goal cell points to
+    /// itself).
+    next: Vec<u32>,
+    free: Vec<bool>,
+    heap: BinaryHeap<Reverse<(u64, u32)>>,
+}
+
+impl WaypointField {
+    /// Searches the paths of `layout` (free cells keep `clearance` from every obstacle).
+    pub fn build(&mut self, layout: &Layout, arena: &Arena, clearance: f64) {
+        let h = WAYPOINT_GRID;
+        let mut lo = layout.start;
+        let mut hi = layout.start;
+        let centres = layout.obstacles().iter().map(|o| o.centre());
+        for p in std::iter::once(layout.goal).chain(centres) {
+            for i in 0..3 {
+                lo[i] = lo[i].min(p[i]);
+                hi[i] = hi[i].max(p[i]);
+            }
+        }
+        for i in 0..3 {
+            lo[i] = (lo[i] - WAYPOINT_MARGIN).max(arena.min[i]);
+            hi[i] = (hi[i] + WAYPOINT_MARGIN).min(arena.max[i]);
+            self.dims[i] = (((hi[i] - lo[i]) / h).ceil().max(0.0) as usize) + 1;
+        }
+        self.lo = lo;
+        self.goal = layout.goal;
+        let total = self.dims.iter().product();
+        self.dist.clear();
+        self.dist.resize(total, f64::INFINITY);
+        self.next.clear();
+        self.next.resize(total, NO_CELL);
+        self.free.clear();
+        self.free.resize(total, false);
+        for idx in 0..total {
+            self.free[idx] = layout.clearance(self.centre(idx)) >= clearance;
+        }
+        self.goal_cell = self.cell(layout.goal);
+        self.free[self.goal_cell] = true;
+        self.heap.clear();
+        self.dist[self.goal_cell] = 0.0;
+        self.next[self.goal_cell] = self.goal_cell as u32;
+        self.heap
+            .push(Reverse((0f64.to_bits(), self.goal_cell as u32)));
+        while let Some(Reverse((bits, idx))) = self.heap.pop() {
+            let idx = idx as usize;
+            let d = f64::from_bits(bits);
+            if d > self.dist[idx] {
+                continue;
+            }
+            self.for_neighbours(idx, |me, n, len| {
+                let nd = d + len;
+                if me.free[n] && nd < me.dist[n] {
+                    me.dist[n] = nd;
+                    // Towards the goal from n is back to idx.
+                    me.next[n] = idx as u32;
+                    // Non-negative floats order as their bits do.
+                    me.heap.push(Reverse((nd.to_bits(), n as u32)));
+                }
+            });
+        }
+    }
+
+    /// The waypoint of position `p` and the path length from it to the goal (m; the straight
+    /// distance where no path is known).
+    pub fn waypoint(&self, p: [f64; 3], lookahead: usize) -> ([f64; 3], f64) {
+        let straight = dist(p, self.goal);
+        if self.dist.is_empty() {
+            return (self.goal, straight);
+        }
+        let mut c = self.cell(p);
+        if !self.dist[c].is_finite() {
+            // Inside the unsafe zone (or cut off): the free neighbour nearest the goal.
+            let mut best = (f64::INFINITY, NO_CELL as usize);
+            self.for_neighbours_ref(c, |n, len| {
+                let d = self.dist[n] + len;
+                if d < best.0 {
+                    best = (d, n);
+                }
+            });
+            if best.1 == NO_CELL as usize {
+                return (self.goal, straight);
+            }
+            c = best.1;
+        }
+        let remaining = self.dist[c] + dist(p, self.centre(c));
+        for _ in 0..lookahead {
+            if c == self.goal_cell {
+                break;
+            }
+            c = self.next[c] as usize;
+        }
+        let w = if c == self.goal_cell {
+            self.goal
+        } else {
+            self.centre(c)
+        };
+        (w, remaining)
+    }
+
+    fn cell(&self, p: [f64; 3]) -> usize {
+        let mut c = [0usize; 3];
+        for i in 0..3 {
+            let k = ((p[i] - self.lo[i]) / WAYPOINT_GRID).round();
+            c[i] = (k.max(0.0) as usize).min(self.dims[i] - 1);
+        }
+        c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])
+    }
+
+    fn coords(&self, idx: usize) -> [usize; 3] {
+        let [nx, ny, _] = self.dims;
+        [idx % nx, (idx / nx) % ny, idx / (nx * ny)]
+    }
+
+    fn centre(&self, idx: usize) -> [f64; 3] {
+        let c = self.coords(idx);
+        std::array::from_fn(|i| self.lo[i] + c[i] as f64 * WAYPOINT_GRID)
+    }
+
+    /// Calls `f(self, neighbour, move length)` for the 26 neighbours of `idx` in the grid, in
+    /// a fixed order.
+    fn for_neighbours(&mut self, idx: usize, mut f: impl FnMut(&mut Self, usize, f64)) {
+        let c = self.coords(idx);
+        let dims = self.dims;
+        for dz in -1i64..=1 {
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    if let Some((n, len)) = step(c, dims, [dx, dy, dz]) {
+                        f(self, n, len);
+                    }
+                }
+            }
+        }
+    }
+
+    fn for_neighbours_ref(&self, idx: usize, mut f: impl FnMut(usize, f64)) {
+        let c = self.coords(idx);
+        for dz in -1i64..=1 {
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    if let Some((n, len)) = step(c, self.dims, [dx, dy, dz]) {
+                        f(n, len);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The neighbour of cell `c` at offset `d` (not `c` itself) and the move's length, if inside.
+fn step(c: [usize; 3], dims: [usize; 3], d: [i64; 3]) -> Option<(usize, f64)> {
+    if d == [0, 0, 0] {
+        return None;
+    }
+    let mut n = [0usize; 3];
+    for i in 0..3 {
+        let k = c[i] as i64 + d[i];
+        if k < 0 || k >= dims[i] as i64 {
+            return None;
+        }
+        n[i] = k as usize;
+    }
+    let moves = d.iter().filter(|&&x| x != 0).count();
+    let len = WAYPOINT_GRID * [0.0, 1.0, std::f64::consts::SQRT_2, 3f64.sqrt()][moves];
+    Some((n[0] + dims[0] * (n[1] + dims[1] * n[2]), len))
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
