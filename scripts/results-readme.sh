@@ -43,6 +43,8 @@ listing() { # caption file: a caption line and the file as a fenced block
   section random "Random layouts (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random.toml"
   section random-heading "Random layouts in the heading frame with an entropy bonus (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-heading.toml"
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-heading --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-heading/hard-layouts.txt"
+  section random-waypoint "Random layouts with the waypoint observed (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-waypoint.toml"
+  listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-waypoint --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-waypoint/hard-layouts.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
@@ -89,6 +91,8 @@ listing() { # caption file: a caption line and the file as a fenced block
   section tuning/random-heading5 "Tuning: the reported heading-frame variants at 10 M steps (random layouts)" "cppo compare --config configs/tuning/random-heading5.toml"
   section tuning/random-block2 "Tuning: blocked training layouts at 10 M steps in the heading frame (random layouts)" "cppo compare --config configs/tuning/random-block2.toml"
   section tuning/random-velocity2 "Tuning: a velocity command proportional to the action (random layouts)" "cppo compare --config configs/tuning/random-velocity2.toml"
+  section tuning/random-waypoint "Tuning: a waypoint on the shortest safe path observed, and its margin (random layouts)" "cppo compare --config configs/tuning/random-waypoint.toml"
+  section tuning/random-waypoint2 "Tuning: with the waypoint, the entropy bonus, the bound on λ and the lookahead (random layouts)" "cppo compare --config configs/tuning/random-waypoint2.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
