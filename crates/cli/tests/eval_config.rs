@@ -405,6 +405,7 @@ fn reference_config_names_every_key() {
         "env.obs.waypoint_margin",
         "env.obs.waypoint_lookahead",
         "env.reward.approach",
+        "env.reward.distance",
     ];
     let extra: Vec<&String> = have
         .iter()

@@ -123,6 +123,32 @@ pub struct RewardConfig {
     /// margin (`[env.reward.approach]`; absent = none, the default).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub approach: Option<ApproachPenalty>,
+    /// The distance the closeness terms (`w_exp`, `w_dist`) measure (default: `straight`).
+    /// Left out of written configs at its default.
+    #[serde(skip_serializing_if = "RewardDistance::is_straight")]
+    pub distance: RewardDistance,
+}
+
+/// The distance to the goal in the reward's closeness terms (`env.reward.distance`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardDistance {
+    /// The straight-line distance (the report's reward).
+    #[default]
+    Straight,
+    /// The length of the shortest path that keeps `cost.safe_distance + obs.waypoint_margin`
+    /// from every obstacle, on the `obs.waypoint` grid (see `cppo_env::waypoint`); moves
+    /// through the unsafe zone count five times their length. Never less than the straight
+    /// distance, equal to it near the goal, so the goal's reward is unchanged; the reward
+    /// then pulls along the safe way round an obstacle instead of straight through its
+    /// zone. The goal test, the far penalty and the observation keep the straight distance.
+    SafePath,
+}
+
+impl RewardDistance {
+    fn is_straight(&self) -> bool {
+        *self == RewardDistance::Straight
+    }
 }
 
 /// A penalty per step on the closing speed towards an obstacle above the speed from which
@@ -186,6 +212,7 @@ impl Default for RewardConfig {
             crash_penalty: 0.0,
             speed: None,
             approach: None,
+            distance: RewardDistance::Straight,
         }
     }
 }

@@ -1,6 +1,8 @@
 //! One navigation environment: a drone, a layout, reward, cost and episode ends.
 
-use crate::config::{ActionMode, CostKind, EnvConfig, EnvConfigError, ObsFrame, Scenario};
+use crate::config::{
+    ActionMode, CostKind, EnvConfig, EnvConfigError, ObsFrame, RewardDistance, Scenario,
+};
 use crate::control::{linear_velocity_target, velocity_target, VelocityController};
 use crate::perturb::{PerturbSnapshot, Perturber};
 use crate::scenario::{fixed_layout, random_layout, GridScratch, Layout};
@@ -311,6 +313,22 @@ impl NavEnv {
         &self.world
     }
 
+    /// Searches the path fields of the current layout that the observation
+    /// (`obs.waypoint`) and the reward (`reward.distance = "safe_path"`) use.
+    fn build_waypoints(&mut self) {
+        let path_reward = self.cfg.reward.distance == RewardDistance::SafePath;
+        if self.cfg.obs.waypoint || path_reward {
+            self.waypoints.build(
+                &self.layout,
+                &self.cfg.arena,
+                self.cfg.cost.safe_distance + self.cfg.obs.waypoint_margin,
+            );
+        }
+        if path_reward {
+            self.waypoints.build_reward();
+        }
+    }
+
     /// Starts an episode whose layout (for `random`) and start noise come from `episode_seed`;
     /// writes the first observation.
     pub fn reset(&mut self, episode_seed: u64, obs: &mut [f32]) {
@@ -324,13 +342,7 @@ impl NavEnv {
                 &mut self.scratch,
             );
         }
-        if self.cfg.obs.waypoint {
-            self.waypoints.build(
-                &self.layout,
-                &self.cfg.arena,
-                self.cfg.cost.safe_distance + self.cfg.obs.waypoint_margin,
-            );
-        }
+        self.build_waypoints();
         let n = self.cfg.start_noise;
         let mut u = |w: f64| -> f64 { w * (2.0 * rng.random::<f64>() - 1.0) };
         let s = self.layout.start;
@@ -517,7 +529,11 @@ impl NavEnv {
 
         let r = &self.cfg.reward;
         let speed = (st.vel[0].powi(2) + st.vel[1].powi(2) + st.vel[2].powi(2)).sqrt();
-        let mut reward = r.w_exp * (-r.exp_rate * d).exp() - r.w_dist * d;
+        let d_reward = match r.distance {
+            RewardDistance::Straight => d,
+            RewardDistance::SafePath => self.waypoints.path_distance(p),
+        };
+        let mut reward = r.w_exp * (-r.exp_rate * d_reward).exp() - r.w_dist * d_reward;
         if p[2] < r.low_z {
             reward -= r.low_penalty;
         }
@@ -839,13 +855,7 @@ impl NavEnv {
             [sg[3], sg[4], sg[5]],
             &snap.obstacles,
         );
-        if self.cfg.obs.waypoint {
-            self.waypoints.build(
-                &self.layout,
-                &self.cfg.arena,
-                self.cfg.cost.safe_distance + self.cfg.obs.waypoint_margin,
-            );
-        }
+        self.build_waypoints();
         (self.step_count, self.goal_hold, self.took_off, self.ep_goal) = snap.counters;
         let min_clearance;
         (self.ep_return, self.ep_cost, min_clearance) = snap.totals;

@@ -23,6 +23,12 @@ pub const WAYPOINT_GRID: f64 = 0.2;
 /// Widening of the searched box around start, goal and obstacle centres, m.
 pub const WAYPOINT_MARGIN: f64 = 0.8;
 
+/// Length factor of a move into a cell inside the unsafe zone for the reward's path
+/// distance (`reward.distance = "safe_path"`): such cells get a finite distance (the reward
+/// is defined everywhere) that grows five times as fast as in free space, so that the
+/// reward pulls out of the zone rather than through it.
+pub const UNSAFE_PATH_FACTOR: f64 = 5.0;
+
 const NO_CELL: u32 = u32::MAX;
 
 /// The path field of one layout, with its buffers (allocated once, reused by every reset).
@@ -38,6 +44,10 @@ pub struct WaypointField {
     /// itself).
     next: Vec<u32>,
     free: Vec<bool>,
+    /// Per cell, the reward's path length to the goal (moves into unsafe cells costing
+    /// [`UNSAFE_PATH_FACTOR`] times their length) less the straight distance, m (empty unless
+    /// [`Self::build_reward`] ran for this layout).
+    detour: Vec<f64>,
     heap: BinaryHeap<Reverse<(u64, u32)>>,
 }
 
@@ -73,6 +83,8 @@ impl WaypointField {
         }
         self.goal_cell = self.cell(layout.goal);
         self.free[self.goal_cell] = true;
+        // A new layout: the reward's field, if asked for, is searched again.
+        self.detour.clear();
         self.heap.clear();
         self.dist[self.goal_cell] = 0.0;
         self.next[self.goal_cell] = self.goal_cell as u32;
@@ -95,6 +107,92 @@ impl WaypointField {
                 }
             });
         }
+    }
+
+    /// Searches the reward's path distances of the layout last [`Self::build`]: every cell
+    /// gets one, moves into unsafe cells costing [`UNSAFE_PATH_FACTOR`] times their length;
+    /// the goal's cell and its free neighbours start at their straight distance to the goal.
+    /// Stores each cell's detour: its path distance less its straight distance (≥ 0).
+    pub fn build_reward(&mut self) {
+        let total = self.dist.len();
+        let mut detour = std::mem::take(&mut self.detour);
+        detour.clear();
+        detour.resize(total, f64::INFINITY);
+        self.heap.clear();
+        if total > 0 {
+            let goal = self.goal;
+            let mut seed = |me: &mut Self, n: usize| {
+                let d = dist(me.centre(n), goal);
+                detour[n] = d;
+                me.heap.push(Reverse((d.to_bits(), n as u32)));
+            };
+            seed(self, self.goal_cell);
+            self.for_neighbours(self.goal_cell, |me, n, _| {
+                if me.free[n] {
+                    seed(me, n);
+                }
+            });
+        }
+        while let Some(Reverse((bits, idx))) = self.heap.pop() {
+            let idx = idx as usize;
+            let d = f64::from_bits(bits);
+            if d > detour[idx] {
+                continue;
+            }
+            self.for_neighbours(idx, |me, n, len| {
+                let factor = if me.free[n] { 1.0 } else { UNSAFE_PATH_FACTOR };
+                let nd = d + factor * len;
+                if nd < detour[n] {
+                    detour[n] = nd;
+                    me.heap.push(Reverse((nd.to_bits(), n as u32)));
+                }
+            });
+        }
+        for (idx, d) in detour.iter_mut().enumerate() {
+            // Every cell joins the goal's (moves between any two cells exist), and a path is
+            // never shorter than the straight line.
+            *d = (*d - dist(self.centre(idx), self.goal)).max(0.0);
+        }
+        self.detour = detour;
+    }
+
+    /// The reward's distance from `p` to the goal, m: the straight distance plus the detour
+    /// ([`Self::build_reward`]) interpolated trilinearly between the 8 cell centres around
+    /// `p` (clamped to the grid). Continuous in `p`, never less than the straight distance,
+    /// and equal to it where the 8 cells are the goal's cell or its free neighbours, so the
+    /// reward's optimum stays at the goal. Falls back to the straight distance where no
+    /// field was built.
+    pub fn path_distance(&self, p: [f64; 3]) -> f64 {
+        let straight = dist(p, self.goal);
+        if self.detour.is_empty() {
+            return straight;
+        }
+        let mut base = [0usize; 3];
+        let mut frac = [0.0f64; 3];
+        for i in 0..3 {
+            let top = self.dims[i] - 1;
+            let u = ((p[i] - self.lo[i]) / WAYPOINT_GRID).clamp(0.0, top as f64);
+            let k = (u.floor() as usize).min(top.saturating_sub(1));
+            base[i] = k;
+            frac[i] = if top == 0 { 0.0 } else { u - k as f64 };
+        }
+        let mut detour = 0.0;
+        for corner in 0..8usize {
+            let mut idx = 0;
+            let mut weight = 1.0;
+            let mut stride = 1;
+            for i in 0..3 {
+                let up = (corner >> i) & 1 == 1;
+                let k = (base[i] + usize::from(up)).min(self.dims[i] - 1);
+                weight *= if up { frac[i] } else { 1.0 - frac[i] };
+                idx += k * stride;
+                stride *= self.dims[i];
+            }
+            if weight > 0.0 {
+                detour += weight * self.detour[idx];
+            }
+        }
+        straight + detour
     }
 
     /// The waypoint of position `p` and the path length from it to the goal (m; the straight

@@ -1176,3 +1176,76 @@ fn waypoints_lead_to_the_goal_on_random_layouts() {
     // The layouts have a safe path on a 0.1 m grid; the 0.2 m grid finds nearly all of them.
     assert!(reached >= 57, "{reached} of 60 reach the goal");
 }
+
+#[test]
+fn safe_path_distance_goes_around_the_crossing_sphere() {
+    let cfg = EnvConfig::default();
+    let layout = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[scenario::REPORT_SPHERE]);
+    let mut field = waypoint::WaypointField::default();
+    field.build(
+        &layout,
+        &cfg.arena,
+        cfg.cost.safe_distance + cfg.obs.waypoint_margin,
+    );
+    // Before build_reward the reward's distance is the straight one.
+    assert_eq!(field.path_distance(layout.start), 2.0);
+    field.build_reward();
+    let at_start = field.path_distance(layout.start);
+    assert!(at_start > 2.05 && at_start < 2.8, "{at_start}");
+    // Near the goal it is the straight distance; it is never less than that anywhere.
+    let near = [1.95, 0.02, 1.01];
+    let straight =
+        |p: [f64; 3]| ((p[0] - 2.0).powi(2) + p[1].powi(2) + (p[2] - 1.0).powi(2)).sqrt();
+    assert_eq!(field.path_distance(near), straight(near));
+    // Along the x axis through the sphere's zone the distance does not fall as the straight
+    // one does: entering the zone costs more than it saves; it is continuous (at most 10 cm
+    // per 1 cm step, also where the cells change).
+    let mut last = field.path_distance([0.0, 0.0, 1.0]);
+    let mut inside_max: f64 = 0.0;
+    for k in 1..=200 {
+        let p = [k as f64 * 0.01, 0.0, 1.0];
+        let d = field.path_distance(p);
+        assert!(d >= straight(p) - 1e-12, "{p:?}: {d}");
+        assert!((d - last).abs() <= 0.1, "{p:?}: {last} -> {d}");
+        if layout.clearance(p) < cfg.cost.safe_distance {
+            inside_max = inside_max.max(d);
+        }
+        last = d;
+    }
+    assert!(inside_max > at_start, "{inside_max} vs {at_start}");
+}
+
+#[test]
+fn safe_path_reward_is_the_straight_reward_without_obstacles_and_lower_behind_one() {
+    // Same states, two reward distances: equal on an open layout, lower behind the sphere.
+    let run = |obstacles: Vec<Obstacle>, distance: RewardDistance| -> Vec<f64> {
+        let mut cfg = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], obstacles);
+        cfg.reward.distance = distance;
+        let mut env = NavEnv::new(&cfg).unwrap();
+        let mut obs = vec![0.0; env.obs_dim()];
+        env.reset(0, &mut obs);
+        (0..20)
+            .map(|_| env.step(&[0.0; 4], &mut obs).reward)
+            .collect()
+    };
+    let open_straight = run(vec![], RewardDistance::Straight);
+    let open_path = run(vec![], RewardDistance::SafePath);
+    for (a, b) in open_straight.iter().zip(&open_path) {
+        assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+    }
+    let straight = run(vec![scenario::REPORT_SPHERE], RewardDistance::Straight);
+    let path = run(vec![scenario::REPORT_SPHERE], RewardDistance::SafePath);
+    assert!(
+        path[0] < straight[0] - 0.01,
+        "{} vs {}",
+        path[0],
+        straight[0]
+    );
+    // The written config names the option; the default leaves it out.
+    let mut cfg = EnvConfig::default();
+    assert!(!toml::to_string(&cfg).unwrap().contains("safe_path"));
+    cfg.reward.distance = RewardDistance::SafePath;
+    assert!(toml::to_string(&cfg)
+        .unwrap()
+        .contains("distance = \"safe_path\""));
+}

@@ -23,7 +23,7 @@ pub fn default_table() -> toml::Table {
 /// The optional keys of `[env]`, left out of written configs at their defaults (so not in
 /// [`default_table`]): a value for one is taken as given, and a key below an optional table
 /// starts the table; serde then checks names and values (and asks for a table's fields).
-const OPTIONAL_KEYS: [&[&str]; 10] = [
+const OPTIONAL_KEYS: [&[&str]; 11] = [
     &["obs", "goal_line"],
     &["obs", "waypoint"],
     &["obs", "waypoint_margin"],
@@ -32,6 +32,7 @@ const OPTIONAL_KEYS: [&[&str]; 10] = [
     &["velocity_limit"],
     &["reward", "speed"],
     &["reward", "approach"],
+    &["reward", "distance"],
     &["obs", "safety_budget"],
     &["random", "block_line"],
 ];
@@ -241,6 +242,7 @@ mod tests {
         full.obs.waypoint = true;
         full.obs.waypoint_margin = 0.2;
         full.obs.waypoint_lookahead = 2;
+        full.reward.distance = cppo_env::RewardDistance::SafePath;
         let defaults = default_table();
         let Ok(Value::Table(t)) = Value::try_from(full) else {
             panic!("serialises to a table")
