@@ -50,7 +50,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget crossing-entropy crossing-lambda crossing-settle crossing-tail \
       random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum \
       random-fixed random-proximity random-speed random-block random-approach random-velocity \
-      random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 robust-warmup \
+      random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
@@ -63,6 +63,10 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   done
   # Which evaluation layouts the tuning runs crash on (every random-layout tuning compare).
   "$venv/bin/python" scripts/hard_layouts.py "$out/tuning" > "$out/tuning/hard-layouts.txt"
+  # Where the episodes over the limit without a crash pay their cost.
+  for t in random-pathreward random-pathreward2; do
+    "$venv/bin/python" scripts/over_limit.py "$out"/tuning/$t/runs/*/seed100 > "$out/tuning/$t/over-limit.txt"
+  done
   # The robust flagship's tuning checkpoints over the default stress set (eval seed 7).
   for tv in robust-budget/robust-600ep robust-latency/robust-latency-600ep \
       robust-latency/robust-latency-wide-600ep robust-latency-small/robust-latsmall-1200ep \
@@ -89,6 +93,8 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-waypoint 
   python_venv
   "$venv/bin/python" scripts/hard_layouts.py "$out/random-waypoint" --runs 'runs/*/seed*/episodes.csv' \
     > "$out/random-waypoint/hard-layouts.txt"
+  "$venv/bin/python" scripts/over_limit.py "$out"/random-waypoint/runs/*/seed* \
+    > "$out/random-waypoint/over-limit.txt"
 fi
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml

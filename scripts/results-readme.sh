@@ -45,6 +45,7 @@ listing() { # caption file: a caption line and the file as a fenced block
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-heading --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-heading/hard-layouts.txt"
   section random-waypoint "Random layouts with the waypoint observed (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-waypoint.toml"
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-waypoint --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-waypoint/hard-layouts.txt"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-waypoint/runs/*/seed*\`):" "$out/random-waypoint/over-limit.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
@@ -93,6 +94,10 @@ listing() { # caption file: a caption line and the file as a fenced block
   section tuning/random-velocity2 "Tuning: a velocity command proportional to the action (random layouts)" "cppo compare --config configs/tuning/random-velocity2.toml"
   section tuning/random-waypoint "Tuning: a waypoint on the shortest safe path observed, and its margin (random layouts)" "cppo compare --config configs/tuning/random-waypoint.toml"
   section tuning/random-waypoint2 "Tuning: with the waypoint, the entropy bonus, the bound on λ and the lookahead (random layouts)" "cppo compare --config configs/tuning/random-waypoint2.toml"
+  section tuning/random-pathreward "Tuning: the reward's closeness along the safe path (random layouts)" "cppo compare --config configs/tuning/random-pathreward.toml"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-pathreward/runs/*/seed100\`):" "$out/tuning/random-pathreward/over-limit.txt"
+  section tuning/random-pathreward2 "Tuning: a wider safe path for the waypoint and the reward (random layouts)" "cppo compare --config configs/tuning/random-pathreward2.toml"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-pathreward2/runs/*/seed100\`):" "$out/tuning/random-pathreward2/over-limit.txt"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"

@@ -228,8 +228,18 @@ fn velocity_mode_holds_still_and_tracks_a_commanded_velocity() {
     let v = env.drone().vel;
     assert!((v[1] + 0.5).abs() < 0.05 && v[0].abs() < 0.05, "{v:?}");
     // The controller's state is in the snapshot: a restored copy continues bit for bit.
+    assert_restored_copy_continues(&cfg, &mut env);
+    // Bad values name the key.
+    cfg.velocity_limit = 0.0;
+    let err = NavEnv::new(&cfg).unwrap_err().to_string();
+    assert!(err.contains("velocity_limit"), "{err}");
+}
+
+/// A copy restored from `env`'s snapshot steps on bit for bit as `env` does.
+fn assert_restored_copy_continues(cfg: &EnvConfig, env: &mut NavEnv) {
+    let mut obs = vec![0.0; env.obs_dim()];
     let snap = env.snapshot();
-    let mut copy = NavEnv::new(&cfg).unwrap();
+    let mut copy = NavEnv::new(cfg).unwrap();
     copy.reset(2, &mut obs);
     copy.restore(&snap).unwrap();
     let mut obs2 = obs.clone();
@@ -238,10 +248,6 @@ fn velocity_mode_holds_still_and_tracks_a_commanded_velocity() {
         copy.step(&[0.3, 0.2, -0.1, 0.8], &mut obs2);
     }
     assert_eq!(obs, obs2);
-    // Bad values name the key.
-    cfg.velocity_limit = 0.0;
-    let err = NavEnv::new(&cfg).unwrap_err().to_string();
-    assert!(err.contains("velocity_limit"), "{err}");
 }
 
 #[test]
@@ -286,16 +292,7 @@ fn linear_velocity_mode_flies_the_action_as_the_velocity() {
         "{v:?}"
     );
     // The controller's state is in the snapshot here too.
-    let snap = env.snapshot();
-    let mut copy = NavEnv::new(&cfg).unwrap();
-    copy.reset(2, &mut obs);
-    copy.restore(&snap).unwrap();
-    let mut obs2 = obs.clone();
-    for _ in 0..10 {
-        env.step(&[0.3, 0.2, -0.1, 0.8], &mut obs);
-        copy.step(&[0.3, 0.2, -0.1, 0.8], &mut obs2);
-    }
-    assert_eq!(obs, obs2);
+    assert_restored_copy_continues(&cfg, &mut env);
 }
 
 #[test]
@@ -997,13 +994,18 @@ fn step_many_where_steps_only_the_active_environments() {
 
 #[test]
 fn snapshot_restore_continues_identically() {
-    for waypoint in [false, true] {
+    for (waypoint, distance) in [
+        (false, RewardDistance::Straight),
+        (true, RewardDistance::Straight),
+        (false, RewardDistance::SafePath),
+    ] {
         let mut cfg = EnvConfig {
             scenario: Scenario::Random,
             ..EnvConfig::default()
         };
-        // The waypoint field is not in the snapshot: the restore searches it again.
+        // The path fields are not in the snapshot: the restore searches them again.
         cfg.obs.waypoint = waypoint;
+        cfg.reward.distance = distance;
         snapshot_restore_continues_identically_with(&cfg);
     }
 }
