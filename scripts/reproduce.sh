@@ -50,7 +50,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget crossing-entropy crossing-lambda crossing-settle crossing-tail \
       random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum \
       random-fixed random-proximity random-speed random-block random-approach random-velocity \
-      random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 robust-warmup \
+      random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
@@ -95,6 +95,14 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-waypoint 
     > "$out/random-waypoint/hard-layouts.txt"
   "$venv/bin/python" scripts/over_limit.py "$out"/random-waypoint/runs/*/seed* \
     > "$out/random-waypoint/over-limit.txt"
+fi
+run_compare random-pathreward configs/compare-random-pathreward.toml
+if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-pathreward "* ) ]]; then
+  python_venv
+  "$venv/bin/python" scripts/hard_layouts.py "$out/random-pathreward" --runs 'runs/*/seed*/episodes.csv' \
+    > "$out/random-pathreward/hard-layouts.txt"
+  "$venv/bin/python" scripts/over_limit.py "$out"/random-pathreward/runs/*/seed* \
+    > "$out/random-pathreward/over-limit.txt"
 fi
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml

@@ -46,6 +46,9 @@ listing() { # caption file: a caption line and the file as a fenced block
   section random-waypoint "Random layouts with the waypoint observed (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-waypoint.toml"
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-waypoint --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-waypoint/hard-layouts.txt"
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-waypoint/runs/*/seed*\`):" "$out/random-waypoint/over-limit.txt"
+  section random-pathreward "Random layouts with the waypoint and the reward along the safe path (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-pathreward.toml"
+  listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-pathreward --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-pathreward/hard-layouts.txt"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-pathreward/runs/*/seed*\`):" "$out/random-pathreward/over-limit.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
@@ -98,6 +101,7 @@ listing() { # caption file: a caption line and the file as a fenced block
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-pathreward/runs/*/seed100\`):" "$out/tuning/random-pathreward/over-limit.txt"
   section tuning/random-pathreward2 "Tuning: a wider safe path for the waypoint and the reward (random layouts)" "cppo compare --config configs/tuning/random-pathreward2.toml"
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-pathreward2/runs/*/seed100\`):" "$out/tuning/random-pathreward2/over-limit.txt"
+  section tuning/random-pathreward3 "Tuning: the reported path-reward variants on four more tuning seeds (random layouts)" "cppo compare --config configs/tuning/random-pathreward3.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
