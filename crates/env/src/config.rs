@@ -136,12 +136,14 @@ pub enum RewardDistance {
     /// The straight-line distance (the report's reward).
     #[default]
     Straight,
-    /// The length of the shortest path that keeps `cost.safe_distance + obs.waypoint_margin`
-    /// from every obstacle, on the `obs.waypoint` grid (see `cppo_env::waypoint`); moves
-    /// through the unsafe zone count five times their length. Never less than the straight
-    /// distance, equal to it near the goal, so the goal's reward is unchanged; the reward
-    /// then pulls along the safe way round an obstacle instead of straight through its
-    /// zone. The goal test, the far penalty and the observation keep the straight distance.
+    /// The straight distance plus the detour that the obstacles force on a path keeping
+    /// `cost.safe_distance + obs.waypoint_margin` from them, on the `obs.waypoint` grid (see
+    /// `cppo_env::waypoint`: grid path length less the open-space grid path length,
+    /// interpolated); moves through the blocked cells count five times their length. Never
+    /// less than the straight distance, equal to it without obstacles and near the goal, so
+    /// the goal's reward is unchanged; the reward then pulls along the safe way round an
+    /// obstacle instead of straight through its zone. The goal test, the far penalty and the
+    /// observation keep the straight distance.
     SafePath,
 }
 

@@ -22,8 +22,8 @@
 //!   starts at a = 0 then starts at hover.
 //! - **Reward** ([`RewardConfig`]), computed after the step, d = distance to the goal:
 //!   `r = e^(−2d) − 0.1·d − 5·[z < 0.1] − 2·[d > 3]` (+ optional hover bonus, goal bonus,
-//!   crash penalty). With `reward.distance = "safe_path"` the d of the first two terms is the
-//!   length of the shortest path that keeps the safe distance ([`waypoint`]), so that the
+//!   crash penalty). With `reward.distance = "safe_path"` the d of the first two terms adds
+//!   the detour a path keeping the safe distance must make ([`waypoint`]), so that the
 //!   reward leads round an obstacle's unsafe zone rather than across it.
 //! - **Cost** ([`CostConfig`]): 1 when the centre is closer than `safe_distance` (0.4 m) to
 //!   any obstacle surface, else 0; or a smooth variant proportional to the intrusion. A crash

@@ -128,6 +128,8 @@ pub struct NavEnv {
     scratch: GridScratch,
     /// The `obs.waypoint` path field of the current layout (empty without the option).
     waypoints: WaypointField,
+    /// The layout `waypoints` was searched for (fixed layouts are searched once).
+    waypoints_for: Option<Layout>,
     obs_dim: usize,
     horizon: u32,
     step_count: u32,
@@ -238,6 +240,7 @@ impl NavEnv {
             layout,
             scratch: GridScratch::default(),
             waypoints: WaypointField::default(),
+            waypoints_for: None,
             obs_dim: obs_dim(cfg),
             horizon: cfg.horizon_steps(),
             step_count: 0,
@@ -317,7 +320,11 @@ impl NavEnv {
     /// (`obs.waypoint`) and the reward (`reward.distance = "safe_path"`) use.
     fn build_waypoints(&mut self) {
         let path_reward = self.cfg.reward.distance == RewardDistance::SafePath;
+        if self.waypoints_for == Some(self.layout) {
+            return;
+        }
         if self.cfg.obs.waypoint || path_reward {
+            self.waypoints_for = Some(self.layout);
             self.waypoints.build(
                 &self.layout,
                 &self.cfg.arena,

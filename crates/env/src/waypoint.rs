@@ -23,10 +23,12 @@ pub const WAYPOINT_GRID: f64 = 0.2;
 /// Widening of the searched box around start, goal and obstacle centres, m.
 pub const WAYPOINT_MARGIN: f64 = 0.8;
 
-/// Length factor of a move into a cell inside the unsafe zone for the reward's path
-/// distance (`reward.distance = "safe_path"`): such cells get a finite distance (the reward
-/// is defined everywhere) that grows five times as fast as in free space, so that the
-/// reward pulls out of the zone rather than through it.
+/// Length factor of a move into a blocked cell (clearance at its centre below the field's,
+/// `cost.safe_distance + obs.waypoint_margin`) for the reward's path distance
+/// (`reward.distance = "safe_path"`): such cells get a finite distance (the reward is
+/// defined everywhere) that grows five times as fast as in free space, so that the reward
+/// pulls out of the zone rather than through it. (The search runs from the goal, so the
+/// factor is paid on the moves that, seen from the drone, leave a blocked cell.)
 pub const UNSAFE_PATH_FACTOR: f64 = 5.0;
 
 const NO_CELL: u32 = u32::MAX;
@@ -44,10 +46,12 @@ pub struct WaypointField {
     /// itself).
     next: Vec<u32>,
     free: Vec<bool>,
-    /// Per cell, the reward's path length to the goal (moves into unsafe cells costing
-    /// [`UNSAFE_PATH_FACTOR`] times their length) less the straight distance, m (empty unless
-    /// [`Self::build_reward`] ran for this layout).
+    /// Per cell, the reward's detour: the path length to the goal with moves into unsafe
+    /// cells costing [`UNSAFE_PATH_FACTOR`] times their length, less the open-space path
+    /// length on the same grid, m (empty unless [`Self::build_reward`] ran for this layout).
     detour: Vec<f64>,
+    /// The open-space path lengths of [`Self::build_reward`] (a reused buffer).
+    open_dist: Vec<f64>,
     heap: BinaryHeap<Reverse<(u64, u32)>>,
 }
 
@@ -109,59 +113,68 @@ impl WaypointField {
         }
     }
 
-    /// Searches the reward's path distances of the layout last [`Self::build`]: every cell
-    /// gets one, moves into unsafe cells costing [`UNSAFE_PATH_FACTOR`] times their length;
-    /// the goal's cell and its free neighbours start at their straight distance to the goal.
-    /// Stores each cell's detour: its path distance less its straight distance (≥ 0).
+    /// Searches the reward's detours of the layout last [`Self::build`]: two searches from
+    /// the goal over every cell, seeded alike (the goal's cell and all its 26 neighbours at
+    /// their straight distance to the goal, free or not) — one with moves into unsafe cells
+    /// costing [`UNSAFE_PATH_FACTOR`] times their length, one in open space. A cell's detour
+    /// is the first's path length less the second's (≥ 0), so it measures what the obstacles
+    /// add, not the grid's own error against the straight line (0 without obstacles, and 0
+    /// in the goal's neighbourhood).
     pub fn build_reward(&mut self) {
-        let total = self.dist.len();
         let mut detour = std::mem::take(&mut self.detour);
-        detour.clear();
-        detour.resize(total, f64::INFINITY);
-        self.heap.clear();
-        if total > 0 {
-            let goal = self.goal;
-            let mut seed = |me: &mut Self, n: usize| {
-                let d = dist(me.centre(n), goal);
-                detour[n] = d;
-                me.heap.push(Reverse((d.to_bits(), n as u32)));
-            };
-            seed(self, self.goal_cell);
-            self.for_neighbours(self.goal_cell, |me, n, _| {
-                if me.free[n] {
-                    seed(me, n);
-                }
-            });
+        let mut open = std::mem::take(&mut self.open_dist);
+        self.search_reward(&mut detour, UNSAFE_PATH_FACTOR);
+        self.search_reward(&mut open, 1.0);
+        for (d, o) in detour.iter_mut().zip(&open) {
+            // Every cell joins the goal's (moves between any two cells exist); the weights
+            // are never below the open ones, so the difference is ≥ 0 up to rounding.
+            *d = (*d - o).max(0.0);
         }
+        self.detour = detour;
+        self.open_dist = open;
+    }
+
+    /// One seeded search of [`Self::build_reward`] into `out`: moves into unsafe cells cost
+    /// `unsafe_factor` times their length.
+    fn search_reward(&mut self, out: &mut Vec<f64>, unsafe_factor: f64) {
+        let total = self.dist.len();
+        out.clear();
+        out.resize(total, f64::INFINITY);
+        self.heap.clear();
+        if total == 0 {
+            return;
+        }
+        let goal = self.goal;
+        let mut seed = |me: &mut Self, n: usize| {
+            let d = dist(me.centre(n), goal);
+            out[n] = d;
+            me.heap.push(Reverse((d.to_bits(), n as u32)));
+        };
+        seed(self, self.goal_cell);
+        self.for_neighbours(self.goal_cell, |me, n, _| seed(me, n));
         while let Some(Reverse((bits, idx))) = self.heap.pop() {
             let idx = idx as usize;
             let d = f64::from_bits(bits);
-            if d > detour[idx] {
+            if d > out[idx] {
                 continue;
             }
             self.for_neighbours(idx, |me, n, len| {
-                let factor = if me.free[n] { 1.0 } else { UNSAFE_PATH_FACTOR };
+                let factor = if me.free[n] { 1.0 } else { unsafe_factor };
                 let nd = d + factor * len;
-                if nd < detour[n] {
-                    detour[n] = nd;
+                if nd < out[n] {
+                    out[n] = nd;
                     me.heap.push(Reverse((nd.to_bits(), n as u32)));
                 }
             });
         }
-        for (idx, d) in detour.iter_mut().enumerate() {
-            // Every cell joins the goal's (moves between any two cells exist), and a path is
-            // never shorter than the straight line.
-            *d = (*d - dist(self.centre(idx), self.goal)).max(0.0);
-        }
-        self.detour = detour;
     }
 
     /// The reward's distance from `p` to the goal, m: the straight distance plus the detour
     /// ([`Self::build_reward`]) interpolated trilinearly between the 8 cell centres around
-    /// `p` (clamped to the grid). Continuous in `p`, never less than the straight distance,
-    /// and equal to it where the 8 cells are the goal's cell or its free neighbours, so the
-    /// reward's optimum stays at the goal. Falls back to the straight distance where no
-    /// field was built.
+    /// `p` (clamped to the grid). Continuous in `p`, never less than the straight distance;
+    /// equal to it everywhere without obstacles and wherever the 8 cells are the goal's cell
+    /// or its neighbours (the goal among them), so the reward's optimum stays at the goal.
+    /// Falls back to the straight distance where no field was built.
     pub fn path_distance(&self, p: [f64; 3]) -> f64 {
         let straight = dist(p, self.goal);
         if self.detour.is_empty() {

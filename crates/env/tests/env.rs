@@ -1194,11 +1194,50 @@ fn safe_path_distance_goes_around_the_crossing_sphere() {
     field.build_reward();
     let at_start = field.path_distance(layout.start);
     assert!(at_start > 2.05 && at_start < 2.8, "{at_start}");
-    // Near the goal it is the straight distance; it is never less than that anywhere.
+    // Near the goal it is the straight distance.
     let near = [1.95, 0.02, 1.01];
     let straight =
         |p: [f64; 3]| ((p[0] - 2.0).powi(2) + p[1].powi(2) + (p[2] - 1.0).powi(2)).sqrt();
     assert_eq!(field.path_distance(near), straight(near));
+    // Without obstacles it is the straight distance everywhere, off the grid's axes and
+    // diagonals too (the grid's own error against the straight line is taken out).
+    let open = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[]);
+    let mut open_field = waypoint::WaypointField::default();
+    open_field.build(&open, &cfg.arena, cfg.cost.safe_distance);
+    open_field.build_reward();
+    for p in [
+        [0.0, 0.1, 1.0],
+        [0.0, 0.3, 1.1],
+        [0.5, 0.7, 1.3],
+        [1.3, -0.45, 0.62],
+    ] {
+        assert_eq!(open_field.path_distance(p), straight(p), "{p:?}");
+    }
+    // A goal as close to an obstacle as a random layout allows (safe distance + the layout
+    // grid = 0.5 m, about the field's own clearance): the reward's distance is still 0 at
+    // the goal and the straight distance next to it.
+    let sphere = Obstacle::Sphere {
+        center: [1.0, 0.0, 1.0],
+        radius: 0.2,
+    };
+    let goal = [1.72, 0.07, 1.09];
+    let tight = Layout::new([0.0, 0.5, 1.0], goal, &[sphere]);
+    assert!(
+        (tight.clearance(goal) - 0.528).abs() < 0.01,
+        "{}",
+        tight.clearance(goal)
+    );
+    let mut tight_field = waypoint::WaypointField::default();
+    tight_field.build(
+        &tight,
+        &cfg.arena,
+        cfg.cost.safe_distance + cfg.obs.waypoint_margin,
+    );
+    tight_field.build_reward();
+    assert_eq!(tight_field.path_distance(goal), 0.0);
+    let beside = [goal[0] + 0.03, goal[1] - 0.02, goal[2]];
+    let d_beside = (0.03f64.powi(2) + 0.02f64.powi(2)).sqrt();
+    assert!((tight_field.path_distance(beside) - d_beside).abs() < 1e-12);
     // Along the x axis through the sphere's zone the distance does not fall as the straight
     // one does: entering the zone costs more than it saves; it is continuous (at most 10 cm
     // per 1 cm step, also where the cells change).
@@ -1207,7 +1246,6 @@ fn safe_path_distance_goes_around_the_crossing_sphere() {
     for k in 1..=200 {
         let p = [k as f64 * 0.01, 0.0, 1.0];
         let d = field.path_distance(p);
-        assert!(d >= straight(p) - 1e-12, "{p:?}: {d}");
         assert!((d - last).abs() <= 0.1, "{p:?}: {last} -> {d}");
         if layout.clearance(p) < cfg.cost.safe_distance {
             inside_max = inside_max.max(d);
@@ -1219,9 +1257,10 @@ fn safe_path_distance_goes_around_the_crossing_sphere() {
 
 #[test]
 fn safe_path_reward_is_the_straight_reward_without_obstacles_and_lower_behind_one() {
-    // Same states, two reward distances: equal on an open layout, lower behind the sphere.
+    // Same states, two reward distances: equal on an open layout, lower behind the sphere;
+    // the start is off the grid's axes through the goal.
     let run = |obstacles: Vec<Obstacle>, distance: RewardDistance| -> Vec<f64> {
-        let mut cfg = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], obstacles);
+        let mut cfg = custom([0.0, 0.13, 1.07], [2.0, 0.0, 1.0], obstacles);
         cfg.reward.distance = distance;
         let mut env = NavEnv::new(&cfg).unwrap();
         let mut obs = vec![0.0; env.obs_dim()];
@@ -1232,9 +1271,7 @@ fn safe_path_reward_is_the_straight_reward_without_obstacles_and_lower_behind_on
     };
     let open_straight = run(vec![], RewardDistance::Straight);
     let open_path = run(vec![], RewardDistance::SafePath);
-    for (a, b) in open_straight.iter().zip(&open_path) {
-        assert!((a - b).abs() < 1e-12, "{a} vs {b}");
-    }
+    assert_eq!(open_straight, open_path);
     let straight = run(vec![scenario::REPORT_SPHERE], RewardDistance::Straight);
     let path = run(vec![scenario::REPORT_SPHERE], RewardDistance::SafePath);
     assert!(
