@@ -1,12 +1,13 @@
 """Where the episodes over the limit pay their cost: replays the deterministic evaluation
-episodes of finished runs whose cost exceeds the limit without a crash, and counts their
-cost steps near the start, near the goal (within 0.3 m) or on the way, with how far inside
-the safe distance the drone flew and whether the layout's straight way to the goal passes
-within the safe distance of an obstacle.
+episodes of finished runs whose cost exceeds the limit without a crash, and sums their cost
+paid near the start, near the goal (within 0.3 m) or on the way, with how far inside the
+safe distance the drone flew and whether the layout's straight way to the goal passes within
+the safe distance of an obstacle. The limit (per episode) and the safe distance are the
+run's own (its config.toml).
 
-    python scripts/over_limit.py RUN_DIR... [--limit 5] [--safe-distance 0.4]
+    python scripts/over_limit.py RUN_DIR...
 
-A RUN_DIR holds a run's checkpoint.json and episodes.csv (e.g.
+A RUN_DIR holds a run's checkpoint.json, config.toml and episodes.csv (e.g.
 results/tuning/random-pathreward/runs/cppo-std-lmax2-path/seed100 after the compare; the
 checkpoints are not committed). Each replay must pay the cost its evaluation recorded, or the
 script stops. Needs `pip install ./python`.
@@ -16,6 +17,7 @@ import argparse
 import csv
 import pathlib
 import sys
+import tomllib
 
 import numpy as np
 
@@ -30,14 +32,19 @@ NEAR = 0.3
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=pathlib.Path)
-    ap.add_argument("--limit", type=float, default=5.0)
-    ap.add_argument("--safe-distance", type=float, default=0.4)
     a = ap.parse_args()
     for run in a.runs:
+        cfg = tomllib.loads((run / "config.toml").read_text())
+        limit = cfg["algo"]["cost_limit"]
+        if limit.get("per") != "episode":
+            raise SystemExit(f"{run}/config.toml: algo.cost_limit is per {limit.get('per')}, "
+                             "this script reads a limit per episode")
+        limit, safe_distance = float(limit["value"]), float(cfg["env"]["cost"]["safe_distance"])
         pol = cppo.load_policy(run / "checkpoint.json")
         env = pol.make_env()
-        rows = [r for r in csv.DictReader(open(run / "episodes.csv")) if r["policy"] == "deterministic"]
-        over = [r for r in rows if float(r["ep_cost"]) > a.limit and not r["crash"]]
+        with open(run / "episodes.csv") as f:
+            rows = [r for r in csv.DictReader(f) if r["policy"] == "deterministic"]
+        over = [r for r in rows if float(r["ep_cost"]) > limit and not r["crash"]]
         where = {"start": 0.0, "goal": 0.0, "way": 0.0}
         depths, lines = [], 0
         for r in over:
@@ -45,7 +52,7 @@ def main():
             lay = env.unwrapped.layout()
             s, g = np.array(lay["start"]), np.array(lay["goal"])
             line = min(clearance(lay["obstacles"], s + t * (g - s)) for t in np.linspace(0.0, 1.0, 401))
-            lines += line < a.safe_distance
+            lines += line < safe_distance
             total = 0.0
             while True:
                 obs, _, term, trunc, info = env.step(pol(obs))
@@ -59,7 +66,7 @@ def main():
             if total != float(r["ep_cost"]):
                 raise SystemExit(f"{run}: episode {r['episode_seed']} replays to cost {total}, "
                                  f"its evaluation recorded {r['ep_cost']}")
-            depths.append(a.safe_distance - float(r["min_clearance"]))
+            depths.append(safe_distance - float(r["min_clearance"]))
         cost = sum(where.values())
         print(f"{run}: {len(over)} of {len(rows)} deterministic episodes over the limit without a crash")
         if over:

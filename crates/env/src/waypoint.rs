@@ -208,8 +208,10 @@ impl WaypointField {
         straight + detour
     }
 
-    /// The waypoint of position `p` and the path length from it to the goal (m; the straight
-    /// distance where no path is known).
+    /// The waypoint of position `p` and the path length from it to the goal, m: the distance
+    /// from `p` to the centre of its (free) cell plus that cell's grid path length to the
+    /// goal's cell (so within the goal's cell, the distance to that cell's centre, up to
+    /// 0.17 m at the goal itself); the straight distance where no path is known.
     pub fn waypoint(&self, p: [f64; 3], lookahead: usize) -> ([f64; 3], f64) {
         let straight = dist(p, self.goal);
         if self.dist.is_empty() {
