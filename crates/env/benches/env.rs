@@ -20,8 +20,13 @@
 //! the vector env's step without the Python layer): 64 environments on `crossing`, actions drawn
 //! uniformly from [−1, 1] (a pool of 256 batches, cycled), so the drones tumble into tilt and
 //! floor crashes after about 27 steps and are reset.
+//!
+//! `random_reset` times one episode start on `random` (1–6 obstacles, a new layout each),
+//! plain, with `obs.waypoint` (one path search per layout) and with both `obs.waypoint` and
+//! `reward.distance = "safe_path"` (two more searches): the price of the path options per
+//! episode.
 
-use cppo_env::{stream_rng, EnvConfig, NavEnv, Scenario, StepInfo, VecEnv};
+use cppo_env::{stream_rng, EnvConfig, NavEnv, RewardDistance, Scenario, StepInfo, VecEnv};
 use divan::counter::ItemsCount;
 use divan::{black_box, Bencher};
 use rand::{Rng, RngCore, SeedableRng};
@@ -197,4 +202,24 @@ fn step_many_random_actions(bencher: Bencher) {
             }
             black_box(obs[0])
         });
+}
+
+#[divan::bench(args = ["plain", "waypoint", "waypoint+safe_path"])]
+fn random_reset(bencher: Bencher, options: &str) {
+    let mut cfg = EnvConfig {
+        scenario: Scenario::Random,
+        ..EnvConfig::default()
+    };
+    cfg.obs.waypoint = options != "plain";
+    if options == "waypoint+safe_path" {
+        cfg.reward.distance = RewardDistance::SafePath;
+    }
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0f32; env.obs_dim()];
+    let mut seed = 0u64;
+    bencher.bench_local(|| {
+        seed += 1;
+        env.reset(black_box(seed), &mut obs);
+        black_box(obs[0])
+    });
 }
