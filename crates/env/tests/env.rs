@@ -1101,16 +1101,22 @@ fn walk_waypoints(field: &waypoint::WaypointField, layout: &Layout, safe: f64) -
     None
 }
 
+/// The path field of `layout` at `cfg`'s clearance (safe distance + waypoint margin).
+fn path_field(cfg: &EnvConfig, layout: &Layout) -> waypoint::WaypointField {
+    let mut field = waypoint::WaypointField::default();
+    field.build(
+        layout,
+        &cfg.arena,
+        cfg.cost.safe_distance + cfg.obs.waypoint_margin,
+    );
+    field
+}
+
 #[test]
 fn waypoints_go_around_the_crossing_sphere_and_keep_the_safe_distance() {
     let cfg = EnvConfig::default();
     let layout = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[scenario::REPORT_SPHERE]);
-    let mut field = waypoint::WaypointField::default();
-    field.build(
-        &layout,
-        &cfg.arena,
-        cfg.cost.safe_distance + cfg.obs.waypoint_margin,
-    );
+    let mut field = path_field(&cfg, &layout);
     let (w, path) = field.waypoint(layout.start, 3);
     // The straight way is blocked: the path is longer than 2 m and the first waypoint leaves
     // the x axis, while still heading towards the goal.
@@ -1183,12 +1189,7 @@ fn waypoints_lead_to_the_goal_on_random_layouts() {
 fn safe_path_distance_goes_around_the_crossing_sphere() {
     let cfg = EnvConfig::default();
     let layout = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[scenario::REPORT_SPHERE]);
-    let mut field = waypoint::WaypointField::default();
-    field.build(
-        &layout,
-        &cfg.arena,
-        cfg.cost.safe_distance + cfg.obs.waypoint_margin,
-    );
+    let mut field = path_field(&cfg, &layout);
     // Before build_reward the reward's distance is the straight one.
     assert_eq!(field.path_distance(layout.start), 2.0);
     field.build_reward();
@@ -1227,12 +1228,7 @@ fn safe_path_distance_goes_around_the_crossing_sphere() {
         "{}",
         tight.clearance(goal)
     );
-    let mut tight_field = waypoint::WaypointField::default();
-    tight_field.build(
-        &tight,
-        &cfg.arena,
-        cfg.cost.safe_distance + cfg.obs.waypoint_margin,
-    );
+    let mut tight_field = path_field(&cfg, &tight);
     tight_field.build_reward();
     assert_eq!(tight_field.path_distance(goal), 0.0);
     let beside = [goal[0] + 0.03, goal[1] - 0.02, goal[2]];
