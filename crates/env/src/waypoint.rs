@@ -12,9 +12,6 @@
 //! blocked cell starts from its best free neighbour; where no path is known the waypoint is
 //! the goal.
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
 use crate::geometry::Arena;
 use crate::scenario::Layout;
 
@@ -52,7 +49,93 @@ pub struct WaypointField {
     detour: Vec<f64>,
     /// The open-space path lengths of [`Self::build_reward`] (a reused buffer).
     open_dist: Vec<f64>,
-    heap: BinaryHeap<Reverse<(u64, u32)>>,
+    queue: BucketQueue,
+    /// The 26 moves of this grid in the search's fixed order (z, then y, then x offset, each
+    /// −1, 0, 1): index offset, length (m) and coordinate offset.
+    moves: Vec<Move>,
+}
+
+/// One of the 26 moves between neighbouring cells.
+#[derive(Debug, Clone, Copy)]
+struct Move {
+    index: isize,
+    len: f64,
+    offset: [i64; 3],
+}
+
+/// A queue entry ordered by path length, then cell index (the order the search settles
+/// cells in, which decides between equally short paths): the length's bits (non-negative
+/// floats order as their bits do) above the index.
+fn key(d: f64, idx: usize) -> u128 {
+    (u128::from(d.to_bits()) << 32) | idx as u128
+}
+
+fn unkey(k: u128) -> (f64, usize) {
+    (
+        f64::from_bits((k >> 32) as u64),
+        (k & u128::from(u32::MAX)) as usize,
+    )
+}
+
+/// Width of a [`BucketQueue`] bucket, m: half the shortest move, so that a move from any
+/// entry of a bucket lands in a later bucket, rounding included.
+const BUCKET_WIDTH: f64 = WAYPOINT_GRID / 2.0;
+
+/// Dial's bucket queue for the searches: entries binned by length. Every move is at least
+/// [`WAYPOINT_GRID`] long, twice a bucket, so no entry joins a bucket while it is settled,
+/// and settling each bucket's entries in key order ([`key`]) settles the cells in exactly
+/// the order of a binary heap over the same keys (same paths and ties, bit for bit), at a
+/// sort of a few dozen entries per bucket instead of a heap operation per entry.
+#[derive(Debug, Clone, Default)]
+struct BucketQueue {
+    buckets: Vec<Vec<u128>>,
+    /// The bucket being settled.
+    current: usize,
+    /// The first bucket an entry may join: the one after `current` while settling.
+    open_from: usize,
+}
+
+impl BucketQueue {
+    fn clear(&mut self) {
+        for b in &mut self.buckets {
+            b.clear();
+        }
+        self.current = 0;
+        self.open_from = 0;
+    }
+
+    fn push(&mut self, d: f64, idx: usize) {
+        // A product instead of a division: any index monotone in d will do.
+        let b = (d * (1.0 / BUCKET_WIDTH)) as usize;
+        debug_assert!(
+            b >= self.open_from,
+            "entry of length {d} into bucket {b} while settling {}",
+            self.current
+        );
+        if b >= self.buckets.len() {
+            self.buckets.resize_with(b + 1, Vec::new);
+        }
+        self.buckets[b].push(key(d, idx));
+    }
+
+    /// Settles the entries in order: `settle(queue, length, cell)` for each, which may push
+    /// entries into later buckets.
+    fn run(&mut self, mut settle: impl FnMut(&mut Self, f64, usize)) {
+        self.current = 0;
+        while self.current < self.buckets.len() {
+            self.open_from = self.current + 1;
+            let mut bucket = std::mem::take(&mut self.buckets[self.current]);
+            bucket.sort_unstable();
+            for &k in &bucket {
+                let (d, idx) = unkey(k);
+                settle(self, d, idx);
+            }
+            bucket.clear();
+            // Keep the bucket's allocation for the next search.
+            self.buckets[self.current] = bucket;
+            self.current += 1;
+        }
+    }
 }
 
 impl WaypointField {
@@ -75,6 +158,25 @@ impl WaypointField {
         }
         self.lo = lo;
         self.goal = layout.goal;
+        self.moves.clear();
+        let [nx, ny, _] = self.dims;
+        for dz in -1i64..=1 {
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let offset = [dx, dy, dz];
+                    if offset == [0, 0, 0] {
+                        continue;
+                    }
+                    let moved = offset.iter().filter(|&&x| x != 0).count();
+                    self.moves.push(Move {
+                        index: (dx + nx as i64 * (dy + ny as i64 * dz)) as isize,
+                        len: WAYPOINT_GRID
+                            * [0.0, 1.0, std::f64::consts::SQRT_2, 3f64.sqrt()][moved],
+                        offset,
+                    });
+                }
+            }
+        }
         let total = self.dims.iter().product();
         self.dist.clear();
         self.dist.resize(total, f64::INFINITY);
@@ -89,28 +191,28 @@ impl WaypointField {
         self.free[self.goal_cell] = true;
         // A new layout: the reward's field, if asked for, is searched again.
         self.detour.clear();
-        self.heap.clear();
         self.dist[self.goal_cell] = 0.0;
         self.next[self.goal_cell] = self.goal_cell as u32;
-        self.heap
-            .push(Reverse((0f64.to_bits(), self.goal_cell as u32)));
-        while let Some(Reverse((bits, idx))) = self.heap.pop() {
-            let idx = idx as usize;
-            let d = f64::from_bits(bits);
-            if d > self.dist[idx] {
-                continue;
+        let mut queue = std::mem::take(&mut self.queue);
+        queue.clear();
+        queue.push(0.0, self.goal_cell);
+        let mut dist = std::mem::take(&mut self.dist);
+        let mut next = std::mem::take(&mut self.next);
+        queue.run(|queue, d, idx| {
+            if d > dist[idx] {
+                return;
             }
-            self.for_neighbours(idx, |me, n, len| {
+            self.for_neighbours(idx, |n, len| {
                 let nd = d + len;
-                if me.free[n] && nd < me.dist[n] {
-                    me.dist[n] = nd;
+                if self.free[n] && nd < dist[n] {
+                    dist[n] = nd;
                     // Towards the goal from n is back to idx.
-                    me.next[n] = idx as u32;
-                    // Non-negative floats order as their bits do.
-                    me.heap.push(Reverse((nd.to_bits(), n as u32)));
+                    next[n] = idx as u32;
+                    queue.push(nd, n);
                 }
             });
-        }
+        });
+        (self.queue, self.dist, self.next) = (queue, dist, next);
     }
 
     /// Searches the reward's detours of the layout last [`Self::build`]: two searches from
@@ -140,33 +242,34 @@ impl WaypointField {
         let total = self.dist.len();
         out.clear();
         out.resize(total, f64::INFINITY);
-        self.heap.clear();
+        let mut queue = std::mem::take(&mut self.queue);
+        queue.clear();
         if total == 0 {
+            self.queue = queue;
             return;
         }
         let goal = self.goal;
-        let mut seed = |me: &mut Self, n: usize| {
-            let d = dist(me.centre(n), goal);
+        let mut seed = |n: usize| {
+            let d = dist(self.centre(n), goal);
             out[n] = d;
-            me.heap.push(Reverse((d.to_bits(), n as u32)));
+            queue.push(d, n);
         };
-        seed(self, self.goal_cell);
-        self.for_neighbours(self.goal_cell, |me, n, _| seed(me, n));
-        while let Some(Reverse((bits, idx))) = self.heap.pop() {
-            let idx = idx as usize;
-            let d = f64::from_bits(bits);
+        seed(self.goal_cell);
+        self.for_neighbours(self.goal_cell, |n, _| seed(n));
+        queue.run(|queue, d, idx| {
             if d > out[idx] {
-                continue;
+                return;
             }
-            self.for_neighbours(idx, |me, n, len| {
-                let factor = if me.free[n] { 1.0 } else { unsafe_factor };
+            self.for_neighbours(idx, |n, len| {
+                let factor = if self.free[n] { 1.0 } else { unsafe_factor };
                 let nd = d + factor * len;
                 if nd < out[n] {
                     out[n] = nd;
-                    me.heap.push(Reverse((nd.to_bits(), n as u32)));
+                    queue.push(nd, n);
                 }
             });
-        }
+        });
+        self.queue = queue;
     }
 
     /// The reward's distance from `p` to the goal, m: the straight distance plus the detour
@@ -221,7 +324,7 @@ impl WaypointField {
         if !self.dist[c].is_finite() {
             // Inside the unsafe zone (or cut off): the free neighbour nearest the goal.
             let mut best = (f64::INFINITY, NO_CELL as usize);
-            self.for_neighbours_ref(c, |n, len| {
+            self.for_neighbours(c, |n, len| {
                 let d = self.dist[n] + len;
                 if d < best.0 {
                     best = (d, n);
@@ -266,54 +369,158 @@ impl WaypointField {
         std::array::from_fn(|i| self.lo[i] + c[i] as f64 * WAYPOINT_GRID)
     }
 
-    /// Calls `f(self, neighbour, move length)` for the 26 neighbours of `idx` in the grid, in
-    /// a fixed order.
-    fn for_neighbours(&mut self, idx: usize, mut f: impl FnMut(&mut Self, usize, f64)) {
+    /// Calls `f(neighbour, move length)` for the 26 neighbours of `idx` in the grid, in the
+    /// fixed order of [`Self::moves`]; the bounds are checked only for cells on the grid's
+    /// faces.
+    fn for_neighbours(&self, idx: usize, mut f: impl FnMut(usize, f64)) {
         let c = self.coords(idx);
-        let dims = self.dims;
-        for dz in -1i64..=1 {
-            for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    if let Some((n, len)) = step(c, dims, [dx, dy, dz]) {
-                        f(self, n, len);
-                    }
-                }
+        let inside = (0..3).all(|i| c[i] >= 1 && c[i] + 1 < self.dims[i]);
+        if inside {
+            for m in &self.moves {
+                f(idx.wrapping_add_signed(m.index), m.len);
+            }
+            return;
+        }
+        for m in &self.moves {
+            let within = (0..3).all(|i| {
+                let k = c[i] as i64 + m.offset[i];
+                k >= 0 && k < self.dims[i] as i64
+            });
+            if within {
+                f(idx.wrapping_add_signed(m.index), m.len);
             }
         }
     }
-
-    fn for_neighbours_ref(&self, idx: usize, mut f: impl FnMut(usize, f64)) {
-        let c = self.coords(idx);
-        for dz in -1i64..=1 {
-            for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    if let Some((n, len)) = step(c, self.dims, [dx, dy, dz]) {
-                        f(n, len);
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// The neighbour of cell `c` at offset `d` (not `c` itself) and the move's length, if inside.
-fn step(c: [usize; 3], dims: [usize; 3], d: [i64; 3]) -> Option<(usize, f64)> {
-    if d == [0, 0, 0] {
-        return None;
-    }
-    let mut n = [0usize; 3];
-    for i in 0..3 {
-        let k = c[i] as i64 + d[i];
-        if k < 0 || k >= dims[i] as i64 {
-            return None;
-        }
-        n[i] = k as usize;
-    }
-    let moves = d.iter().filter(|&&x| x != 0).count();
-    let len = WAYPOINT_GRID * [0.0, 1.0, std::f64::consts::SQRT_2, 3f64.sqrt()][moves];
-    Some((n[0] + dims[0] * (n[1] + dims[1] * n[2]), len))
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    //! The searches against a plain reference (the first implementation: bounds checked on
+    //! every move, the heap keyed by a tuple): the fields must agree bit for bit, since the
+    //! reward and the waypoint of every random-layout result depend on them.
+
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+
+    use super::*;
+    use crate::config::EnvConfig;
+    use crate::scenario::{random_layout, GridScratch};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn reference_step(c: [usize; 3], dims: [usize; 3], d: [i64; 3]) -> Option<(usize, f64)> {
+        if d == [0, 0, 0] {
+            return None;
+        }
+        let mut n = [0usize; 3];
+        for i in 0..3 {
+            let k = c[i] as i64 + d[i];
+            if k < 0 || k >= dims[i] as i64 {
+                return None;
+            }
+            n[i] = k as usize;
+        }
+        let moves = d.iter().filter(|&&x| x != 0).count();
+        let len = WAYPOINT_GRID * [0.0, 1.0, std::f64::consts::SQRT_2, 3f64.sqrt()][moves];
+        Some((n[0] + dims[0] * (n[1] + dims[1] * n[2]), len))
+    }
+
+    fn reference_neighbours(f: &WaypointField, idx: usize) -> Vec<(usize, f64)> {
+        let c = f.coords(idx);
+        let mut out = Vec::new();
+        for dz in -1i64..=1 {
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    out.extend(reference_step(c, f.dims, [dx, dy, dz]));
+                }
+            }
+        }
+        out
+    }
+
+    /// The reference search over `field`'s grid and free cells: (lengths, next cells) with
+    /// `factor = None` (free cells only, from the goal's cell), or the reward's seeded search
+    /// with that factor on moves into unsafe cells.
+    fn reference_search(field: &WaypointField, factor: Option<f64>) -> (Vec<f64>, Vec<u32>) {
+        let total = field.dist.len();
+        let mut out = vec![f64::INFINITY; total];
+        let mut next = vec![NO_CELL; total];
+        let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
+        let push = |out: &mut Vec<f64>, n: usize, d: f64, heap: &mut BinaryHeap<_>| {
+            out[n] = d;
+            heap.push(Reverse((d.to_bits(), n as u32)));
+        };
+        if factor.is_none() {
+            push(&mut out, field.goal_cell, 0.0, &mut heap);
+            next[field.goal_cell] = field.goal_cell as u32;
+        } else {
+            let g = field.goal_cell;
+            push(&mut out, g, dist(field.centre(g), field.goal), &mut heap);
+            for (n, _) in reference_neighbours(field, g) {
+                push(&mut out, n, dist(field.centre(n), field.goal), &mut heap);
+            }
+        }
+        while let Some(Reverse((bits, idx))) = heap.pop() {
+            let idx = idx as usize;
+            let d = f64::from_bits(bits);
+            if d > out[idx] {
+                continue;
+            }
+            for (n, len) in reference_neighbours(field, idx) {
+                let nd = match factor {
+                    None if !field.free[n] => continue,
+                    None => d + len,
+                    Some(k) => d + if field.free[n] { 1.0 } else { k } * len,
+                };
+                if nd < out[n] {
+                    out[n] = nd;
+                    next[n] = idx as u32;
+                    heap.push(Reverse((nd.to_bits(), n as u32)));
+                }
+            }
+        }
+        (out, next)
+    }
+
+    fn bits(v: &[f64]) -> Vec<u64> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    #[test]
+    fn searches_agree_bit_for_bit_with_the_reference() {
+        let cfg = EnvConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut scratch = GridScratch::default();
+        let mut field = WaypointField::default();
+        let mut detoured = 0;
+        for round in 0..150 {
+            let layout = random_layout(&cfg.random, 0.4, 1.0, &mut rng, &mut scratch);
+            // Clearances with and without the path margins the results use.
+            let clearance = [0.4, 0.6, 0.7][round % 3];
+            field.build(&layout, &cfg.arena, clearance);
+            field.build_reward();
+            let (dist, next) = reference_search(&field, None);
+            assert_eq!(
+                bits(&field.dist),
+                bits(&dist),
+                "layout {round}: path lengths"
+            );
+            assert_eq!(field.next, next, "layout {round}: next cells");
+            let (detour, _) = reference_search(&field, Some(UNSAFE_PATH_FACTOR));
+            let (open, _) = reference_search(&field, Some(1.0));
+            let want: Vec<f64> = detour
+                .iter()
+                .zip(&open)
+                .map(|(d, o)| (d - o).max(0.0))
+                .collect();
+            assert_eq!(bits(&field.detour), bits(&want), "layout {round}: detours");
+            detoured += usize::from(want.iter().any(|&d| d > 0.1));
+        }
+        // The comparison is not of empty fields: most layouts force detours somewhere.
+        assert!(detoured > 100, "{detoured} of 150 layouts with a detour");
+    }
 }
