@@ -406,6 +406,7 @@ fn reference_config_names_every_key() {
         "env.obs.waypoint_lookahead",
         "env.reward.approach",
         "env.reward.distance",
+        "env.reward.rate_penalty",
     ];
     let extra: Vec<&String> = have
         .iter()

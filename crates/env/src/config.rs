@@ -87,7 +87,7 @@ pub enum CostKind {
 /// ```text
 /// r = w_exp·e^(−exp_rate·d) − w_dist·d − low_penalty·[z < low_z] − far_penalty·[d > far_distance]
 ///     + hover_bonus·e^(−|v|)·[d < hover_radius] + goal_bonus·[goal reached] − crash_penalty·[crash]
-///     − speed.weight·max(0, |v| − speed.limit)
+///     − speed.weight·max(0, |v| − speed.limit) − rate_penalty·|ω|²
 /// ```
 /// (`[…]` is 1 when the condition holds, else 0).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -123,6 +123,12 @@ pub struct RewardConfig {
     /// margin (`[env.reward.approach]`; absent = none, the default).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub approach: Option<ApproachPenalty>,
+    /// Penalty per step on the squared angular velocity |ω|², per (rad/s)², as in RLtools'
+    /// Crazyflie reward (its angular-velocity term): it prices the flips and dives that end
+    /// random-layout episodes in tilt, floor and arena crashes before they happen (default:
+    /// 0). Left out of written configs at 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub rate_penalty: f64,
     /// The distance the closeness terms (`w_exp`, `w_dist`) measure (default: `straight`).
     /// Left out of written configs at its default.
     #[serde(skip_serializing_if = "RewardDistance::is_straight")]
@@ -214,6 +220,7 @@ impl Default for RewardConfig {
             crash_penalty: 0.0,
             speed: None,
             approach: None,
+            rate_penalty: 0.0,
             distance: RewardDistance::Straight,
         }
     }
@@ -749,6 +756,7 @@ impl EnvConfig {
             ("reward.hover_radius", r.hover_radius),
             ("reward.goal_bonus", r.goal_bonus),
             ("reward.crash_penalty", r.crash_penalty),
+            ("reward.rate_penalty", r.rate_penalty),
         ] {
             check(key, v, fin_nonneg(v), "a finite number >= 0")?;
         }

@@ -559,6 +559,10 @@ impl NavEnv {
         if let Some(sp) = r.speed {
             reward -= sp.weight * (speed - sp.limit).max(0.0);
         }
+        if r.rate_penalty > 0.0 {
+            let w = st.ang_vel;
+            reward -= r.rate_penalty * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+        }
         if let Some(ap) = r.approach {
             let excess = self
                 .layout
