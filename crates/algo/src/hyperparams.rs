@@ -284,6 +284,12 @@ pub struct TrainConfig {
     /// task's own layouts (default: 0). Left out of written configs at 0.
     #[serde(skip_serializing_if = "is_default")]
     pub block_line: f64,
+    /// `env.cost.zone_margin` for the training environments only, m: the multiplier and the
+    /// cost critic see cost charged within `safe_distance` + this, a conservative surrogate of
+    /// the task's constraint; evaluation keeps the task's own cost (default: 0). Left out of
+    /// written configs at 0. The training curves' cost columns are of the widened zone.
+    #[serde(skip_serializing_if = "is_default")]
+    pub cost_zone_margin: f64,
 }
 
 impl Default for TrainConfig {
@@ -298,6 +304,7 @@ impl Default for TrainConfig {
             threads: 0,
             curriculum: CurriculumConfig::default(),
             block_line: 0.0,
+            cost_zone_margin: 0.0,
         }
     }
 }
@@ -581,6 +588,12 @@ impl ExperimentConfig {
             unit(train.block_line),
             "a probability in [0, 1]",
         )?;
+        range(
+            "train.cost_zone_margin",
+            train.cost_zone_margin,
+            train.cost_zone_margin.is_finite() && train.cost_zone_margin >= 0.0,
+            "a finite distance >= 0 (m)",
+        )?;
         let algo = &self.algo;
         range(
             "algo.gamma",
@@ -776,11 +789,14 @@ impl ExperimentConfig {
     }
 
     /// The task of the training environments: [`ExperimentConfig::task_env`] with
-    /// `train.block_line`.
+    /// `train.block_line` and `train.cost_zone_margin`.
     pub fn train_env(&self) -> EnvConfig {
         let mut env = self.task_env();
         if self.train.block_line > 0.0 {
             env.random.block_line = self.train.block_line;
+        }
+        if self.train.cost_zone_margin > 0.0 {
+            env.cost.zone_margin = self.train.cost_zone_margin;
         }
         env
     }

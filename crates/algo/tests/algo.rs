@@ -604,6 +604,24 @@ mod cost_quantile {
     }
 
     #[test]
+    fn cost_zone_margin_widens_the_training_cost_only() {
+        let mut cfg = ExperimentConfig::default();
+        cfg.train.cost_zone_margin = 0.15;
+        cfg.validate().unwrap();
+        assert_eq!(cfg.train_env().cost.zone_margin, 0.15);
+        // Evaluation, export and robustness sweeps build the task's own environment.
+        assert_eq!(cfg.task_env().cost.zone_margin, 0.0);
+        assert!(!toml::to_string(&ExperimentConfig::default())
+            .unwrap()
+            .contains("zone_margin"));
+        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+            cfg.train.cost_zone_margin = bad;
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains("train.cost_zone_margin"), "{e}");
+        }
+    }
+
+    #[test]
     fn quantile_measure_is_validated_and_per_episode() {
         let mut cfg = ExperimentConfig::default();
         cfg.algo.cost_measure = CostMeasure::EpisodeQuantile;

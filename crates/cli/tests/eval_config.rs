@@ -407,6 +407,8 @@ fn reference_config_names_every_key() {
         "env.reward.approach",
         "env.reward.distance",
         "env.reward.rate_penalty",
+        "env.cost.zone_margin",
+        "train.cost_zone_margin",
     ];
     let extra: Vec<&String> = have
         .iter()

@@ -313,6 +313,13 @@ pub struct CostConfig {
     /// Extra cost of a crash: `"remaining_horizon"`, `"none"` or a number ≥ 0 (see
     /// [`CrashCost`]) (default: remaining_horizon).
     pub crash_cost: CrashCost,
+    /// Widening of the cost's zone, m: cost is charged within `safe_distance + zone_margin`
+    /// of an obstacle (the smooth cost measures its intrusion against that distance too);
+    /// nothing else moves (the layouts, the waypoint path and the reward keep
+    /// `safe_distance`). A conservative surrogate for training (`train.cost_zone_margin` sets
+    /// it for the training environments only) (default: 0). Left out of written configs at 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub zone_margin: f64,
 }
 
 impl Default for CostConfig {
@@ -321,6 +328,7 @@ impl Default for CostConfig {
             safe_distance: 0.4,
             kind: CostKind::Indicator,
             crash_cost: CrashCost::RemainingHorizon,
+            zone_margin: 0.0,
         }
     }
 }
@@ -787,6 +795,12 @@ impl EnvConfig {
             self.cost.safe_distance,
             fin_pos(self.cost.safe_distance),
             "a finite number > 0",
+        )?;
+        check(
+            "cost.zone_margin",
+            self.cost.zone_margin,
+            fin_nonneg(self.cost.zone_margin),
+            "a finite distance >= 0 (m)",
         )?;
         if let CrashCost::Fixed(c) = self.cost.crash_cost {
             check(

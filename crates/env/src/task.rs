@@ -576,7 +576,7 @@ impl NavEnv {
             reward -= ap.weight * excess;
         }
 
-        let sd = self.cfg.cost.safe_distance;
+        let sd = self.cfg.cost.safe_distance + self.cfg.cost.zone_margin;
         let mut cost = match self.cfg.cost.kind {
             CostKind::Indicator => f64::from(u8::from(clearance < sd)),
             CostKind::Smooth => ((sd - clearance) / sd).clamp(0.0, 1.0),

@@ -447,6 +447,41 @@ fn smooth_cost_is_proportional_to_intrusion() {
 }
 
 #[test]
+fn zone_margin_widens_only_the_cost() {
+    // Hovering 0.45 m from the sphere's surface: outside the 0.4 m safe distance, inside it
+    // widened by 0.1 m.
+    let sphere = Obstacle::Sphere {
+        center: [1.0, 0.0, 1.0],
+        radius: 0.2,
+    };
+    let base = custom([0.35, 0.0, 1.0], [0.0, 0.0, 1.0], vec![sphere]);
+    let mut wide = base.clone();
+    wide.cost.zone_margin = 0.1;
+    let mut obs = vec![0.0; NavEnv::new(&base).unwrap().obs_dim()];
+    let mut infos = Vec::new();
+    for (cfg, kind) in [
+        (&base, CostKind::Indicator),
+        (&wide, CostKind::Indicator),
+        (&wide, CostKind::Smooth),
+    ] {
+        let mut cfg = cfg.clone();
+        cfg.cost.kind = kind;
+        let mut env = NavEnv::new(&cfg).unwrap();
+        env.reset(0, &mut obs);
+        infos.push(hover_step(&mut env));
+    }
+    assert_eq!(infos[0].cost, 0.0);
+    assert_eq!(infos[1].cost, 1.0);
+    // Intrusion 0.05 m into the 0.5 m zone.
+    assert!((infos[2].cost - 0.1).abs() < 1e-12, "{}", infos[2].cost);
+    // The reward does not see it.
+    assert_eq!(infos[0].reward, infos[1].reward);
+    wide.cost.zone_margin = -0.1;
+    let err = NavEnv::new(&wide).unwrap_err().to_string();
+    assert!(err.contains("cost.zone_margin"), "{err}");
+}
+
+#[test]
 fn observation_layout_matches_state() {
     let sphere = Obstacle::Sphere {
         center: [1.0, 0.0, 1.0],
