@@ -24,9 +24,11 @@
 //!   `r = e^(−2d) − 0.1·d − 5·[z < 0.1] − 2·[d > 3]` (+ optional hover bonus, goal bonus,
 //!   crash penalty). With `reward.distance = "safe_path"` the d of the first two terms adds
 //!   the detour a path keeping the safe distance must make ([`waypoint`]), so that the
-//!   reward leads round an obstacle's unsafe zone rather than across it.
+//!   reward leads round an obstacle's unsafe zone rather than across it; `reward.rate_penalty`
+//!   prices the squared angular velocity (flips and dives before they crash).
 //! - **Cost** ([`CostConfig`]): 1 when the centre is closer than `safe_distance` (0.4 m) to
-//!   any obstacle surface, else 0; or a smooth variant proportional to the intrusion. A crash
+//!   any obstacle surface, else 0; or a smooth variant proportional to the intrusion
+//!   (`cost.zone_margin` widens the zone for the cost alone, e.g. in training). A crash
 //!   is a violation: the crash step also pays [`CrashCost`] (default: one per step left in
 //!   the horizon, as if the drone stayed unsafe until the time limit).
 //! - **Episode ends**: goal reached (within `goal_radius` for `goal_hold_steps`) or a crash
