@@ -50,7 +50,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget crossing-entropy crossing-lambda crossing-settle crossing-tail \
       random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum \
       random-fixed random-proximity random-speed random-block random-approach random-velocity \
-      random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 robust-warmup \
+      random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 random-pathreward4 random-rate random-zone robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
@@ -64,7 +64,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   # Which evaluation layouts the tuning runs crash on (every random-layout tuning compare).
   "$venv/bin/python" scripts/hard_layouts.py "$out/tuning" > "$out/tuning/hard-layouts.txt"
   # Where the episodes over the limit without a crash pay their cost.
-  for t in random-pathreward random-pathreward2; do
+  for t in random-pathreward random-pathreward2 random-rate random-zone; do
     "$venv/bin/python" scripts/over_limit.py "$out"/tuning/$t/runs/*/seed100 > "$out/tuning/$t/over-limit.txt"
   done
   # The robust flagship's tuning checkpoints over the default stress set (eval seed 7).
@@ -103,6 +103,14 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-pathrewar
     > "$out/random-pathreward/hard-layouts.txt"
   "$venv/bin/python" scripts/over_limit.py "$out"/random-pathreward/runs/*/seed* \
     > "$out/random-pathreward/over-limit.txt"
+fi
+run_compare random-rate configs/compare-random-rate.toml
+if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-rate "* ) ]]; then
+  python_venv
+  "$venv/bin/python" scripts/hard_layouts.py "$out/random-rate" --runs 'runs/*/seed*/episodes.csv' \
+    > "$out/random-rate/hard-layouts.txt"
+  "$venv/bin/python" scripts/over_limit.py "$out"/random-rate/runs/*/seed* \
+    > "$out/random-rate/over-limit.txt"
 fi
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml
