@@ -88,30 +88,21 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-heading "
   "$venv/bin/python" scripts/hard_layouts.py "$out/random-heading" --runs 'runs/*/seed*/episodes.csv' \
     > "$out/random-heading/hard-layouts.txt"
 fi
-run_compare random-waypoint configs/compare-random-waypoint.toml
-if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-waypoint "* ) ]]; then
-  python_venv
-  "$venv/bin/python" scripts/hard_layouts.py "$out/random-waypoint" --runs 'runs/*/seed*/episodes.csv' \
-    > "$out/random-waypoint/hard-layouts.txt"
-  "$venv/bin/python" scripts/over_limit.py "$out"/random-waypoint/runs/*/seed* \
-    > "$out/random-waypoint/over-limit.txt"
-fi
-run_compare random-pathreward configs/compare-random-pathreward.toml
-if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-pathreward "* ) ]]; then
-  python_venv
-  "$venv/bin/python" scripts/hard_layouts.py "$out/random-pathreward" --runs 'runs/*/seed*/episodes.csv' \
-    > "$out/random-pathreward/hard-layouts.txt"
-  "$venv/bin/python" scripts/over_limit.py "$out"/random-pathreward/runs/*/seed* \
-    > "$out/random-pathreward/over-limit.txt"
-fi
-run_compare random-rate configs/compare-random-rate.toml
-if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" random-rate "* ) ]]; then
-  python_venv
-  "$venv/bin/python" scripts/hard_layouts.py "$out/random-rate" --runs 'runs/*/seed*/episodes.csv' \
-    > "$out/random-rate/hard-layouts.txt"
-  "$venv/bin/python" scripts/over_limit.py "$out"/random-rate/runs/*/seed* \
-    > "$out/random-rate/over-limit.txt"
-fi
+# Where a reported random-layout comparison crashes (which held-out layouts) and where its
+# episodes over the limit without a crash pay their cost.
+random_diagnostics() {
+  local name=$1
+  if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" $name "* ) ]]; then
+    python_venv
+    "$venv/bin/python" scripts/hard_layouts.py "$out/$name" --runs 'runs/*/seed*/episodes.csv' \
+      > "$out/$name/hard-layouts.txt"
+    "$venv/bin/python" scripts/over_limit.py "$out/$name"/runs/*/seed* > "$out/$name/over-limit.txt"
+  fi
+}
+for name in random-waypoint random-pathreward random-rate; do
+  run_compare "$name" "configs/compare-$name.toml"
+  random_diagnostics "$name"
+done
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml
 run_compare ablations configs/compare-ablations.toml
