@@ -111,6 +111,7 @@ listing() { # caption file: a caption line and the file as a fenced block
   section tuning/random-zone "Tuning: a widened cost zone in training (random layouts)" "cppo compare --config configs/tuning/random-zone.toml"
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-zone/runs/*/seed100\`):" "$out/tuning/random-zone/over-limit.txt"
   section tuning/random-rate2 "Tuning: a stronger angular-velocity price, and a higher bound on λ (random layouts)" "cppo compare --config configs/tuning/random-rate2.toml"
+  section tuning/random-budget "Tuning: the full 10 M budget for the angular-velocity CPPO (random layouts)" "cppo compare --config configs/tuning/random-budget.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
