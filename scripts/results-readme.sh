@@ -25,6 +25,10 @@ listing() { # caption file: a caption line and the file as a fenced block
   echo '```'
   echo
 }
+tuning_over_limit() { # name title: a random-layout tuning compare and where its seed-100 episodes over the limit pay their cost
+  section "tuning/$1" "$2" "cppo compare --config configs/tuning/$1.toml"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/$1/runs/*/seed100\`):" "$out/tuning/$1/over-limit.txt"
+}
 {
   echo "# Results"
   echo
@@ -100,16 +104,12 @@ listing() { # caption file: a caption line and the file as a fenced block
   section tuning/random-velocity2 "Tuning: a velocity command proportional to the action (random layouts)" "cppo compare --config configs/tuning/random-velocity2.toml"
   section tuning/random-waypoint "Tuning: a waypoint on the shortest safe path observed, and its margin (random layouts)" "cppo compare --config configs/tuning/random-waypoint.toml"
   section tuning/random-waypoint2 "Tuning: with the waypoint, the entropy bonus, the bound on λ and the lookahead (random layouts)" "cppo compare --config configs/tuning/random-waypoint2.toml"
-  section tuning/random-pathreward "Tuning: the reward's closeness along the safe path (random layouts)" "cppo compare --config configs/tuning/random-pathreward.toml"
-  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-pathreward/runs/*/seed100\`):" "$out/tuning/random-pathreward/over-limit.txt"
-  section tuning/random-pathreward2 "Tuning: a wider safe path for the waypoint and the reward (random layouts)" "cppo compare --config configs/tuning/random-pathreward2.toml"
-  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-pathreward2/runs/*/seed100\`):" "$out/tuning/random-pathreward2/over-limit.txt"
+  tuning_over_limit random-pathreward "Tuning: the reward's closeness along the safe path (random layouts)"
+  tuning_over_limit random-pathreward2 "Tuning: a wider safe path for the waypoint and the reward (random layouts)"
   section tuning/random-pathreward3 "Tuning: the reported path-reward variants on four more tuning seeds (random layouts)" "cppo compare --config configs/tuning/random-pathreward3.toml"
   section tuning/random-pathreward4 "Tuning: the full 10 M budget with decayed learning rates (random layouts, seed 100 only)" "cppo compare --config configs/tuning/random-pathreward4.toml"
-  section tuning/random-rate "Tuning: a price on the angular velocity (random layouts)" "cppo compare --config configs/tuning/random-rate.toml"
-  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-rate/runs/*/seed100\`):" "$out/tuning/random-rate/over-limit.txt"
-  section tuning/random-zone "Tuning: a widened cost zone in training (random layouts)" "cppo compare --config configs/tuning/random-zone.toml"
-  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/tuning/random-zone/runs/*/seed100\`):" "$out/tuning/random-zone/over-limit.txt"
+  tuning_over_limit random-rate "Tuning: a price on the angular velocity (random layouts)"
+  tuning_over_limit random-zone "Tuning: a widened cost zone in training (random layouts)"
   section tuning/random-rate2 "Tuning: a stronger angular-velocity price, and a higher bound on λ (random layouts)" "cppo compare --config configs/tuning/random-rate2.toml"
   section tuning/random-budget "Tuning: the full 10 M budget for the angular-velocity CPPO (random layouts)" "cppo compare --config configs/tuning/random-budget.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
