@@ -50,7 +50,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   for t in crossing-kl crossing-multiplier crossing-quantile crossing-standardized crossing-target crossing-budget crossing-entropy crossing-lambda crossing-settle crossing-tail \
       random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum \
       random-fixed random-proximity random-speed random-block random-approach random-velocity \
-      random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 random-pathreward4 random-rate random-zone random-rate2 random-budget robust-warmup \
+      random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 random-pathreward4 random-rate random-zone random-rate2 random-budget random-lookahead robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done

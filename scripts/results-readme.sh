@@ -112,6 +112,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   tuning_over_limit random-zone "Tuning: a widened cost zone in training (random layouts)"
   section tuning/random-rate2 "Tuning: a stronger angular-velocity price, and a higher bound on λ (random layouts)" "cppo compare --config configs/tuning/random-rate2.toml"
   section tuning/random-budget "Tuning: the full 10 M budget for the angular-velocity CPPO (random layouts)" "cppo compare --config configs/tuning/random-budget.toml"
+  section tuning/random-lookahead "Tuning: the waypoint one cell ahead instead of three (random layouts)" "cppo compare --config configs/tuning/random-lookahead.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
