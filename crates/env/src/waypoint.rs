@@ -89,9 +89,7 @@ const BUCKET_WIDTH: f64 = WAYPOINT_GRID / 2.0;
 #[derive(Debug, Clone, Default)]
 struct BucketQueue {
     buckets: Vec<Vec<u128>>,
-    /// The bucket being settled.
-    current: usize,
-    /// The first bucket an entry may join: the one after `current` while settling.
+    /// The first bucket an entry may join: the one after the bucket being settled.
     open_from: usize,
 }
 
@@ -100,7 +98,6 @@ impl BucketQueue {
         for b in &mut self.buckets {
             b.clear();
         }
-        self.current = 0;
         self.open_from = 0;
     }
 
@@ -109,8 +106,8 @@ impl BucketQueue {
         let b = (d * (1.0 / BUCKET_WIDTH)) as usize;
         debug_assert!(
             b >= self.open_from,
-            "entry of length {d} into bucket {b} while settling {}",
-            self.current
+            "entry of length {d} into bucket {b}, before bucket {}",
+            self.open_from
         );
         if b >= self.buckets.len() {
             self.buckets.resize_with(b + 1, Vec::new);
@@ -121,10 +118,10 @@ impl BucketQueue {
     /// Settles the entries in order: `settle(queue, length, cell)` for each, which may push
     /// entries into later buckets.
     fn run(&mut self, mut settle: impl FnMut(&mut Self, f64, usize)) {
-        self.current = 0;
-        while self.current < self.buckets.len() {
-            self.open_from = self.current + 1;
-            let mut bucket = std::mem::take(&mut self.buckets[self.current]);
+        let mut current = 0;
+        while current < self.buckets.len() {
+            self.open_from = current + 1;
+            let mut bucket = std::mem::take(&mut self.buckets[current]);
             bucket.sort_unstable();
             for &k in &bucket {
                 let (d, idx) = unkey(k);
@@ -132,8 +129,8 @@ impl BucketQueue {
             }
             bucket.clear();
             // Keep the bucket's allocation for the next search.
-            self.buckets[self.current] = bucket;
-            self.current += 1;
+            self.buckets[current] = bucket;
+            current += 1;
         }
     }
 }
