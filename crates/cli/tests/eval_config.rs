@@ -404,6 +404,8 @@ fn reference_config_names_every_key() {
         "env.obs.waypoint",
         "env.obs.waypoint_margin",
         "env.obs.waypoint_lookahead",
+        "env.obs.disturbance",
+        "env.obs.disturbance_tau",
         "env.reward.approach",
         "env.reward.distance",
         "env.reward.rate_penalty",

@@ -417,12 +417,34 @@ pub struct ObsConfig {
     /// written configs at the default.
     #[serde(skip_serializing_if = "is_default_waypoint_lookahead")]
     pub waypoint_lookahead: usize,
+    /// Observe an estimate of the acceleration the nominal airframe does not explain (3
+    /// values after the waypoint ones, m/s², in `frame`): each step, the change of the
+    /// observed velocity times the control rate, minus what the commanded rotor speeds would
+    /// give the nominal airframe at the observed attitude (thrust along the body z axis minus
+    /// gravity), low-pass filtered with time constant `disturbance_tau`. A heavier or lighter
+    /// drone, weaker propellers, wind and rotor lag show in it, as in a flight controller's
+    /// disturbance observer; it is computed from what the policy observes (noise included)
+    /// and the commands it gave, never from the true airframe. Zero at reset (default:
+    /// false). Left out of written configs when false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub disturbance: bool,
+    /// Time constant of the `disturbance` estimate's low-pass filter, s, in [0.01, 10]
+    /// (default: 0.2). Left out of written configs at the default.
+    #[serde(skip_serializing_if = "is_default_disturbance_tau")]
+    pub disturbance_tau: f64,
 }
 
 /// Default of `obs.waypoint_margin`, m.
 pub const DEFAULT_WAYPOINT_MARGIN: f64 = 0.1;
 /// Default of `obs.waypoint_lookahead`, grid moves.
 pub const DEFAULT_WAYPOINT_LOOKAHEAD: usize = 3;
+
+/// Default of `obs.disturbance_tau`, s.
+pub const DEFAULT_DISTURBANCE_TAU: f64 = 0.2;
+
+fn is_default_disturbance_tau(v: &f64) -> bool {
+    *v == DEFAULT_DISTURBANCE_TAU
+}
 
 fn is_default_waypoint_margin(v: &f64) -> bool {
     *v == DEFAULT_WAYPOINT_MARGIN
@@ -498,6 +520,8 @@ impl Default for ObsConfig {
             waypoint: false,
             waypoint_margin: DEFAULT_WAYPOINT_MARGIN,
             waypoint_lookahead: DEFAULT_WAYPOINT_LOOKAHEAD,
+            disturbance: false,
+            disturbance_tau: DEFAULT_DISTURBANCE_TAU,
         }
     }
 }
@@ -876,6 +900,12 @@ impl EnvConfig {
             self.obs.waypoint_lookahead as f64,
             (1..=20).contains(&self.obs.waypoint_lookahead),
             "an integer in 1..=20",
+        )?;
+        check(
+            "obs.disturbance_tau",
+            self.obs.disturbance_tau,
+            (0.01..=10.0).contains(&self.obs.disturbance_tau),
+            "a time constant in [0.01, 10] s",
         )?;
         if let Some(b) = self.obs.safety_budget {
             check(

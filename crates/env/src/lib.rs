@@ -44,9 +44,12 @@
 //! largest half extent) (1), and a present flag (1) — zeros for missing obstacles; then, if
 //! `obs.goal_line`, the straight way to the goal (5: its smallest clearance, where along it,
 //! the vector from there to the nearest surface); then, if `obs.waypoint`, a waypoint on the
-//! shortest safe path to the goal (4: the vector to it, the path length; [`waypoint`]); with
-//! `obs.frame = "heading"` every vector (velocities, goal, obstacles, goal line, waypoint) is
-//! turned by −yaw about z; then, if
+//! shortest safe path to the goal (4: the vector to it, the path length; [`waypoint`]); then,
+//! if `obs.disturbance`, the acceleration the nominal airframe does not explain (3, m/s²:
+//! observed Δv · `ctrl_hz` minus the nominal thrust of the commanded RPMs along the observed
+//! body z axis plus gravity, low-passed with `obs.disturbance_tau`; zero at reset); with
+//! `obs.frame = "heading"` every vector (velocities, goal, obstacles, goal line, waypoint,
+//! disturbance) is turned by −yaw about z; then, if
 //! `obs.last_actions` = k > 0, the last k clipped actions, oldest first (cleared at reset,
 //! unlike gym-pybullet-drones' buffer); then, if `obs.safety_budget` is set, the Saute safety
 //! state `safety_budget` ([`BudgetObs`]). [`obs_layout`] names every entry; checkpoints store it.

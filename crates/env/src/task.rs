@@ -15,6 +15,8 @@ use rand_chacha::ChaCha8Rng;
 pub const GOAL_LINE_FEATURES: usize = 5;
 /// Observation values of `obs.waypoint`: vector to the waypoint (3), path length (1).
 pub const WAYPOINT_FEATURES: usize = 4;
+/// Observation values of `obs.disturbance`: the unexplained acceleration (3).
+pub const DISTURBANCE_FEATURES: usize = 3;
 
 /// Name of the Saute safety-state entry in [`obs_layout`].
 pub const SAFETY_BUDGET_OBS: &str = "safety_budget";
@@ -115,6 +117,10 @@ pub struct EnvSnapshot {
     /// unless `env.action = "velocity"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity_ctrl: Option<Vec<f64>>,
+    /// The `obs.disturbance` estimate and the observed velocity it differences against (6
+    /// values; absent unless `env.obs.disturbance`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance: Option<Vec<f64>>,
 }
 
 /// One environment. Step with [`NavEnv::step`], start episodes with [`NavEnv::reset`].
@@ -148,6 +154,13 @@ pub struct NavEnv {
     budget_norm: f64,
     /// Difficulty applied at the next resets ([`NavEnv::set_difficulty`]).
     difficulty: f64,
+    /// The `obs.disturbance` estimate, m/s² (world frame).
+    disturbance: [f64; 3],
+    /// The observed velocity of the last observation, m/s (for `obs.disturbance`).
+    observed_vel: [f64; 3],
+    /// Thrust the nominal airframe makes at this step's commanded rotor speeds, N (set by
+    /// the step, read by its `finish_step`).
+    commanded_thrust: f64,
 }
 
 /// Length of the observation for a configuration.
@@ -161,6 +174,11 @@ pub fn obs_dim(cfg: &EnvConfig) -> usize {
         }
         + if cfg.obs.waypoint {
             WAYPOINT_FEATURES
+        } else {
+            0
+        }
+        + if cfg.obs.disturbance {
+            DISTURBANCE_FEATURES
         } else {
             0
         }
@@ -203,6 +221,9 @@ pub fn obs_layout(cfg: &EnvConfig) -> Vec<String> {
     if cfg.obs.waypoint {
         names.extend(["waypoint_dx", "waypoint_dy", "waypoint_dz"].map(h));
         names.push("waypoint_path".to_string());
+    }
+    if cfg.obs.disturbance {
+        names.extend(["disturbance_ax", "disturbance_ay", "disturbance_az"].map(h));
     }
     for k in 0..cfg.obs.last_actions {
         for r in 0..ACT_DIM {
@@ -258,6 +279,9 @@ impl NavEnv {
                 .safety_budget
                 .map_or(1.0, |b| b.budget(cfg.horizon_steps())),
             difficulty: 1.0,
+            disturbance: [0.0; 3],
+            observed_vel: [0.0; 3],
+            commanded_thrust: 0.0,
         })
     }
 
@@ -373,7 +397,47 @@ impl NavEnv {
         self.last_actions.fill(0.0);
         self.budget_z = 1.0;
         self.vel_ctrl.reset(self.world.drone(0).rpy());
+        self.disturbance = [0.0; 3];
+        let st = *self.world.drone(0);
+        self.observed_vel = self.observed(&st, st.rpy()).0.vel;
         self.write_obs(obs);
+    }
+
+    /// The state and Euler angles as the policy observes them (noise and bias added when
+    /// `env.perturb` perturbs observations).
+    fn observed(&self, st: &DroneState, rpy: [f64; 3]) -> (DroneState, [f64; 3]) {
+        if self.perturb.perturbs_observations() {
+            self.perturb.observe(st, rpy)
+        } else {
+            (*st, rpy)
+        }
+    }
+
+    /// Remembers the nominal thrust of this step's rotor command (for `obs.disturbance`).
+    fn note_command(&mut self, rpm: &[f64; 4]) {
+        if self.cfg.obs.disturbance {
+            self.commanded_thrust = self.params.kf * rpm.iter().map(|w| w * w).sum::<f64>();
+        }
+    }
+
+    /// One step of the `obs.disturbance` estimate from the new observed state: the observed
+    /// acceleration minus the nominal airframe's at the commanded thrust, low-passed.
+    fn update_disturbance(&mut self, seen: &DroneState, seen_rpy: [f64; 3]) {
+        let hz = f64::from(self.cfg.ctrl_hz);
+        let (sr, cr) = seen_rpy[0].sin_cos();
+        let (sp, cp) = seen_rpy[1].sin_cos();
+        let (sy, cy) = seen_rpy[2].sin_cos();
+        // Body z axis in the world frame (PyBullet's Euler angles: R = Rz(yaw) Ry(pitch) Rx(roll)).
+        let body_z = [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr];
+        let per_mass = self.commanded_thrust / self.params.mass;
+        let alpha = 1.0 - (-1.0 / (hz * self.cfg.obs.disturbance_tau)).exp();
+        for i in 0..3 {
+            let measured = (seen.vel[i] - self.observed_vel[i]) * hz;
+            let gravity = if i == 2 { self.params.g } else { 0.0 };
+            let expected = per_mass * body_z[i] - gravity;
+            self.disturbance[i] += alpha * (measured - expected - self.disturbance[i]);
+        }
+        self.observed_vel = seen.vel;
     }
 
     /// Maps a normalised action (clipped to [−1, 1]) to rotor RPMs. In the `velocity` mode
@@ -408,6 +472,7 @@ impl NavEnv {
     /// Applies `action` for one control step; writes the next observation.
     pub fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
         let rpm = self.action_to_rpm(action);
+        self.note_command(&rpm);
         let rpm = self.perturb.command(rpm, &mut self.world);
         self.world.step_control(&[rpm]);
         self.finish_step(action, obs)
@@ -462,6 +527,7 @@ impl NavEnv {
             for ((i, e), r) in group.iter_mut().flatten().zip(&mut rpm) {
                 assert_eq!(e.obs_dim, d, "step_many: observation lengths differ");
                 let cmd = e.action_to_rpm(&actions[*i * ACT_DIM..(*i + 1) * ACT_DIM]);
+                e.note_command(&cmd);
                 *r = e.perturb.command(cmd, &mut e.world);
             }
             World::step_control_each(
@@ -598,6 +664,10 @@ impl NavEnv {
             self.budget_z = b.step(self.budget_z, cost, self.budget_norm);
         }
         self.perturb.after_step();
+        if self.cfg.obs.disturbance {
+            let (seen, seen_rpy) = self.observed(&st, rpy);
+            self.update_disturbance(&seen, seen_rpy);
+        }
         self.write_obs_from(obs, &st, rpy, &dists);
         StepInfo {
             reward,
@@ -648,7 +718,7 @@ impl NavEnv {
         // Observation noise: everything below is computed from the state the policy believes.
         let (noisy, noisy_dists);
         let (st, rpy, dists) = if self.perturb.perturbs_observations() {
-            let (s, r) = self.perturb.observe(st, rpy);
+            let (s, r) = self.observed(st, rpy);
             noisy = s;
             noisy_dists = self.obstacle_distances(noisy.pos);
             (&noisy, r, &noisy_dists)
@@ -784,6 +854,13 @@ impl NavEnv {
             out[3] = path as f32;
             k += WAYPOINT_FEATURES;
         }
+        if self.cfg.obs.disturbance {
+            let v = turn(self.disturbance);
+            for i in 0..3 {
+                obs[k + i] = v[i] as f32;
+            }
+            k += DISTURBANCE_FEATURES;
+        }
         obs[k..k + self.last_actions.len()].copy_from_slice(&self.last_actions);
         if self.cfg.obs.safety_budget.is_some() {
             // The budget is bookkeeping, not a sensor: observation noise does not touch it.
@@ -829,6 +906,11 @@ impl NavEnv {
                 v.extend_from_slice(&c.integral_rpy);
                 v
             }),
+            disturbance: self.cfg.obs.disturbance.then(|| {
+                let mut v = self.disturbance.to_vec();
+                v.extend_from_slice(&self.observed_vel);
+                v
+            }),
         }
     }
 
@@ -844,6 +926,11 @@ impl NavEnv {
                 != self.cfg.action.is_velocity().then_some(6)
             || snap
                 .velocity_ctrl
+                .as_ref()
+                .is_some_and(|v| v.iter().any(|x| !x.is_finite()))
+            || snap.disturbance.as_ref().map(Vec::len) != self.cfg.obs.disturbance.then_some(6)
+            || snap
+                .disturbance
                 .as_ref()
                 .is_some_and(|v| v.iter().any(|x| !x.is_finite()))
         {
@@ -876,6 +963,10 @@ impl NavEnv {
         if let Some(v) = &snap.velocity_ctrl {
             self.vel_ctrl.last_rpy = [v[0], v[1], v[2]];
             self.vel_ctrl.integral_rpy = [v[3], v[4], v[5]];
+        }
+        if let Some(v) = &snap.disturbance {
+            self.disturbance = [v[0], v[1], v[2]];
+            self.observed_vel = [v[3], v[4], v[5]];
         }
         Ok(())
     }

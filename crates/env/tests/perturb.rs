@@ -693,3 +693,105 @@ fn latency_ranges_below_their_base_name_their_key() {
     cfg.perturb.action_delay_max = 0;
     assert!(cfg.validate().is_ok());
 }
+
+/// The last three entries before the past actions: the `obs.disturbance` estimate.
+fn disturbance_of(env: &NavEnv, obs: &[f32]) -> [f64; 3] {
+    let names = obs_layout(env.config());
+    let i = names.iter().position(|n| n == "disturbance_ax").unwrap();
+    [obs[i] as f64, obs[i + 1] as f64, obs[i + 2] as f64]
+}
+
+#[test]
+fn disturbance_observer_sees_the_mass_error_and_the_wind() {
+    let hover = |cfg: &EnvConfig, steps: usize| -> ([f64; 3], NavEnv) {
+        let mut env = NavEnv::new(cfg).unwrap();
+        let mut obs = vec![0.0; env.obs_dim()];
+        env.reset(7, &mut obs);
+        assert_eq!(disturbance_of(&env, &obs), [0.0; 3], "zero at reset");
+        for _ in 0..steps {
+            env.step(&[0.0; 4], &mut obs);
+        }
+        (disturbance_of(&env, &obs), env)
+    };
+    let mut cfg = base();
+    cfg.obs.disturbance = true;
+    // The nominal drone at the nominal hover command: nothing unexplained.
+    let (d, _) = hover(&cfg, 30);
+    assert!(d.iter().all(|v| v.abs() < 1e-3), "{d:?}");
+    // 20 % heavier: it sinks at g (1/1.2 − 1) = −1.63 m/s² at first; Bullet's velocity damping
+    // takes a little off as it speeds up (−1.57 m/s after 1 s). After 20 steps (3.3 time
+    // constants of 0.2 s) the estimate is the true acceleration of the last steps (from the
+    // state, Δv · 30 Hz) up to the filter's lag of a few per cent.
+    let mut heavy = cfg.clone();
+    heavy.perturb.airframe.mass_scale = 1.2;
+    let (d, e) = hover(&heavy, 20);
+    let v20 = e.drone().vel[2];
+    let (_, e) = hover(&heavy, 19);
+    let true_accel = (v20 - e.drone().vel[2]) * 30.0;
+    let ideal = 9.8 * (1.0 / 1.2 - 1.0);
+    assert!(
+        (true_accel / ideal - 1.0).abs() < 0.06,
+        "{true_accel} vs {ideal}"
+    );
+    assert!(
+        (d[2] / true_accel - 1.0).abs() < 0.05,
+        "{d:?} vs {true_accel}"
+    );
+    assert!(d[0].abs() < 1e-3 && d[1].abs() < 1e-3, "{d:?}");
+    let expect = ideal;
+    // A slower filter has not caught up after the same second.
+    let mut slow = heavy.clone();
+    slow.obs.disturbance_tau = 2.0;
+    let (d_slow, _) = hover(&slow, 30);
+    let lag = 1.0 - (-1.0f64 / 2.0).exp();
+    assert!((d_slow[2] / (expect * lag) - 1.0).abs() < 0.1, "{d_slow:?}");
+    // A constant wind: F/m horizontally, in the first second (the drone barely moves).
+    let mut windy = cfg;
+    windy.perturb.wind.speed = 2.0;
+    let (d, env) = hover(&windy, 30);
+    let f = env.world().external_force(0).unwrap();
+    for i in 0..2 {
+        let expect = f[i] / 0.027;
+        assert!(
+            (d[i] - expect).abs() < 0.05 * expect.abs() + 1e-3,
+            "{i}: {d:?} vs {expect}"
+        );
+    }
+}
+
+#[test]
+fn disturbance_observer_resumes_byte_exact_and_batches_bit_for_bit() {
+    let mut cfg = everything();
+    cfg.obs.disturbance = true;
+    cfg.obs.disturbance_tau = 0.3;
+    let acts = actions(300, 3);
+    let flat = |k: usize| -> Vec<f32> { (0..3).flat_map(|i| acts[(k + 7 * i) % 300]).collect() };
+    let mut venv = VecEnv::new(&cfg, 3, 5).unwrap();
+    venv.reset();
+    for k in 0..100 {
+        venv.step(&flat(k));
+    }
+    let snap = venv.snapshot();
+    let back: VecEnvSnapshot =
+        serde_json::from_str(&serde_json::to_string(&snap).unwrap()).unwrap();
+    let mut resumed = VecEnv::new(&cfg, 3, 77).unwrap();
+    resumed.restore(&back).unwrap();
+    let mut one = NavEnv::new(&cfg).unwrap();
+    let env0 = &back.envs[0];
+    one.restore(env0).unwrap();
+    let mut obs = vec![0.0; one.obs_dim()];
+    for k in 100..300 {
+        venv.step(&flat(k));
+        resumed.step(&flat(k));
+        assert_eq!(resumed.observations(), venv.observations(), "step {k}");
+        let info = one.step(&acts[k % 300], &mut obs);
+        if venv.infos()[0].terminated || venv.infos()[0].truncated {
+            break;
+        }
+        assert_eq!(&venv.observations()[..obs.len()], &obs[..], "step {k}");
+        assert!(!info.terminated && !info.truncated);
+    }
+    // Without the option the snapshot has no estimate, and does not fit.
+    let mut plain = VecEnv::new(&everything(), 3, 5).unwrap();
+    assert!(plain.restore(&back).is_err());
+}

@@ -300,6 +300,13 @@ impl ExportModel {
                 path.display()
             );
         }
+        if cfg.env.obs.disturbance {
+            bail!(
+                "{}: env.obs.disturbance = true cannot be exported: the flight controller's \
+                 observation adapter does not run the disturbance observer",
+                path.display()
+            );
+        }
         let config_toml = state.config_toml.clone();
         Ok(Self {
             checkpoint: path.display().to_string(),
