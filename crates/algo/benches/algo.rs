@@ -15,6 +15,11 @@
 //!   GFLOP/s (matrix-product FLOP of the full update, `Trainer::update_flop`) as a fraction of
 //!   that peak (of twice the peak on 2 threads).
 //!
+//! `robust_epoch_4096_steps` trains the robust flagship (`configs/cppo-robust.toml`, as a run
+//! would: its KL stop on) without (`nominal`) and with its `[env.perturb]` effects, one thread:
+//! the price of the effects in training throughput. The report after the table splits both
+//! epochs (CPU time, median of 8) into rollout and the rest.
+//!
 //! One thread is reported in **CPU time** of the trainer's thread (Linux schedstat): on a
 //! shared machine a thread waiting for a core does not count, so the figure is what one core
 //! delivers. Two threads are reported in wall-clock time, the fastest of the epochs, next to
@@ -47,6 +52,65 @@ fn main() {
             report(kind, threads, peak);
         }
     }
+    report_robust();
+}
+
+/// The robust flagship's configuration, without its perturbations for `effects = "nominal"`.
+fn robust_config(effects: &str) -> ExperimentConfig {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/cppo-robust.toml"
+    );
+    let text = std::fs::read_to_string(path).expect("configs/cppo-robust.toml");
+    let mut cfg: ExperimentConfig = toml::from_str(&text).expect("a valid experiment");
+    cfg.train.epochs = usize::MAX / 2;
+    cfg.train.wall_clock = false;
+    cfg.train.threads = 1;
+    match effects {
+        "nominal" => cfg.env.perturb = Default::default(),
+        "perturbed" => {}
+        other => panic!("unknown variant {other}"),
+    }
+    cfg
+}
+
+/// Median CPU-time epoch (rollout, rest) of 8, after one warm-up epoch.
+fn median_epoch(tr: &mut Trainer) -> (f64, f64) {
+    tr.run_epoch().expect("finite");
+    let mut epochs: Vec<(f64, f64)> = (0..8)
+        .map(|_| {
+            tr.run_epoch().expect("finite");
+            let t = tr.last_timing();
+            let cpu = |p: &cppo_algo::timing::Phase| p.cpu_s.unwrap_or(p.wall_s);
+            (cpu(&t.rollout), cpu(&t.update) + cpu(&t.other))
+        })
+        .collect();
+    epochs.sort_by(|a, b| (a.0 + a.1).total_cmp(&(b.0 + b.1)));
+    epochs[epochs.len() / 2]
+}
+
+fn report_robust() {
+    let mut rows = Vec::new();
+    for effects in ["nominal", "perturbed"] {
+        let mut tr = Trainer::new(robust_config(effects)).expect("the robust flagship is valid");
+        let (r, rest) = median_epoch(&mut tr);
+        let steps = tr.config().train.steps_per_epoch as f64;
+        rows.push(steps / (r + rest));
+        println!(
+            "robust flagship, {effects} [CPU time, median of 8 epochs; load {}]: epoch {:.1} ms = \
+             {:.0} env steps/s; rollout {:.1} ms ({:.0} %), update and rest {:.1} ms",
+            loadavg(),
+            1e3 * (r + rest),
+            steps / (r + rest),
+            1e3 * r,
+            100.0 * r / (r + rest),
+            1e3 * rest
+        );
+    }
+    println!(
+        "robust flagship: the effects cost {:.1} % of training env steps/s",
+        100.0 * (1.0 - rows[1] / rows[0])
+    );
 }
 
 fn config(kind: AlgoKind, threads: usize) -> ExperimentConfig {
@@ -234,6 +298,14 @@ fn report(kind: AlgoKind, threads: usize, peak: f64) {
 #[divan::bench(args = [1, 2], sample_count = 10, sample_size = 1)]
 fn cppo_epoch_4096_steps(bencher: divan::Bencher, threads: usize) {
     let mut tr = trainer(AlgoKind::Cppo, threads);
+    bencher
+        .counter(divan::counter::ItemsCount::new(4096usize))
+        .bench_local(|| tr.run_epoch().expect("finite"));
+}
+
+#[divan::bench(args = ["nominal", "perturbed"], sample_count = 10, sample_size = 1)]
+fn robust_epoch_4096_steps(bencher: divan::Bencher, effects: &str) {
+    let mut tr = Trainer::new(robust_config(effects)).expect("the robust flagship is valid");
     bencher
         .counter(divan::counter::ItemsCount::new(4096usize))
         .bench_local(|| tr.run_epoch().expect("finite"));

@@ -12,6 +12,14 @@
 //! observation noise): its cost over `vec_env_step` is the price of robust training, and
 //! `vec_env_step_one_effect` turns the effects on one at a time to show where it goes.
 //!
+//! `vec_env_step_hovering` flies the drones instead: every step's actions come from a PD
+//! position and attitude controller on the observations (written here, `hover_actions`), so
+//! the episodes last their 240 steps as a trained policy's do, on the robust flagship's task
+//! (`configs/cppo-robust.toml` without or with its `[env.perturb]` effects: ±15 % authority,
+//! the last two actions observed, no end at the goal). Fixed actions make heavier drones sink
+//! into floor crashes and resets that a trained policy does not have; this is the price of the
+//! effects in flight. `hover_controller` times the controller alone (the same in every variant).
+//!
 //! `step_many` does the same work as `vec_env_step` (same episodes, same automatic resets) with
 //! [`NavEnv::step_many`], which steps the physics of four environments at a time; it is what
 //! `VecEnv::step` achieves once it calls `NavEnv::step_many`.
@@ -129,6 +137,97 @@ fn perturbed_only(effect: &str) -> EnvConfig {
 #[divan::bench(args = ["motor", "delay", "airframe", "wind", "noise"])]
 fn vec_env_step_one_effect(bencher: Bencher, effect: &str) {
     bench_vec_env(bencher, &perturbed_only(effect));
+}
+
+/// The robust flagship's task (`configs/cppo-robust.toml`) without its perturbations.
+fn robust_task() -> EnvConfig {
+    let mut cfg = config("crossing");
+    cfg.action_scale = 0.15;
+    cfg.obs.last_actions = 2;
+    cfg.termination.terminate_on_goal = false;
+    cfg
+}
+
+/// The robust task with none, all or one of the effects of [`perturbed`].
+fn robust_task_with(effects: &str) -> EnvConfig {
+    let mut cfg = robust_task();
+    cfg.perturb = match effects {
+        "nominal" => cfg.perturb,
+        "perturbed" => perturbed().perturb,
+        one => perturbed_only(one).perturb,
+    };
+    cfg
+}
+
+/// CF2X mixer rows (gym-pybullet-drones' DSLPIDControl): rotor i's share of the roll, pitch
+/// and yaw torques.
+const MIXER: [[f64; 3]; 4] = [
+    [-0.5, -0.5, -1.0],
+    [-0.5, 0.5, 1.0],
+    [0.5, 0.5, -1.0],
+    [0.5, -0.5, 1.0],
+];
+
+/// Actions that hold each drone at (0, 0, 1): a PD controller from position and velocity to
+/// a tilt and a collective thrust, and from the attitude to mixed torques, on the observed
+/// state (rows of `d` entries, the 12 kinematic ones first). Gains found by hand: no crash in
+/// 160 episodes with every effect of [`perturbed`] on.
+fn hover_actions(obs: &[f32], d: usize, scale: f64, out: &mut [f32]) {
+    const G: f64 = 9.8;
+    const TARGET: [f64; 3] = [0.0, 0.0, 1.0];
+    let (k_att, k_rate) = (1.0, 0.15);
+    for (o, a) in obs.chunks_exact(d).zip(out.chunks_exact_mut(4)) {
+        let o = |i: usize| f64::from(o[i]);
+        let acc = [0, 1, 2].map(|i| 2.0 * (TARGET[i] - o(i)) - 2.0 * o(6 + i));
+        let collective = (((G + acc[2]) / G).max(0.3).sqrt() - 1.0) / scale;
+        let roll = (-acc[1] / G).clamp(-0.3, 0.3);
+        let pitch = (acc[0] / G).clamp(-0.3, 0.3);
+        let torque = [
+            k_att * (roll - o(3)) - k_rate * o(9),
+            k_att * (pitch - o(4)) - k_rate * o(10),
+            0.3 * (k_att * -o(5) - k_rate * o(11)),
+        ];
+        for (ai, row) in a.iter_mut().zip(MIXER) {
+            *ai =
+                (collective + row[0] * torque[0] + row[1] * torque[1] + row[2] * torque[2]) as f32;
+        }
+    }
+}
+
+#[divan::bench(args = ["nominal", "perturbed", "motor", "delay", "airframe", "wind", "noise"])]
+fn vec_env_step_hovering(bencher: Bencher, effects: &str) {
+    let cfg = robust_task_with(effects);
+    let mut env = VecEnv::new(&cfg, ENVS, 1).unwrap();
+    env.reset();
+    let d = env.obs_dim();
+    let mut actions = vec![0.0f32; ENVS * 4];
+    bencher
+        .counter(ItemsCount::new(ENVS * STEPS))
+        .bench_local(|| {
+            for _ in 0..STEPS {
+                hover_actions(env.observations(), d, cfg.action_scale, &mut actions);
+                env.step(black_box(&actions));
+            }
+            black_box(env.rewards()[0])
+        });
+}
+
+#[divan::bench]
+fn hover_controller(bencher: Bencher) {
+    let cfg = robust_task_with("perturbed");
+    let mut env = VecEnv::new(&cfg, ENVS, 1).unwrap();
+    env.reset();
+    let d = env.obs_dim();
+    let obs = env.observations().to_vec();
+    let mut actions = vec![0.0f32; ENVS * 4];
+    bencher
+        .counter(ItemsCount::new(ENVS * STEPS))
+        .bench_local(|| {
+            for _ in 0..STEPS {
+                hover_actions(black_box(&obs), d, cfg.action_scale, &mut actions);
+            }
+            black_box(actions[0])
+        });
 }
 
 #[divan::bench(args = ["crossing", "random"])]

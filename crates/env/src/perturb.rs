@@ -31,7 +31,7 @@
 use crate::config::{check, EnvConfigError};
 use crate::vec_env::RngState;
 use cppo_dynamics::{DroneParams, DroneState, MotorParams, World};
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -410,12 +410,122 @@ impl PerturbConfig {
     }
 }
 
-/// A standard normal sample: `rand_distr`'s ziggurat, one `u64` of the stream per sample
-/// except in the rare wedge and tail draws (the Box–Muller samples it replaced, two uniforms,
-/// a `ln` and a `cos` each, were a third of a perturbed environment step).
+/// A standard normal sample: Marsaglia and Tsang's ziggurat ("The Ziggurat Method for
+/// Generating Random Variables", J. Stat. Softw. 5(8), 2000; their `RNOR` with 128 layers),
+/// one `u32` of the stream per sample except in the rare wedge (about 1 in 80) and tail draws.
+/// The 32-bit draw sets the layer (its low 7 bits) and the value (all 32), so a sample has
+/// 31 bits of resolution: ample for sensor noise and gusts. It replaced `rand_distr`'s f64
+/// ziggurat (one `u64` and a 256-layer table lookup per sample: 5.6 ns against 2.5 ns here,
+/// and the 15 normals per step were a fifth of a perturbed environment step), which replaced
+/// Box–Muller (two uniforms, a `ln` and a `cos` per sample).
 #[inline]
 pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
-    rng.sample(rand_distr::StandardNormal)
+    let z = &*ZIGGURAT;
+    let hz = rng.next_u32() as i32;
+    let iz = (hz & 127) as usize;
+    if hz.unsigned_abs() < z.k[iz] {
+        f64::from(hz) * z.w[iz]
+    } else {
+        ziggurat_slow(rng, hz)
+    }
+}
+
+/// Fills `out` (at most 16 values) with [`standard_normal`] samples: the 32-bit draws are
+/// taken from the stream in one block first, then each is turned into a sample (a draw that
+/// falls in a wedge or the tail draws more, after the block). Not the same values as
+/// `out.len()` calls of [`standard_normal`]; the same distribution, cheaper per sample.
+#[inline]
+pub fn fill_standard_normal(rng: &mut ChaCha8Rng, out: &mut [f64]) {
+    let z = &*ZIGGURAT;
+    let mut bits = [0u32; 16];
+    let bits = &mut bits[..out.len()];
+    rng.fill(bits);
+    for (o, &b) in out.iter_mut().zip(bits.iter()) {
+        let hz = b as i32;
+        let iz = (hz & 127) as usize;
+        *o = if hz.unsigned_abs() < z.k[iz] {
+            f64::from(hz) * z.w[iz]
+        } else {
+            ziggurat_slow(rng, hz)
+        };
+    }
+}
+
+/// [`standard_normal`] after a first draw `hz` that missed its layer's rectangle.
+#[cold]
+fn ziggurat_slow(rng: &mut ChaCha8Rng, mut hz: i32) -> f64 {
+    let z = &*ZIGGURAT;
+    loop {
+        let iz = (hz & 127) as usize;
+        let x = f64::from(hz) * z.w[iz];
+        if hz.unsigned_abs() < z.k[iz] {
+            return x;
+        }
+        if iz == 0 {
+            return ziggurat_tail(rng, hz > 0);
+        }
+        if z.f[iz] + uniform_open(rng) * (z.f[iz - 1] - z.f[iz]) < (-0.5 * x * x).exp() {
+            return x;
+        }
+        hz = rng.next_u32() as i32;
+    }
+}
+
+/// The ziggurat's right edge of the base layer, where the tail starts (Marsaglia and Tsang).
+const ZIGGURAT_R: f64 = 3.442619855899;
+/// Area of each of the 128 layers (Marsaglia and Tsang).
+const ZIGGURAT_V: f64 = 9.91256303526217e-3;
+
+/// The ziggurat's tables: `k[i]` the rectangle part of layer `i` as a bound on |hz|, `w[i]`
+/// its width per unit of hz, `f[i]` the density at its right edge.
+struct Ziggurat {
+    k: [u32; 128],
+    w: [f64; 128],
+    f: [f64; 128],
+}
+
+static ZIGGURAT: std::sync::LazyLock<Ziggurat> = std::sync::LazyLock::new(|| {
+    let m1 = 2147483648.0;
+    let (mut k, mut w, mut f) = ([0u32; 128], [0.0; 128], [0.0; 128]);
+    let mut dn = ZIGGURAT_R;
+    let mut tn = dn;
+    let q = ZIGGURAT_V / (-0.5 * dn * dn).exp();
+    k[0] = ((dn / q) * m1) as u32;
+    k[1] = 0;
+    w[0] = q / m1;
+    w[127] = dn / m1;
+    f[0] = 1.0;
+    f[127] = (-0.5 * dn * dn).exp();
+    for i in (1..=126).rev() {
+        dn = (-2.0 * (ZIGGURAT_V / dn + (-0.5 * dn * dn).exp()).ln()).sqrt();
+        k[i + 1] = ((dn / tn) * m1) as u32;
+        tn = dn;
+        f[i] = (-0.5 * dn * dn).exp();
+        w[i] = dn / m1;
+    }
+    Ziggurat { k, w, f }
+});
+
+/// A sample of the normal tail beyond [`ZIGGURAT_R`] (Marsaglia's method), on the side `positive`.
+#[cold]
+fn ziggurat_tail(rng: &mut ChaCha8Rng, positive: bool) -> f64 {
+    loop {
+        let x = -uniform_open(rng).ln() / ZIGGURAT_R;
+        let y = -uniform_open(rng).ln();
+        if y + y >= x * x {
+            return if positive {
+                ZIGGURAT_R + x
+            } else {
+                -ZIGGURAT_R - x
+            };
+        }
+    }
+}
+
+/// A uniform sample in the open interval (0, 1) from one `u32`.
+#[inline]
+fn uniform_open(rng: &mut ChaCha8Rng) -> f64 {
+    (f64::from(rng.next_u32()) + 0.5) / 4294967296.0
 }
 
 /// Snapshot of a [`Perturber`] (absent from checkpoints when every effect is off).
@@ -448,14 +558,15 @@ pub struct PerturbSnapshot {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tau: Option<f64>,
     /// How the stream's normal variates are drawn ([`NORMAL_SAMPLER`]; absent: Box–Muller, the
-    /// sampler of checkpoints written before 22 December 2026, which cannot be resumed
-    /// without changing the rest of their run).
+    /// sampler of checkpoints written before 22 December 2026; `"ziggurat"`: `rand_distr`'s
+    /// f64 ziggurat, of checkpoints of that day. Neither can be resumed without changing the
+    /// rest of their run).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub normals: Option<String>,
 }
 
 /// The normal sampler of [`standard_normal`], as checkpoints name it.
-pub const NORMAL_SAMPLER: &str = "ziggurat";
+pub const NORMAL_SAMPLER: &str = "ziggurat32";
 
 /// The per-environment state of the perturbations.
 #[derive(Debug, Clone)]
@@ -611,8 +722,10 @@ impl Perturber {
             return;
         }
         let s = self.noise_sigma;
+        let mut n = [0.0; 12];
+        fill_standard_normal(&mut self.rng, &mut n);
         for i in 0..12 {
-            self.offset[i] = self.bias[i] + s[i / 3] * standard_normal(&mut self.rng);
+            self.offset[i] = self.bias[i] + s[i / 3] * n[i];
         }
     }
 
@@ -737,9 +850,10 @@ impl Perturber {
         }
         if self.wind_ep {
             if self.cfg.wind.gust_sigma > 0.0 {
+                let mut n = [0.0; 3];
+                fill_standard_normal(&mut self.rng, &mut n);
                 for i in 0..3 {
-                    let n = standard_normal(&mut self.rng);
-                    self.gust[i] = self.gust[i] * self.gust_keep + self.gust_kick * n;
+                    self.gust[i] = self.gust[i] * self.gust_keep + self.gust_kick * n[i];
                 }
             }
             world.set_external_force(0, Some(self.wind_force()));
@@ -836,7 +950,8 @@ impl Perturber {
         if snap.normals.as_deref() != Some(NORMAL_SAMPLER) {
             return Err(format!(
                 "the perturbation snapshot's normal variates were drawn by {} (expected \"{NORMAL_SAMPLER}\"): \
-                 a checkpoint of cppo before 22 December 2026, resume it with that version or retrain",
+                 a checkpoint of an older cppo (Box–Muller until 22 December 2026, then \
+                 \"ziggurat\", rand_distr's, that day), resume it with that version or retrain",
                 snap.normals.as_deref().map_or("Box–Muller".to_string(), |n| format!("\"{n}\""))
             ));
         }

@@ -720,7 +720,14 @@ impl NavEnv {
         let (st, rpy, dists) = if self.perturb.perturbs_observations() {
             let (s, r) = self.observed(st, rpy);
             noisy = s;
-            noisy_dists = self.obstacle_distances(noisy.pos);
+            // The distances only order the obstacle slots: with one obstacle there is nothing
+            // to order (the crossing layout), and the slots query the believed position anyway.
+            noisy_dists = if self.layout.obstacles().len() > 1 && self.cfg.obs.nearest_obstacles > 0
+            {
+                self.obstacle_distances(noisy.pos)
+            } else {
+                *dists
+            };
             (&noisy, r, &noisy_dists)
         } else {
             (st, rpy, dists)

@@ -327,13 +327,57 @@ fn resume_from_a_snapshot_is_byte_exact() {
 fn the_normal_sampler_draws_the_pinned_values() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let got: Vec<f64> = (0..4).map(|_| standard_normal(&mut rng)).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut block = [0.0; 4];
+    fill_standard_normal(&mut rng, &mut block);
     let pinned = [
-        -0.7753719332177971,
-        -1.3834217200084091,
-        0.8897130187430372,
-        0.3597790583440233,
+        0.4103573118885297,
+        0.4328637924044802,
+        0.5287201978911036,
+        0.6065816233654585,
     ];
     assert_eq!(got, pinned);
+    // No draw of these four missed its rectangle, so the block gives the same values.
+    assert_eq!(block, pinned);
+}
+
+#[test]
+fn the_normal_sampler_has_the_normal_moments_and_tails() {
+    // 2·10⁶ samples, one at a time and in blocks of 12 (the observation noise's): mean 0 and
+    // variance 1 within 5 standard errors, kurtosis 3 (±0.03, ≈ 5 standard errors), and the
+    // two-sided tail masses beyond 1, 2, 3 and the ziggurat's base edge 3.44 within 5 %
+    // (10 % beyond 3.44, 2300 expected) of Φ's.
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let n = 2_000_000;
+    let mut x = Vec::with_capacity(n);
+    let mut block = [0.0; 12];
+    while x.len() < n {
+        if x.len() % 24 == 0 {
+            x.push(standard_normal(&mut rng));
+        } else {
+            fill_standard_normal(&mut rng, &mut block);
+            x.extend_from_slice(&block);
+        }
+    }
+    let m = x.iter().sum::<f64>() / x.len() as f64;
+    let var = x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / x.len() as f64;
+    let kurt = x.iter().map(|v| (v - m).powi(4)).sum::<f64>() / x.len() as f64 / (var * var);
+    let se = 1.0 / (x.len() as f64).sqrt();
+    assert!(m.abs() < 5.0 * se, "mean {m}");
+    assert!((var - 1.0).abs() < 5.0 * 2f64.sqrt() * se, "variance {var}");
+    assert!((kurt - 3.0).abs() < 0.03, "kurtosis {kurt}");
+    for (t, tail, tol) in [
+        (1.0, 0.317_310_507_862_914, 0.05),
+        (2.0, 0.045_500_263_896_358, 0.05),
+        (3.0, 0.002_699_796_063_260, 0.05),
+        (3.442_619_855_899, 0.000_575_902_5, 0.10),
+    ] {
+        let got = x.iter().filter(|v| v.abs() > t).count() as f64 / x.len() as f64;
+        assert!(
+            (got / tail - 1.0).abs() < tol,
+            "P(|x| > {t}) = {got} vs {tail}"
+        );
+    }
 }
 
 #[test]
