@@ -51,7 +51,8 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       random random-bound random-warmup random-standardized random-bound2 random-capacity random-curriculum \
       random-fixed random-proximity random-speed random-block random-approach random-velocity \
       random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 random-pathreward4 random-rate random-zone random-rate2 random-budget random-lookahead robust-warmup \
-      robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small; do
+      robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small \
+      robust-observer robust-observer2; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
   # How the obstacle crashes on random layouts happen: the evaluation's crash episodes
@@ -70,7 +71,10 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
   # The robust flagship's tuning checkpoints over the default stress set (eval seed 7).
   for tv in robust-budget/robust-600ep robust-latency/robust-latency-600ep \
       robust-latency/robust-latency-wide-600ep robust-latency-small/robust-latsmall-1200ep \
-      robust-latency-small/robust-latsmall-last2-1200ep; do
+      robust-latency-small/robust-latsmall-last2-1200ep robust-observer/robust-observer \
+      robust-observer/robust-wide25 robust-observer/robust-wide25-observer \
+      robust-observer2/robust-wide25-observer-delay2-2400ep \
+      robust-observer2/robust-wide25-observer-delay2-2400ep-curriculum; do
     t=${tv%%/*} v=${tv#*/}
     "$bin" robustness --checkpoint "$out/tuning/$t/runs/$v/seed105/checkpoint.json" \
       --checkpoint "$out/tuning/$t/runs/$v/seed106/checkpoint.json" --stress --episodes 50 \

@@ -57,6 +57,11 @@ minibatch_size = 128
 
 [env]
 scenario = "crossing"
+
+# The adapter's optional groups: the action history and the disturbance observer.
+[env.obs]
+last_actions = 2
+disturbance = true
 EOF
     rm -rf "$W/run"
     "$CPPO" train --config "$W/tiny.toml" --out "$W/run" --quiet >/dev/null

@@ -157,10 +157,53 @@ void cppo_history_reset(cppo_history_t *h)
     for (i = 0; i < CPPO_HISTORY_LEN; ++i) {
         h->actions[i] = 0.0f;
     }
+    for (i = 0; i < 3; ++i) {
+        h->disturbance[i] = 0.0f;
+        h->last_vel[i] = 0.0f;
+    }
+    h->thrust = 0.0f;
+    h->observed = 0;
+}
+
+void cppo_history_observe(cppo_history_t *h, const cppo_state_t *s)
+{
+#if CPPO_OBS_DISTURBANCE >= 0
+    int i;
+    static const float up[3] = {0.0f, 0.0f, 1.0f};
+    float body_z[3];
+    if (!h->observed) {
+        for (i = 0; i < 3; ++i) {
+            h->last_vel[i] = s->vel[i];
+        }
+        h->observed = 1;
+        return;
+    }
+    cppo_body_to_world(s->quat, up, body_z);
+    for (i = 0; i < 3; ++i) {
+        float measured = (s->vel[i] - h->last_vel[i]) * (float)CPPO_CTRL_HZ;
+        float expected = h->thrust / CPPO_NOMINAL_MASS * body_z[i] - (i == 2 ? CPPO_GRAVITY : 0.0f);
+        h->disturbance[i] += CPPO_DISTURBANCE_ALPHA * (measured - expected - h->disturbance[i]);
+        h->last_vel[i] = s->vel[i];
+    }
+#else
+    (void)h;
+    (void)s;
+#endif
 }
 
 void cppo_history_push(cppo_history_t *h, const float action[CPPO_ACT_DIM])
 {
+#if CPPO_OBS_DISTURBANCE >= 0
+    {
+        float rpm[CPPO_ACT_DIM];
+        int j;
+        cppo_policy_action_to_rpm(action, rpm);
+        h->thrust = 0.0f;
+        for (j = 0; j < CPPO_ACT_DIM; ++j) {
+            h->thrust += CPPO_NOMINAL_KF * rpm[j] * rpm[j];
+        }
+    }
+#endif
 #if CPPO_OBS_LAST_ACTION_COUNT > 0
     int i;
     for (i = 0; i + CPPO_ACT_DIM < CPPO_HISTORY_LEN; ++i) {
@@ -237,11 +280,16 @@ void cppo_build_observation(const cppo_state_t *s, const float goal[3],
     (void)obstacles;
     (void)n_obstacles;
 #endif
+#if CPPO_OBS_DISTURBANCE >= 0
+    for (i = 0; i < 3; ++i) {
+        obs[CPPO_OBS_DISTURBANCE + i] = history->disturbance[i];
+    }
+#endif
 #if CPPO_OBS_LAST_ACTION_COUNT > 0
     for (i = 0; i < CPPO_HISTORY_LEN; ++i) {
         obs[CPPO_OBS_LAST_ACTIONS + i] = history->actions[i];
     }
-#else
+#elif CPPO_OBS_DISTURBANCE < 0
     (void)history;
 #endif
 }

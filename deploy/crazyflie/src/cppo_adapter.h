@@ -12,7 +12,11 @@
  *   - for the CPPO_OBS_OBSTACLE_SLOTS nearest obstacles (nearest first, ties by table order):
  *     vector to the nearest surface point, signed distance, size, present flag; zeros for
  *     empty slots;
- *   - the last CPPO_OBS_LAST_ACTION_COUNT clipped actions, oldest first.
+ *   - the last CPPO_OBS_LAST_ACTION_COUNT clipped actions, oldest first;
+ *   - if CPPO_OBS_DISTURBANCE >= 0, the disturbance observer's estimate: call
+ *     cppo_history_observe once per control step with the new state, before building the
+ *     observation (the velocity's change times CPPO_CTRL_HZ minus the nominal airframe's
+ *     acceleration at the last pushed action, low-passed with CPPO_DISTURBANCE_ALPHA).
  * Frames: the world frame must be the one the layout is given in (x, y, z up, m), and the
  * firmware's body frame (x forward, y left, z up) is taken as the simulator's CF2X body frame. */
 #ifndef CPPO_ADAPTER_H
@@ -34,9 +38,14 @@ typedef struct {
 #define CPPO_HISTORY_LEN 1
 #endif
 
-/* Past actions, oldest first, cleared by cppo_history_reset. */
+/* Past actions, oldest first, and the disturbance observer's state; cleared by
+ * cppo_history_reset. */
 typedef struct {
     float actions[CPPO_HISTORY_LEN];
+    float disturbance[3]; /* m/s^2, world: the estimate (CPPO_OBS_DISTURBANCE) */
+    float last_vel[3];    /* m/s, world: the velocity of the last observed state */
+    float thrust;         /* N: the nominal thrust of the last pushed action */
+    int observed;         /* 0 until the first cppo_history_observe after a reset */
 } cppo_history_t;
 
 /* Signed distance from p to the obstacle surface and the vector to its nearest point. */
@@ -49,8 +58,11 @@ void cppo_quat_to_rpy(const float q[4], float rpy[3]);
 void cppo_body_to_world(const float q[4], const float v_body[3], float v_world[3]);
 
 void cppo_history_reset(cppo_history_t *h);
-/* Appends the clipped action (the oldest drops out). */
+/* Appends the clipped action (the oldest drops out) and notes its nominal thrust. */
 void cppo_history_push(cppo_history_t *h, const float action[CPPO_ACT_DIM]);
+/* One step of the disturbance observer with the new state (no-op without
+ * CPPO_OBS_DISTURBANCE): the first call after a reset only notes the velocity. */
+void cppo_history_observe(cppo_history_t *h, const cppo_state_t *s);
 
 /* The observation of state s for a goal and an obstacle table. */
 void cppo_build_observation(const cppo_state_t *s, const float goal[3],

@@ -103,6 +103,7 @@ void controllerOutOfTree(control_t *control, const setpoint_t *setpoint,
     s.gyro_dps[2] = sensors->gyro.z;
 
     if (cppo_harness_policy_due(&harness, CPPO_CTRL_HZ) && harness.mode == CPPO_FLYING) {
+        cppo_history_observe(&history, &s);
         cppo_build_observation(&s, goal, obstacles, (int)(sizeof obstacles / sizeof obstacles[0]),
                                &history, obs);
         for (j = 0; j < CPPO_OBS_DIM; ++j) {

@@ -6,7 +6,8 @@
  *    quaternion, world velocity, body rates given in deg/s as the gyro reports them) and goal,
  *    the observation cppo's simulator produced, within OBS_TOL;
  *    the policy on the rebuilt observation gives the Rust action within ACT_TOL.
- * 2. cppo_obstacle_query on known points of a sphere, a box and a cylinder.
+ * 2. cppo_obstacle_query on known points of a sphere, a box and a cylinder; the disturbance
+ *    observer's bookkeeping (with CPPO_OBS_DISTURBANCE).
  * 3. cppo_rpm_to_pwm / cppo_pwm_to_rpm: the curve's known values, clamping, NaN.
  * 4. The harness: self test gate, arming, warm-up, dead-man switch, fallback, rate.
  * Prints a summary line; exit 1 on any failure. */
@@ -24,7 +25,12 @@
 #define OBS_TOL 1e-5 /* |rebuilt - simulator| <= OBS_TOL * (1 + |simulator|) */
 #define ACT_TOL 1e-4 /* |policy(rebuilt) - Rust action| <= ACT_TOL */
 #define STATE_COLUMNS 16
-#define COLUMNS (2 + CPPO_OBS_DIM + 2 * CPPO_ACT_DIM + STATE_COLUMNS)
+#if CPPO_OBS_DISTURBANCE >= 0
+#define OBSERVER_COLUMNS 7 /* prev_disturbance (3), prev_vel (3), prev_thrust */
+#else
+#define OBSERVER_COLUMNS 0
+#endif
+#define COLUMNS (2 + CPPO_OBS_DIM + 2 * CPPO_ACT_DIM + STATE_COLUMNS + OBSERVER_COLUMNS)
 
 static int failures = 0;
 
@@ -82,6 +88,20 @@ static void test_vectors(const char *path, long *rows_out, double *obs_err, doub
             hist.actions[k] = (float)v[2 + CPPO_OBS_LAST_ACTIONS + k];
         }
 #endif
+#if CPPO_OBS_DISTURBANCE >= 0
+        /* The observer's state before this step, from the simulator; then one update. At an
+         * episode's first step there is no previous state: the update only notes the velocity. */
+        if (v[1] > 0.0) {
+            const double *ob = st + STATE_COLUMNS;
+            for (k = 0; k < 3; ++k) {
+                hist.disturbance[k] = (float)ob[k];
+                hist.last_vel[k] = (float)ob[3 + k];
+            }
+            hist.thrust = (float)ob[6];
+            hist.observed = 1;
+        }
+        cppo_history_observe(&hist, &s);
+#endif
         cppo_build_observation(&s, goal, obstacles, (int)(sizeof obstacles / sizeof obstacles[0]),
                                &hist, obs);
         for (k = 0; k < CPPO_OBS_DIM; ++k) {
@@ -105,6 +125,38 @@ static void test_vectors(const char *path, long *rows_out, double *obs_err, doub
     }
     fclose(f);
     *rows_out = rows;
+}
+
+/* The observer's bookkeeping: the first observe after a reset only notes the velocity; a
+ * push notes the nominal thrust of the action; one step of free fall at the hover command
+ * leaves the whole commanded acceleration thrust/m unexplained (along body z, downwards). */
+static void test_observer(void)
+{
+#if CPPO_OBS_DISTURBANCE >= 0
+    cppo_history_t h;
+    cppo_state_t s;
+    const float zero[CPPO_ACT_DIM] = {0.0f, 0.0f, 0.0f, 0.0f};
+    float rpm[CPPO_ACT_DIM], want = 0.0f;
+    int k;
+    memset(&s, 0, sizeof s);
+    s.quat[3] = 1.0f;
+    cppo_history_reset(&h);
+    cppo_history_push(&h, zero);
+    cppo_policy_action_to_rpm(zero, rpm);
+    for (k = 0; k < CPPO_ACT_DIM; ++k) {
+        want += CPPO_NOMINAL_KF * rpm[k] * rpm[k];
+    }
+    CHECK(near(h.thrust, want, 1e-6 * want), "thrust %g vs %g", h.thrust, want);
+    s.vel[2] = 1.0f;
+    cppo_history_observe(&h, &s);
+    CHECK(h.observed == 1 && h.disturbance[2] == 0.0f && h.last_vel[2] == 1.0f, "first observe");
+    /* One step of free fall: dv = -g / ctrl_hz, expected thrust/m - g: unexplained -thrust/m. */
+    s.vel[2] = 1.0f - CPPO_GRAVITY / (float)CPPO_CTRL_HZ;
+    cppo_history_observe(&h, &s);
+    CHECK(near(h.disturbance[2], -CPPO_DISTURBANCE_ALPHA * want / CPPO_NOMINAL_MASS, 1e-4),
+          "free fall %g", h.disturbance[2]);
+    CHECK(h.disturbance[0] == 0.0f && h.disturbance[1] == 0.0f, "free fall x y");
+#endif
 }
 
 static void test_geometry(void)
@@ -214,6 +266,7 @@ int main(int argc, char **argv)
     test_vectors(argv[1], &rows, &obs_err, &act_err);
     CHECK(rows >= 100, "only %ld test vectors", rows);
     test_geometry();
+    test_observer();
     test_euler_and_frames();
     test_motors();
     test_harness();

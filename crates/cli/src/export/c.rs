@@ -169,6 +169,26 @@ fn header(m: &ExportModel) -> String {
         h,
         "#define CPPO_OBS_LAST_ACTIONS {ai}\n#define CPPO_OBS_LAST_ACTION_COUNT {an}"
     );
+    let _ = writeln!(
+        h,
+        "#define CPPO_OBS_DISTURBANCE {}",
+        g.disturbance.map_or(-1, |i| i as i64)
+    );
+    if g.disturbance.is_some() {
+        // The observer's constants: the nominal airframe, the filter gain per control step.
+        let p = cppo_dynamics::DroneParams::cf2x();
+        let hz = f64::from(m.cfg.env.ctrl_hz);
+        let alpha = 1.0 - (-1.0 / (hz * m.cfg.env.obs.disturbance_tau)).exp();
+        let _ = writeln!(
+            h,
+            "#define CPPO_NOMINAL_KF {}  /* N per rpm^2 */\n#define CPPO_NOMINAL_MASS {}  /* kg */\n#define CPPO_GRAVITY {}  /* m/s^2 */\n#define CPPO_DISTURBANCE_ALPHA {}  /* 1 - exp(-1/(ctrl_hz tau)), tau = {} s */",
+            c_float(p.kf as f32),
+            c_float(p.mass as f32),
+            c_float(p.g as f32),
+            c_float(alpha as f32),
+            m.cfg.env.obs.disturbance_tau
+        );
+    }
 
     h.push_str(
         r#"

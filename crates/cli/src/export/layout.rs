@@ -64,6 +64,16 @@ pub fn describe(name: &str) -> Option<(String, &'static str, &'static str)> {
         "goal_dx" | "goal_dy" | "goal_dz" => {
             (format!("goal - position, {}", &name[6..]), "m", WORLD)
         }
+        "disturbance_ax" | "disturbance_ay" | "disturbance_az" => (
+            format!(
+                "disturbance observer, {}: the velocity's change times ctrl_hz minus the nominal \
+                 airframe's acceleration at the previous command (thrust along the body z axis, \
+                 gravity), low-passed (cppo_history_observe); 0 after reset",
+                &name[14..]
+            ),
+            "m/s^2",
+            WORLD,
+        ),
         _ => {
             if let Some(rest) = name.strip_prefix("obst") {
                 let (k, feat) = rest.split_once('_')?;
@@ -159,6 +169,8 @@ pub struct ObsGroups {
     pub obstacles: Option<(usize, usize)>,
     /// Index of the oldest past action and the number of past actions.
     pub last_actions: Option<(usize, usize)>,
+    /// Index of `disturbance_ax`.
+    pub disturbance: Option<usize>,
 }
 
 /// The groups of a layout, found by name.
@@ -173,6 +185,7 @@ pub fn groups(names: &[String]) -> ObsGroups {
             .iter()
             .position(|s| s.starts_with("act_t-"))
             .map(|i| (i, acts / cppo_env::ACT_DIM)),
+        disturbance: find("disturbance_ax"),
     }
 }
 
@@ -185,6 +198,7 @@ mod tests {
         let mut cfg = cppo_env::EnvConfig::default();
         for (goal, slots, acts) in [(true, 3, 0), (false, 0, 0), (true, 6, 2), (false, 1, 1)] {
             cfg.obs.goal_relative = goal;
+            cfg.obs.disturbance = acts == 2;
             cfg.obs.nearest_obstacles = slots;
             cfg.obs.last_actions = acts;
             cfg.obs.safety_budget = (acts == 1).then_some(cppo_env::BudgetObs {
@@ -199,6 +213,7 @@ mod tests {
             assert_eq!(g.goal.is_some(), goal);
             assert_eq!(g.obstacles.map_or(0, |o| o.1), slots);
             assert_eq!(g.last_actions.map_or(0, |o| o.1), acts);
+            assert_eq!(g.disturbance.is_some(), acts == 2);
             if let Some((i, _)) = g.obstacles {
                 assert_eq!(i, if goal { 15 } else { 12 });
             }

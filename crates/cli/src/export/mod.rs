@@ -300,13 +300,6 @@ impl ExportModel {
                 path.display()
             );
         }
-        if cfg.env.obs.disturbance {
-            bail!(
-                "{}: env.obs.disturbance = true cannot be exported: the flight controller's \
-                 observation adapter does not run the disturbance observer",
-                path.display()
-            );
-        }
         let config_toml = state.config_toml.clone();
         Ok(Self {
             checkpoint: path.display().to_string(),
@@ -398,6 +391,11 @@ pub struct Rollouts {
     /// m/s), body rates (3, rad/s), goal (3, m): what a flight controller's state estimate and
     /// gyro give.
     pub state: Vec<[f64; 16]>,
+    /// Per sample, with `env.obs.disturbance` only: the observer's state before the step that
+    /// produced the observation — the estimate (3, m/s²), the velocity it differences against
+    /// (3, m/s), the nominal thrust of the previous action (1, N; 0 at an episode's first
+    /// step, where there is no previous one).
+    pub observer: Vec<[f64; 7]>,
 }
 
 impl Rollouts {
@@ -436,6 +434,8 @@ pub fn collect_rollouts(m: &ExportModel, n: usize, seed: u64) -> Result<Rollouts
     while out.len() < n {
         env.reset(seeds.next_u64(), &mut raw);
         let mut step = 0u32;
+        // The observer's state before the step that produced `raw` (none before the first).
+        let mut observer_before = [0.0f64; 7];
         loop {
             x.as_slice_mut().expect("contiguous").copy_from_slice(&raw);
             if loaded.norm_obs {
@@ -448,6 +448,9 @@ pub fn collect_rollouts(m: &ExportModel, n: usize, seed: u64) -> Result<Rollouts
                 .copied()
                 .collect();
             if step as usize % SAMPLE_EVERY == 0 && out.len() < n {
+                if m.cfg.env.obs.disturbance {
+                    out.observer.push(observer_before);
+                }
                 let st = *env.drone();
                 let q = st.reported_quat();
                 let w = st.body_ang_vel();
@@ -460,6 +463,13 @@ pub fn collect_rollouts(m: &ExportModel, n: usize, seed: u64) -> Result<Rollouts
                     st.pos[0], st.pos[1], st.pos[2], q[0], q[1], q[2], q[3], st.vel[0], st.vel[1],
                     st.vel[2], w[0], w[1], w[2], g[0], g[1], g[2],
                 ]);
+            }
+            if m.cfg.env.obs.disturbance {
+                let snap = env.snapshot();
+                let d = snap.disturbance.as_deref().unwrap_or(&[0.0; 6]);
+                let rpm = env.action_to_rpm(&a);
+                let thrust = DroneParams::cf2x().kf * rpm.iter().map(|w| w * w).sum::<f64>();
+                observer_before = [d[0], d[1], d[2], d[3], d[4], d[5], thrust];
             }
             let info = env.step(&a, &mut raw);
             step += 1;
@@ -478,9 +488,22 @@ pub const TEST_VECTOR_STATE_COLUMNS: [&str; 16] = [
     "gyro_x", "gyro_y", "gyro_z", "goal_x", "goal_y", "goal_z",
 ];
 
+/// Column names of [`TEST_VECTORS_FILE`] after the state ones, with `env.obs.disturbance`
+/// only: the observer's state before the step (see [`Rollouts::observer`]).
+pub const TEST_VECTOR_OBSERVER_COLUMNS: [&str; 7] = [
+    "prev_disturbance_ax",
+    "prev_disturbance_ay",
+    "prev_disturbance_az",
+    "prev_vel_x",
+    "prev_vel_y",
+    "prev_vel_z",
+    "prev_thrust",
+];
+
 /// [`TEST_VECTORS_FILE`]: `episode,step`, the observation (`obs_layout` names), `action_0..3`
 /// (Rust mean action), `rpm_0..3` (Rust action mapping), then [`TEST_VECTOR_STATE_COLUMNS`]
-/// (gyro = body rates in rad/s). Shortest round-trip numbers.
+/// (gyro = body rates in rad/s) and, with `env.obs.disturbance`,
+/// [`TEST_VECTOR_OBSERVER_COLUMNS`]. Shortest round-trip numbers.
 pub fn test_vectors_csv(m: &ExportModel, r: &Rollouts) -> String {
     let d = r.obs_dim;
     let mut s = String::with_capacity(r.len() * (d + 26) * 12);
@@ -499,6 +522,12 @@ pub fn test_vectors_csv(m: &ExportModel, r: &Rollouts) -> String {
         s.push(',');
         s.push_str(c);
     }
+    if !r.observer.is_empty() {
+        for c in TEST_VECTOR_OBSERVER_COLUMNS {
+            s.push(',');
+            s.push_str(c);
+        }
+    }
     s.push('\n');
     for k in 0..r.len() {
         let (e, t) = r.index[k];
@@ -513,6 +542,9 @@ pub fn test_vectors_csv(m: &ExportModel, r: &Rollouts) -> String {
             let _ = write!(s, ",{v}");
         }
         for v in &r.state[k] {
+            let _ = write!(s, ",{v}");
+        }
+        for v in r.observer.get(k).into_iter().flatten() {
             let _ = write!(s, ",{v}");
         }
         s.push('\n');
