@@ -17,11 +17,11 @@ section() { # name title command
   echo "![more training curves]($1/curves_more.svg)"
   echo
 }
-stress_tables() { # compare variant...: the stress-set tables of a robust tuning compare's variants
-  local t=$1
-  shift
+stress_tables() { # compare seeds variant...: the stress-set tables of a robust tuning compare's variants
+  local t=$1 seeds=$2
+  shift 2
   for v in "$@"; do
-    echo "\`$v\` over the default stress set (seeds 105–106, 50 episodes each, eval seed 7; \`cppo robustness --checkpoint results/tuning/$t/runs/$v/seed105/checkpoint.json --checkpoint …/seed106/checkpoint.json --stress --episodes 50 --seed 7\`):"
+    echo "\`$v\` over the default stress set (seeds $seeds, 50 episodes each, eval seed 7; \`cppo robustness --checkpoint results/tuning/$t/runs/$v/seed…/checkpoint.json … --stress --episodes 50 --seed 7\`):"
     echo
     cat "$out/tuning/$t/stress-$v.md"
     echo
@@ -135,13 +135,17 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/robust-latency-curriculum "Tuning: a curriculum over the perturbations with the latency drawn per episode (crossing)" "cppo compare --config configs/tuning/robust-latency-curriculum.toml"
   section tuning/robust-latency-small "Tuning: a latency range that includes zero latency (crossing)" "cppo compare --config configs/tuning/robust-latency-small.toml"
   echo "\`robust-observer\` was run by the binary of commit 828fe38, whose normal variates came from"
-  echo "\`rand_distr\`'s ziggurat; \`robust-observer2\` and the reported robust runs by the current one"
+  echo "\`rand_distr\`'s ziggurat; \`robust-observer2\`, \`robust-seeds\`, \`robust-budget2\` and the reported robust runs by the current one"
   echo "(Marsaglia and Tsang's 32-bit ziggurat): other noise, gust and airframe streams, the same distributions."
   echo
   section tuning/robust-observer "Tuning: the disturbance observer, the stress set's airframe ranges and ±25 % RPM authority (crossing)" "cppo compare --config configs/tuning/robust-observer.toml"
-  stress_tables robust-observer robust-observer robust-wide25 robust-wide25-observer
+  stress_tables robust-observer 105–106 robust-observer robust-wide25 robust-wide25-observer
   section tuning/robust-observer2 "Tuning: zero to two steps of delay with the observer, 2400 epochs, without and with a curriculum (crossing)" "cppo compare --config configs/tuning/robust-observer2.toml"
-  stress_tables robust-observer2 robust-wide25-observer-delay2-2400ep robust-wide25-observer-delay2-2400ep-curriculum
+  stress_tables robust-observer2 105–106 robust-wide25-observer-delay2-2400ep robust-wide25-observer-delay2-2400ep-curriculum
+  section tuning/robust-seeds "Tuning: the robust flagship at 1200 epochs on four more tuning seeds (crossing)" "cppo compare --config configs/tuning/robust-seeds.toml"
+  stress_tables robust-seeds 107–110 robust
+  section tuning/robust-budget2 "Tuning: the robust flagship at 2400 epochs on the same seeds (crossing)" "cppo compare --config configs/tuning/robust-budget2.toml"
+  stress_tables robust-budget2 107–110 robust-2400ep
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"

@@ -19,7 +19,7 @@ jobs=${JOBS:-2}
 [[ -x "$bin" ]] || cargo build --release --locked
 mkdir -p "$out/runs"
 start=$SECONDS
-# Each run is single-threaded; $jobs of them side by side (results do not depend on it).
+# $jobs runs side by side, each on the default threads (results do not depend on either).
 {
   for s in $seeds; do echo "nominal configs/cppo.toml $s"; done
   for s in $robust_seeds; do echo "robust configs/cppo-robust.toml $s"; done
@@ -45,9 +45,10 @@ echo "robustness total: $((SECONDS - start)) s" > "$out/timings.txt"
   echo "Command: \`scripts/robustness.sh\` ($((SECONDS - start)) s on this machine). Nominal:"
   echo "\`configs/cppo.toml\`, seeds $seeds. Robust: \`configs/cppo-robust.toml\` (every"
   echo "\`[env.perturb]\` effect on in training — lag drawn from [0, 30 ms] and a delay of 0 or 1"
-  echo "step per episode, mass ±10 %, KF ±5 %, wind 0–2 m/s with gusts, realistic noise —, the last"
-  echo "two actions observed, ±15 % RPM authority, 1200 epochs), seeds $robust_seeds (chosen on the"
-  echo "tuning seeds 105–106, eval seed 7: \`results/tuning/robust-*\`)."
+  echo "step per episode, mass and inertia ±20 %, KF and KM ±10 %, wind 0–2 m/s with gusts, realistic"
+  echo "noise —, the last two actions and the disturbance observer (\`env.obs.disturbance\`) observed,"
+  echo "±25 % RPM authority, 2400 epochs), seeds $robust_seeds (chosen on the tuning seeds 105–110,"
+  echo "eval seed 7: \`results/tuning/robust-*\`)."
   echo "Each point changes one effect of the nominal simulator (\`cppo robustness --stress\`: the"
   echo "checkpoint's own perturbations are switched off first); $episodes held-out episodes per seed"
   echo "and point (eval seed 1000000), deterministic actions. Rates pooled over the seeds' episodes"
