@@ -190,8 +190,7 @@ fn hover_actions(obs: &[f32], d: usize, scale: f64, disturbance: usize, out: &mu
     let (k_att, k_rate) = (0.15 / scale, 0.0225 / scale);
     for (o, a) in obs.chunks_exact(d).zip(out.chunks_exact_mut(4)) {
         let o = |i: usize| f64::from(o[i]);
-        let acc = [0, 1, 2]
-            .map(|i| 2.0 * (TARGET[i] - o(i)) - 2.0 * o(6 + i) - o(disturbance + i));
+        let acc = [0, 1, 2].map(|i| 2.0 * (TARGET[i] - o(i)) - 2.0 * o(6 + i) - o(disturbance + i));
         let collective = (((G + acc[2]) / G).max(0.3).sqrt() - 1.0) / scale;
         let roll = (-acc[1] / G).clamp(-0.3, 0.3);
         let pitch = (acc[0] / G).clamp(-0.3, 0.3);
