@@ -161,6 +161,8 @@ pub struct NavEnv {
     /// Thrust the nominal airframe makes at this step's commanded rotor speeds, N (set by
     /// the step, read by its `finish_step`).
     commanded_thrust: f64,
+    /// The estimate's filter gain per control step, 1 − exp(−1/(ctrl_hz · disturbance_tau)).
+    disturbance_alpha: f64,
 }
 
 /// Length of the observation for a configuration.
@@ -282,6 +284,8 @@ impl NavEnv {
             disturbance: [0.0; 3],
             observed_vel: [0.0; 3],
             commanded_thrust: 0.0,
+            disturbance_alpha: 1.0
+                - (-1.0 / (f64::from(cfg.ctrl_hz) * cfg.obs.disturbance_tau)).exp(),
         })
     }
 
@@ -328,6 +332,15 @@ impl NavEnv {
     /// The drone's state.
     pub fn drone(&self) -> &DroneState {
         self.world.drone(0)
+    }
+
+    /// The `obs.disturbance` observer's state: the estimate (m/s², world frame) and the
+    /// observed velocity it differences against next (m/s); `None` without the option.
+    pub fn disturbance_observer(&self) -> Option<([f64; 3], [f64; 3])> {
+        self.cfg
+            .obs
+            .disturbance
+            .then_some((self.disturbance, self.observed_vel))
     }
 
     /// The perturbations of the current episode (`env.perturb`).
@@ -430,7 +443,7 @@ impl NavEnv {
         // Body z axis in the world frame (PyBullet's Euler angles: R = Rz(yaw) Ry(pitch) Rx(roll)).
         let body_z = [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr];
         let per_mass = self.commanded_thrust / self.params.mass;
-        let alpha = 1.0 - (-1.0 / (hz * self.cfg.obs.disturbance_tau)).exp();
+        let alpha = self.disturbance_alpha;
         for i in 0..3 {
             let measured = (seen.vel[i] - self.observed_vel[i]) * hz;
             let gravity = if i == 2 { self.params.g } else { 0.0 };

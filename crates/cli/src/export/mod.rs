@@ -465,11 +465,10 @@ pub fn collect_rollouts(m: &ExportModel, n: usize, seed: u64) -> Result<Rollouts
                 ]);
             }
             if m.cfg.env.obs.disturbance {
-                let snap = env.snapshot();
-                let d = snap.disturbance.as_deref().unwrap_or(&[0.0; 6]);
+                let (d, v) = env.disturbance_observer().unwrap_or_default();
                 let rpm = env.action_to_rpm(&a);
                 let thrust = DroneParams::cf2x().kf * rpm.iter().map(|w| w * w).sum::<f64>();
-                observer_before = [d[0], d[1], d[2], d[3], d[4], d[5], thrust];
+                observer_before = [d[0], d[1], d[2], v[0], v[1], v[2], thrust];
             }
             let info = env.step(&a, &mut raw);
             step += 1;
