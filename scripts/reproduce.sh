@@ -52,7 +52,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       random-fixed random-proximity random-speed random-block random-approach random-velocity \
       random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 random-pathreward4 random-rate random-zone random-rate2 random-budget random-lookahead robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small \
-      robust-observer robust-observer2 robust-seeds robust-budget2; do
+      robust-observer robust-observer2 robust-seeds robust-budget2 robust-delay2; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
   # How the obstacle crashes on random layouts happen: the evaluation's crash episodes
@@ -81,7 +81,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       --seed 7 --out "$out/tuning/$t/stress-$v" --quiet > "$out/tuning/$t/stress-$v.md"
   done
   # The same on the four tuning seeds 107-110 (the budget of the robust flagship).
-  for tv in robust-seeds/robust robust-budget2/robust-2400ep; do
+  for tv in robust-seeds/robust robust-budget2/robust-2400ep robust-delay2/robust-delay2-4800ep; do
     t=${tv%%/*} v=${tv#*/}
     ckpts=()
     for sd in 107 108 109 110; do ckpts+=(--checkpoint "$out/tuning/$t/runs/$v/seed$sd/checkpoint.json"); done
