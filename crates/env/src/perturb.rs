@@ -415,9 +415,10 @@ impl PerturbConfig {
 /// one `u32` of the stream per sample except in the rare wedge (about 1 in 80) and tail draws.
 /// The 32-bit draw sets the layer (its low 7 bits) and the value (all 32), so a sample has
 /// 31 bits of resolution: ample for sensor noise and gusts. It replaced `rand_distr`'s f64
-/// ziggurat (one `u64` and a 256-layer table lookup per sample: 5.6 ns against 2.5 ns here,
-/// and the 15 normals per step were a fifth of a perturbed environment step), which replaced
-/// Box–Muller (two uniforms, a `ln` and a `cos` per sample).
+/// ziggurat (one `u64` and a 256-layer table per sample; in `perf` of a hovering perturbed
+/// environment the 12 noise normals of a step took 49 ns with it and 27 ns in one
+/// [`fill_standard_normal`] block), which replaced Box–Muller (two uniforms, a `ln` and a
+/// `cos` per sample).
 #[inline]
 pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     let z = &*ZIGGURAT;
@@ -430,24 +431,27 @@ pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     }
 }
 
-/// Fills `out` (at most 16 values) with [`standard_normal`] samples: the 32-bit draws are
-/// taken from the stream in one block first, then each is turned into a sample (a draw that
+/// Fills `out` with [`standard_normal`] samples: the 32-bit draws of each block of up to 16
+/// are taken from the stream first, then each is turned into a sample (a draw that
 /// falls in a wedge or the tail draws more, after the block). Not the same values as
 /// `out.len()` calls of [`standard_normal`]; the same distribution, cheaper per sample.
 #[inline]
 pub fn fill_standard_normal(rng: &mut ChaCha8Rng, out: &mut [f64]) {
     let z = &*ZIGGURAT;
-    let mut bits = [0u32; 16];
-    let bits = &mut bits[..out.len()];
-    rng.fill(bits);
-    for (o, &b) in out.iter_mut().zip(bits.iter()) {
-        let hz = b as i32;
-        let iz = (hz & 127) as usize;
-        *o = if hz.unsigned_abs() < z.k[iz] {
-            f64::from(hz) * z.w[iz]
-        } else {
-            ziggurat_slow(rng, hz)
-        };
+    // Longer slices go in blocks of 16 (the perturbations never ask for more than 12).
+    for out in out.chunks_mut(16) {
+        let mut bits = [0u32; 16];
+        let bits = &mut bits[..out.len()];
+        rng.fill(bits);
+        for (o, &b) in out.iter_mut().zip(bits.iter()) {
+            let hz = b as i32;
+            let iz = (hz & 127) as usize;
+            *o = if hz.unsigned_abs() < z.k[iz] {
+                f64::from(hz) * z.w[iz]
+            } else {
+                ziggurat_slow(rng, hz)
+            };
+        }
     }
 }
 
