@@ -421,8 +421,15 @@ impl PerturbConfig {
 /// `cos` per sample).
 #[inline]
 pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
-    let z = &*ZIGGURAT;
     let hz = rng.next_u32() as i32;
+    ziggurat_sample(rng, hz)
+}
+
+/// The sample of a first 32-bit draw `hz`: its layer's rectangle in the common case, else
+/// the wedge or tail draws of [`ziggurat_slow`].
+#[inline]
+fn ziggurat_sample(rng: &mut ChaCha8Rng, hz: i32) -> f64 {
+    let z = &*ZIGGURAT;
     let iz = (hz & 127) as usize;
     if hz.unsigned_abs() < z.k[iz] {
         f64::from(hz) * z.w[iz]
@@ -437,20 +444,13 @@ pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
 /// `out.len()` calls of [`standard_normal`]; the same distribution, cheaper per sample.
 #[inline]
 pub fn fill_standard_normal(rng: &mut ChaCha8Rng, out: &mut [f64]) {
-    let z = &*ZIGGURAT;
     // Longer slices go in blocks of 16 (the perturbations never ask for more than 12).
     for out in out.chunks_mut(16) {
         let mut bits = [0u32; 16];
         let bits = &mut bits[..out.len()];
         rng.fill(bits);
         for (o, &b) in out.iter_mut().zip(bits.iter()) {
-            let hz = b as i32;
-            let iz = (hz & 127) as usize;
-            *o = if hz.unsigned_abs() < z.k[iz] {
-                f64::from(hz) * z.w[iz]
-            } else {
-                ziggurat_slow(rng, hz)
-            };
+            *o = ziggurat_sample(rng, b as i32);
         }
     }
 }
