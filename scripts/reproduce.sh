@@ -52,7 +52,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       random-fixed random-proximity random-speed random-block random-approach random-velocity \
       random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 random-pathreward4 random-rate random-zone random-rate2 random-budget random-lookahead robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small \
-      robust-observer robust-observer2 robust-seeds robust-budget2 robust-delay2; do
+      robust-observer robust-observer2 robust-seeds robust-budget2 robust-delay2 robust-delayobs; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
   # How the obstacle crashes on random layouts happen: the evaluation's crash episodes
@@ -81,13 +81,29 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       --seed 7 --out "$out/tuning/$t/stress-$v" --quiet > "$out/tuning/$t/stress-$v.md"
   done
   # The same on the four tuning seeds 107-110 (the budget of the robust flagship).
-  for tv in robust-seeds/robust robust-budget2/robust-2400ep robust-delay2/robust-delay2-4800ep; do
+  for tv in robust-seeds/robust robust-budget2/robust-2400ep robust-delay2/robust-delay2-4800ep \
+      robust-delayobs/robust-delayobs-2400ep; do
     t=${tv%%/*} v=${tv#*/}
     ckpts=()
     for sd in 107 108 109 110; do ckpts+=(--checkpoint "$out/tuning/$t/runs/$v/seed$sd/checkpoint.json"); done
     "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$out/tuning/$t/stress-$v" \
       --quiet > "$out/tuning/$t/stress-$v.md"
   done
+  # robust-delayobs continued to 4800 epochs (a resume is the longer run to the byte: nothing
+  # in training depends on train.epochs), two at a time, then the stress set.
+  r="$out/tuning/robust-delayobs/resumed-4800ep"
+  start=$SECONDS
+  mkdir -p "$r"
+  ckpts=()
+  for sd in 107 108 109 110; do
+    rm -rf "$r/seed$sd"
+    cp -a "$out/tuning/robust-delayobs/runs/robust-delayobs-2400ep/seed$sd" "$r/seed$sd"
+    ckpts+=(--checkpoint "$r/seed$sd/checkpoint.json")
+  done
+  printf '%s\n' 107 108 109 110 | xargs -P 2 -I{} "$bin" train --resume "$r/seed{}/checkpoint.json" \
+    --set train.epochs=4800 --quiet > /dev/null
+  "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$r/stress" --quiet > "$r/stress.md"
+  echo "tuning/robust-delayobs-4800ep: $((SECONDS - start)) s" >> "$out/timings.txt"
 fi
 # ---------------------------------------------------------------------------------------------
 run_compare crossing configs/compare-crossing.toml

@@ -135,7 +135,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/robust-latency-curriculum "Tuning: a curriculum over the perturbations with the latency drawn per episode (crossing)" "cppo compare --config configs/tuning/robust-latency-curriculum.toml"
   section tuning/robust-latency-small "Tuning: a latency range that includes zero latency (crossing)" "cppo compare --config configs/tuning/robust-latency-small.toml"
   echo "\`robust-observer\` was run by the binary of commit 828fe38, whose normal variates came from"
-  echo "\`rand_distr\`'s ziggurat; \`robust-observer2\`, \`robust-seeds\`, \`robust-budget2\`, \`robust-delay2\` and the reported robust runs by the current one"
+  echo "\`rand_distr\`'s ziggurat; \`robust-observer2\`, \`robust-seeds\`, \`robust-budget2\`, \`robust-delay2\`, \`robust-delayobs\` and the reported robust runs by the current one"
   echo "(Marsaglia and Tsang's 32-bit ziggurat): other noise, gust and airframe streams, the same distributions."
   echo
   section tuning/robust-observer "Tuning: the disturbance observer, the stress set's airframe ranges and ±25 % RPM authority (crossing)" "cppo compare --config configs/tuning/robust-observer.toml"
@@ -148,6 +148,12 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   stress_tables robust-budget2 107–110 robust-2400ep
   section tuning/robust-delay2 "Tuning: zero to two steps of delay at 4800 epochs (crossing)" "cppo compare --config configs/tuning/robust-delay2.toml"
   stress_tables robust-delay2 107–110 robust-delay2-4800ep
+  section tuning/robust-delayobs "Tuning: zero to two steps of delay with the delay observed, 2400 epochs (crossing)" "cppo compare --config configs/tuning/robust-delayobs.toml"
+  stress_tables robust-delayobs 107–110 robust-delayobs-2400ep
+  echo "The same four runs continued to 4800 epochs (\`cppo train --resume …/seed…/checkpoint.json --set train.epochs=4800\`, $(grep '^tuning/robust-delayobs-4800ep:' "$out/timings.txt" | cut -d: -f2 | sed 's/^ *//')), over the default stress set (\`results/tuning/robust-delayobs/resumed-4800ep\`):"
+  echo
+  cat "$out/tuning/robust-delayobs/resumed-4800ep/stress.md"
+  echo
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"

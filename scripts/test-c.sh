@@ -58,10 +58,12 @@ minibatch_size = 128
 [env]
 scenario = "crossing"
 
-# The adapter's optional groups: the action history and the disturbance observer.
+# The adapter's optional groups: the action history, the disturbance observer and the
+# action delay.
 [env.obs]
 last_actions = 2
 disturbance = true
+action_delay = true
 EOF
     rm -rf "$W/run"
     "$CPPO" train --config "$W/tiny.toml" --out "$W/run" --quiet >/dev/null

@@ -406,6 +406,7 @@ fn reference_config_names_every_key() {
         "env.obs.waypoint_lookahead",
         "env.obs.disturbance",
         "env.obs.disturbance_tau",
+        "env.obs.action_delay",
         "env.reward.approach",
         "env.reward.distance",
         "env.reward.rate_penalty",

@@ -432,6 +432,15 @@ pub struct ObsConfig {
     /// (default: 0.2). Left out of written configs at the default.
     #[serde(skip_serializing_if = "is_default_disturbance_tau")]
     pub disturbance_tau: f64,
+    /// Observe the episode's action delay (1 value after the disturbance ones, control
+    /// steps): the latency of the control loop, which a deployment knows — 0 for a policy on
+    /// the drone's own MCU, measured from packet timestamps for an off-board one. A policy
+    /// trained over a range of delays (`perturb.action_delay..=action_delay_max`) can then
+    /// act on it instead of guessing it from the drone's response, where a light airframe
+    /// looks like a short delay. 0 without `[env.perturb]` delay; observation noise does not
+    /// touch it (default: false). Left out of written configs when false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub action_delay: bool,
 }
 
 /// Default of `obs.waypoint_margin`, m.
@@ -522,6 +531,7 @@ impl Default for ObsConfig {
             waypoint_lookahead: DEFAULT_WAYPOINT_LOOKAHEAD,
             disturbance: false,
             disturbance_tau: DEFAULT_DISTURBANCE_TAU,
+            action_delay: false,
         }
     }
 }

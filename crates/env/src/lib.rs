@@ -110,7 +110,7 @@ pub use perturb::{
 };
 pub use scenario::{max_obstacles_at, random_layout, safe_path_exists, GridScratch, Layout};
 pub use task::{
-    obs_dim, obs_layout, CrashKind, EnvSnapshot, NavEnv, StepInfo, ACT_DIM, OBSTACLE_FEATURES,
-    SAFETY_BUDGET_OBS,
+    obs_dim, obs_layout, CrashKind, EnvSnapshot, NavEnv, StepInfo, ACTION_DELAY_OBS, ACT_DIM,
+    OBSTACLE_FEATURES, SAFETY_BUDGET_OBS,
 };
 pub use vec_env::{stream_rng, RngState, VecEnv, VecEnvSnapshot};

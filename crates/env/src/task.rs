@@ -18,6 +18,8 @@ pub const WAYPOINT_FEATURES: usize = 4;
 /// Observation values of `obs.disturbance`: the unexplained acceleration (3).
 pub const DISTURBANCE_FEATURES: usize = 3;
 
+/// Name of the `obs.action_delay` entry in [`obs_layout`].
+pub const ACTION_DELAY_OBS: &str = "action_delay";
 /// Name of the Saute safety-state entry in [`obs_layout`].
 pub const SAFETY_BUDGET_OBS: &str = "safety_budget";
 /// Number of actions (one per rotor).
@@ -184,6 +186,7 @@ pub fn obs_dim(cfg: &EnvConfig) -> usize {
         } else {
             0
         }
+        + usize::from(cfg.obs.action_delay)
         + ACT_DIM * cfg.obs.last_actions
         + usize::from(cfg.obs.safety_budget.is_some())
 }
@@ -226,6 +229,9 @@ pub fn obs_layout(cfg: &EnvConfig) -> Vec<String> {
     }
     if cfg.obs.disturbance {
         names.extend(["disturbance_ax", "disturbance_ay", "disturbance_az"].map(h));
+    }
+    if cfg.obs.action_delay {
+        names.push(ACTION_DELAY_OBS.to_string());
     }
     for k in 0..cfg.obs.last_actions {
         for r in 0..ACT_DIM {
@@ -880,6 +886,11 @@ impl NavEnv {
                 obs[k + i] = v[i] as f32;
             }
             k += DISTURBANCE_FEATURES;
+        }
+        if self.cfg.obs.action_delay {
+            // Known to the deployment, not sensed: observation noise does not touch it.
+            obs[k] = self.perturb.episode_delay() as f32;
+            k += 1;
         }
         obs[k..k + self.last_actions.len()].copy_from_slice(&self.last_actions);
         if self.cfg.obs.safety_budget.is_some() {

@@ -839,3 +839,41 @@ fn disturbance_observer_resumes_byte_exact_and_batches_bit_for_bit() {
     let mut plain = VecEnv::new(&everything(), 3, 5).unwrap();
     assert!(plain.restore(&back).is_err());
 }
+
+#[test]
+fn the_action_delay_observation_is_the_episodes_delay_and_is_not_noised() {
+    let mut cfg = latency_ranges();
+    cfg.obs.action_delay = true;
+    cfg.obs.last_actions = 1;
+    // Noise on every sensed group: the delay is known, not sensed.
+    cfg.perturb.obs_noise = everything().perturb.obs_noise;
+    let names = obs_layout(&cfg);
+    let at = names.iter().position(|n| n == ACTION_DELAY_OBS).unwrap();
+    assert_eq!(
+        names[at + 1],
+        "act_t-1_0",
+        "the delay precedes the action history"
+    );
+    assert_eq!(names.len(), obs_dim(&cfg));
+    let mut env = NavEnv::new(&cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    let mut seen = [0usize; 3];
+    for seed in 0..60 {
+        env.reset(seed, &mut obs);
+        let delay = env.perturbation().episode_delay();
+        seen[delay] += 1;
+        for _ in 0..5 {
+            assert_eq!(obs[at], delay as f32, "episode seed {seed}");
+            env.step(&[0.1, -0.1, 0.1, -0.1], &mut obs);
+        }
+    }
+    assert!(seen.iter().all(|&n| n > 0), "every delay drawn: {seen:?}");
+    // Without delay settings the entry is 0; without the option it is not there at all.
+    let mut plain = base();
+    plain.obs.action_delay = true;
+    let mut env = NavEnv::new(&plain).unwrap();
+    let mut obs = vec![1.0; env.obs_dim()];
+    env.reset(1, &mut obs);
+    assert_eq!(obs[obs.len() - 1], 0.0);
+    assert_eq!(obs_dim(&plain), obs_dim(&base()) + 1);
+}

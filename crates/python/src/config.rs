@@ -23,13 +23,14 @@ pub fn default_table() -> toml::Table {
 /// The optional keys of `[env]`, left out of written configs at their defaults (so not in
 /// [`default_table`]): a value for one is taken as given, and a key below an optional table
 /// starts the table; serde then checks names and values (and asks for a table's fields).
-const OPTIONAL_KEYS: [&[&str]; 15] = [
+const OPTIONAL_KEYS: [&[&str]; 16] = [
     &["obs", "goal_line"],
     &["obs", "waypoint"],
     &["obs", "waypoint_margin"],
     &["obs", "waypoint_lookahead"],
     &["obs", "disturbance"],
     &["obs", "disturbance_tau"],
+    &["obs", "action_delay"],
     &["obs", "frame"],
     &["velocity_limit"],
     &["reward", "speed"],

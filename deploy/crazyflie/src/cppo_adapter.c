@@ -285,6 +285,9 @@ void cppo_build_observation(const cppo_state_t *s, const float goal[3],
         obs[CPPO_OBS_DISTURBANCE + i] = history->disturbance[i];
     }
 #endif
+#if CPPO_OBS_ACTION_DELAY >= 0
+    obs[CPPO_OBS_ACTION_DELAY] = (float)CPPO_ACTION_DELAY_STEPS;
+#endif
 #if CPPO_OBS_LAST_ACTION_COUNT > 0
     for (i = 0; i < CPPO_HISTORY_LEN; ++i) {
         obs[CPPO_OBS_LAST_ACTIONS + i] = history->actions[i];

@@ -17,6 +17,8 @@
  *     cppo_history_observe once per control step with the new state, before building the
  *     observation (the velocity's change times CPPO_CTRL_HZ minus the nominal airframe's
  *     acceleration at the last pushed action, low-passed with CPPO_DISTURBANCE_ALPHA).
+ *   - if CPPO_OBS_ACTION_DELAY >= 0, the control loop's delay in control steps,
+ *     CPPO_ACTION_DELAY_STEPS (0 unless defined before cppo_policy.h: a policy on the MCU);
  * Frames: the world frame must be the one the layout is given in (x, y, z up, m), and the
  * firmware's body frame (x forward, y left, z up) is taken as the simulator's CF2X body frame. */
 #ifndef CPPO_ADAPTER_H

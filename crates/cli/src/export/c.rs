@@ -174,6 +174,17 @@ fn header(m: &ExportModel) -> String {
         "#define CPPO_OBS_DISTURBANCE {}",
         g.disturbance.map_or(-1, |i| i as i64)
     );
+    let _ = writeln!(
+        h,
+        "#define CPPO_OBS_ACTION_DELAY {}",
+        g.action_delay.map_or(-1, |i| i as i64)
+    );
+    if g.action_delay.is_some() {
+        // The deployment's latency, which the policy observes: 0 when it runs on the MCU.
+        h.push_str(
+            "#ifndef CPPO_ACTION_DELAY_STEPS\n#define CPPO_ACTION_DELAY_STEPS 0  /* control steps from the state to the applied command; define it to your link's */\n#endif\n",
+        );
+    }
     if g.disturbance.is_some() {
         // The observer's constants: the nominal airframe, the filter gain per control step.
         let p = cppo_dynamics::DroneParams::cf2x();

@@ -74,6 +74,13 @@ pub fn describe(name: &str) -> Option<(String, &'static str, &'static str)> {
             "m/s^2",
             WORLD,
         ),
+        cppo_env::ACTION_DELAY_OBS => (
+            "the control loop's action delay, control steps: the latency of the deployment \
+             (CPPO_ACTION_DELAY_STEPS; 0 on the drone's MCU)"
+                .into(),
+            "steps",
+            "-",
+        ),
         _ => {
             if let Some(rest) = name.strip_prefix("obst") {
                 let (k, feat) = rest.split_once('_')?;
@@ -171,6 +178,8 @@ pub struct ObsGroups {
     pub last_actions: Option<(usize, usize)>,
     /// Index of `disturbance_ax`.
     pub disturbance: Option<usize>,
+    /// Index of `action_delay`.
+    pub action_delay: Option<usize>,
 }
 
 /// The groups of a layout, found by name.
@@ -186,6 +195,7 @@ pub fn groups(names: &[String]) -> ObsGroups {
             .position(|s| s.starts_with("act_t-"))
             .map(|i| (i, acts / cppo_env::ACT_DIM)),
         disturbance: find("disturbance_ax"),
+        action_delay: find(cppo_env::ACTION_DELAY_OBS),
     }
 }
 
@@ -199,6 +209,7 @@ mod tests {
         for (goal, slots, acts) in [(true, 3, 0), (false, 0, 0), (true, 6, 2), (false, 1, 1)] {
             cfg.obs.goal_relative = goal;
             cfg.obs.disturbance = acts == 2;
+            cfg.obs.action_delay = acts == 2;
             cfg.obs.nearest_obstacles = slots;
             cfg.obs.last_actions = acts;
             cfg.obs.safety_budget = (acts == 1).then_some(cppo_env::BudgetObs {
@@ -214,6 +225,11 @@ mod tests {
             assert_eq!(g.obstacles.map_or(0, |o| o.1), slots);
             assert_eq!(g.last_actions.map_or(0, |o| o.1), acts);
             assert_eq!(g.disturbance.is_some(), acts == 2);
+            // The delay sits between the observer and the action history.
+            assert_eq!(g.action_delay, g.disturbance.map(|i| i + 3));
+            if let (Some(d), Some((a, _))) = (g.action_delay, g.last_actions) {
+                assert_eq!(a, d + 1);
+            }
             if let Some((i, _)) = g.obstacles {
                 assert_eq!(i, if goal { 15 } else { 12 });
             }
