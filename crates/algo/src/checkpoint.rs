@@ -53,6 +53,30 @@ pub struct TrainerState {
     pub envs: VecEnvSnapshot,
 }
 
+/// The keys of `[train]` that may change on resume: none of them changes a number of the
+/// training.
+pub const RESUMABLE_KEYS: [&str; 6] = [
+    "train.epochs",
+    "train.checkpoint_every",
+    "train.wall_clock",
+    "train.threads",
+    "train.eval_every",
+    "train.eval_episodes",
+];
+
+/// `stored` with the [`RESUMABLE_KEYS`] of `cfg`: equal to `cfg` exactly when `cfg` may
+/// continue a run of `stored`.
+pub fn with_resumable_keys(stored: &ExperimentConfig, cfg: &ExperimentConfig) -> ExperimentConfig {
+    let mut same = stored.clone();
+    same.train.epochs = cfg.train.epochs;
+    same.train.checkpoint_every = cfg.train.checkpoint_every;
+    same.train.wall_clock = cfg.train.wall_clock;
+    same.train.threads = cfg.train.threads;
+    same.train.eval_every = cfg.train.eval_every;
+    same.train.eval_episodes = cfg.train.eval_episodes;
+    same
+}
+
 impl TrainerState {
     /// Whether a run of `cfg` may continue from this state, stored with the experiment
     /// `stored`: the experiments agree except for the keys allowed to change on resume, and
@@ -62,17 +86,12 @@ impl TrainerState {
         stored: &ExperimentConfig,
         cfg: &ExperimentConfig,
     ) -> Result<(), TrainError> {
-        let mut same = stored.clone();
-        same.train.epochs = cfg.train.epochs;
-        same.train.checkpoint_every = cfg.train.checkpoint_every;
-        same.train.wall_clock = cfg.train.wall_clock;
-        same.train.threads = cfg.train.threads;
-        if &same != cfg {
-            return Err(TrainError::Checkpoint(
-                "the experiment differs from the one stored in the checkpoint (only train.epochs, \
-                 train.checkpoint_every and train.wall_clock may change on resume)"
-                    .into(),
-            ));
+        if &with_resumable_keys(stored, cfg) != cfg {
+            return Err(TrainError::Checkpoint(format!(
+                "the experiment differs from the one stored in the checkpoint (only {} may \
+                 change on resume)",
+                RESUMABLE_KEYS.join(", ")
+            )));
         }
         let steps = cfg.train.steps_per_epoch as u64;
         if self.epoch > (1 << 32) || self.env_steps != self.epoch as u64 * steps {

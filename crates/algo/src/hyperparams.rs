@@ -290,6 +290,27 @@ pub struct TrainConfig {
     /// written configs at 0. The training curves' cost columns are of the widened zone.
     #[serde(skip_serializing_if = "is_default")]
     pub cost_zone_margin: f64,
+    /// Validate the policy every this many epochs and keep the best one (SB3's
+    /// `EvalCallback`): `eval_episodes` mean-action episodes of the task (its perturbations
+    /// included) on episode seeds of the run's own validation stream (never those of `cppo
+    /// eval` or `cppo robustness`); the best so far is written to `best_checkpoint.json`, every
+    /// validation to `validation.json`. Best = within the cost limit before over it, then the
+    /// lower crash rate, the higher goal rate, the higher return; over the limit, the lower
+    /// cost; ties keep the earlier. 0 = off (default: 0). Training is unchanged by it, bit
+    /// for bit, so it may change on resume (validations start again from there). Left out of
+    /// written configs at 0.
+    #[serde(skip_serializing_if = "is_default")]
+    pub eval_every: usize,
+    /// Episodes per validation, 1..=10000 (default: 20). Left out of written configs at 20.
+    #[serde(skip_serializing_if = "is_default_eval_episodes")]
+    pub eval_episodes: usize,
+}
+
+/// Default of `train.eval_episodes`.
+pub const DEFAULT_EVAL_EPISODES: usize = 20;
+
+fn is_default_eval_episodes(n: &usize) -> bool {
+    *n == DEFAULT_EVAL_EPISODES
 }
 
 impl Default for TrainConfig {
@@ -305,6 +326,8 @@ impl Default for TrainConfig {
             curriculum: CurriculumConfig::default(),
             block_line: 0.0,
             cost_zone_margin: 0.0,
+            eval_every: 0,
+            eval_episodes: DEFAULT_EVAL_EPISODES,
         }
     }
 }
@@ -587,6 +610,12 @@ impl ExperimentConfig {
             train.block_line,
             unit(train.block_line),
             "a probability in [0, 1]",
+        )?;
+        range(
+            "train.eval_episodes",
+            train.eval_episodes,
+            (1..=10_000).contains(&train.eval_episodes),
+            "an integer in 1..=10000",
         )?;
         range(
             "train.cost_zone_margin",

@@ -44,6 +44,7 @@ pub mod parallel;
 pub(crate) mod rollout;
 pub mod timing;
 pub(crate) mod update;
+pub mod validation;
 
 pub use algorithm::{quantile, Trainer, TrainerState};
 pub use errors::TrainError;
@@ -55,3 +56,4 @@ pub use hyperparams::{
 };
 pub use metrics::EpochMetrics;
 pub use timing::{EpochTiming, Phase};
+pub use validation::{validation_seed, Validation, STREAM_VALIDATION};

@@ -412,7 +412,7 @@ fn holds_identity(folder: &Path, run_id: &str) -> bool {
 }
 
 /// Files a run writes; removed before a stale folder is reused.
-const RUN_FILES: [&str; 7] = [
+const RUN_FILES: [&str; 9] = [
     EPISODES_FILE,
     FAILED_FILE,
     SUMMARY_FILE,
@@ -420,6 +420,8 @@ const RUN_FILES: [&str; 7] = [
     CURVE_FILE,
     CONFIG_FILE,
     RUN_FILE,
+    crate::train::BEST_CHECKPOINT_FILE,
+    crate::train::VALIDATION_FILE,
 ];
 
 fn clear_run_files(folder: &Path) -> Result<()> {

@@ -4,7 +4,7 @@ use crate::experiment::{ensure_dir, load_experiment, override_config, write_atom
 use crate::outcome::{check_memory, stop_flag, FolderLock, Interrupted, UsageError};
 use crate::stats::mean_of_finite;
 use anyhow::{anyhow, bail, Context, Result};
-use cppo_algo::{EpochMetrics, ExperimentConfig, Trainer};
+use cppo_algo::{EpochMetrics, ExperimentConfig, Trainer, Validation};
 use cppo_nets::ModelFile;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
@@ -21,8 +21,66 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.json";
 pub const CONFIG_FILE: &str = "config.toml";
 /// Summary file name.
 pub const SUMMARY_FILE: &str = "summary.json";
+/// The best validated policy (`train.eval_every`), a checkpoint.
+pub const BEST_CHECKPOINT_FILE: &str = "best_checkpoint.json";
+/// Every validation of `train.eval_every` and the best one.
+pub const VALIDATION_FILE: &str = "validation.json";
 /// What makes a folder hold a run: any of these files (and `eval/`, removed by `--force`).
-pub const RUN_FILES: [&str; 4] = [CHECKPOINT_FILE, CURVE_FILE, CONFIG_FILE, SUMMARY_FILE];
+pub const RUN_FILES: [&str; 6] = [
+    CHECKPOINT_FILE,
+    CURVE_FILE,
+    CONFIG_FILE,
+    SUMMARY_FILE,
+    BEST_CHECKPOINT_FILE,
+    VALIDATION_FILE,
+];
+
+/// [`VALIDATION_FILE`]: the validations so far, in epoch order, and the best of them.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationLog {
+    /// The best validation (the policy in [`BEST_CHECKPOINT_FILE`]).
+    pub best: Option<Validation>,
+    /// Every validation, in epoch order.
+    pub validations: Vec<Validation>,
+}
+
+impl ValidationLog {
+    /// The log of a resumed run: `path`'s validations up to `epoch` (a resume from an earlier
+    /// checkpoint redoes the later epochs and their validations, to the same numbers), the
+    /// best chosen again among them; empty without the file.
+    pub fn resume(path: &Path, epoch: usize) -> Result<Self> {
+        let mut log = Self {
+            best: None,
+            validations: Vec::new(),
+        };
+        if !path.exists() {
+            return Ok(log);
+        }
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let old: ValidationLog = serde_json::from_str(&text).with_context(|| {
+            format!(
+                "{}: not a validation log written by cppo train (remove it to start the log anew)",
+                path.display()
+            )
+        })?;
+        for v in old.validations.into_iter().filter(|v| v.epoch <= epoch) {
+            log.push(v);
+        }
+        Ok(log)
+    }
+
+    /// Adds a validation; returns whether it is the new best.
+    pub fn push(&mut self, v: Validation) -> bool {
+        let better = self.best.is_none_or(|b| v.better_than(&b));
+        if better {
+            self.best = Some(v);
+        }
+        self.validations.push(v);
+        better
+    }
+}
 
 /// The run files present in `dir`, in [`RUN_FILES`] order.
 pub fn run_files_in(dir: &Path) -> Vec<&'static str> {
@@ -212,6 +270,15 @@ pub fn run_training(
     };
     let every = cfg.train.checkpoint_every;
     let mut saved = ckpt.exists().then(|| trainer.epoch());
+    let validation_path = opts.out.join(VALIDATION_FILE);
+    let mut validations = if cfg.train.eval_every > 0 {
+        ValidationLog::resume(&validation_path, trainer.epoch())?
+    } else {
+        ValidationLog {
+            best: None,
+            validations: Vec::new(),
+        }
+    };
     while !trainer.done() {
         let m = match trainer.run_epoch() {
             Ok(m) => m,
@@ -229,6 +296,18 @@ pub fn run_training(
         };
         rows.push(m);
         write_atomic(&opts.out.join(CURVE_FILE), &curve_csv(&rows)?)?;
+        let eval_every = cfg.train.eval_every;
+        if eval_every > 0 && (m.epoch % eval_every == 0 || trainer.done()) {
+            // The best checkpoint first: a log never names a best that was not written.
+            let v = trainer.validate()?;
+            if validations.push(v) {
+                trainer.save_checkpoint(&opts.out.join(BEST_CHECKPOINT_FILE))?;
+            }
+            write_atomic(
+                &validation_path,
+                serde_json::to_string_pretty(&validations)?.as_bytes(),
+            )?;
+        }
         let stop = opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst));
         if trainer.done() || stop || (every > 0 && m.epoch % every == 0) {
             trainer.save_checkpoint(&ckpt)?;
@@ -264,6 +343,18 @@ pub fn run_training(
     )?;
     if opts.print_summary {
         print_summary(&summary, &opts.out)?;
+        if let Some(b) = validations.best {
+            println!(
+                "  best validated policy: epoch {}, goal {:.1} %, crash {:.1} %, ep cost {:.2}{} ({} episodes): {}",
+                b.epoch,
+                100.0 * b.goal_rate,
+                100.0 * b.crash_rate,
+                b.ep_cost,
+                if b.within_limit { "" } else { " (over the limit)" },
+                b.episodes,
+                opts.out.join(BEST_CHECKPOINT_FILE).display()
+            );
+        }
     }
     Ok(rows)
 }
@@ -391,19 +482,15 @@ pub fn train(req: &TrainRequest) -> Result<()> {
             if let Some(seed) = req.seed {
                 cfg.seed = seed;
             }
-            let mut same = stored.clone();
-            same.train.epochs = cfg.train.epochs;
-            same.train.checkpoint_every = cfg.train.checkpoint_every;
-            same.train.wall_clock = cfg.train.wall_clock;
-            same.train.threads = cfg.train.threads;
+            let same = cppo_algo::checkpoint::with_resumable_keys(&stored, &cfg);
             let diff = differing_keys(&same, &cfg);
             if !diff.is_empty() {
                 bail!(
-                    "{}: the experiment differs from the checkpoint's in {}; only train.epochs, \
-                     train.checkpoint_every, train.wall_clock and train.threads may change on \
-                     resume",
+                    "{}: the experiment differs from the checkpoint's in {}; only {} may change \
+                     on resume",
                     ckpt.display(),
-                    diff.join(", ")
+                    diff.join(", "),
+                    cppo_algo::checkpoint::RESUMABLE_KEYS.join(", ")
                 );
             }
             check_run_memory(&cfg)?;

@@ -277,6 +277,96 @@ fn resume_equals_an_uninterrupted_run() {
     assert_eq!(read(&a.join("summary.json")), read(&b.join("summary.json")));
 }
 
+/// `train.eval_every`: the validations and the best policy, with training untouched and a
+/// resumed run validating as an uninterrupted one.
+#[test]
+fn validation_keeps_the_best_policy_and_changes_no_training_byte() {
+    let (dir, cfg) = tiny_dir();
+    let (plain, valid, resumed) = (
+        dir.path().join("plain"),
+        dir.path().join("valid"),
+        dir.path().join("resumed"),
+    );
+    let eval = [
+        "--set",
+        "train.eval_every=1",
+        "--set",
+        "train.eval_episodes=3",
+    ];
+    train_ok(&cfg, &plain, &["--set", "train.epochs=4"]);
+    let mut args = vec!["--set", "train.epochs=4"];
+    args.extend(eval);
+    let o = train_ok(&cfg, &valid, &args);
+    assert!(
+        text(&o.stdout).contains("best validated policy: epoch"),
+        "{}",
+        text(&o.stdout)
+    );
+    assert!(
+        !plain.join("validation.json").exists() && !plain.join("best_checkpoint.json").exists()
+    );
+    assert_eq!(
+        read(&plain.join("curve.csv")),
+        read(&valid.join("curve.csv"))
+    );
+    let json = |p: &Path| -> serde_json::Value { serde_json::from_slice(&read(p)).unwrap() };
+    let log = json(&valid.join("validation.json"));
+    let vals = log["validations"].as_array().unwrap();
+    let epochs: Vec<u64> = vals.iter().map(|v| v["epoch"].as_u64().unwrap()).collect();
+    assert_eq!(epochs, [1, 2, 3, 4]);
+    assert!(vals.iter().all(|v| v["episodes"] == 3));
+    let best = &log["best"];
+    assert!(
+        vals.contains(best),
+        "the best is one of the validations: {log}"
+    );
+    // The best checkpoint holds the policy of the best epoch; the final one that of the last.
+    let (best_ckpt, last) = (
+        json(&valid.join("best_checkpoint.json")),
+        json(&valid.join("checkpoint.json")),
+    );
+    let at_last = best["epoch"] == 4;
+    assert_eq!(
+        best_ckpt["policy"] == last["policy"],
+        at_last,
+        "best {best}"
+    );
+    let o = cppo(&[
+        "eval",
+        "--checkpoint",
+        s(&valid.join("best_checkpoint.json")),
+        "--episodes",
+        "2",
+        "--out",
+        s(&dir.path().join("eval")),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+
+    // Two epochs, then resumed to four: the same validations and the same best.
+    let mut args = vec!["--set", "train.epochs=2"];
+    args.extend(eval);
+    train_ok(&cfg, &resumed, &args);
+    let ckpt = resumed.join("checkpoint.json");
+    let mut args = vec![
+        "train",
+        "--resume",
+        s(&ckpt),
+        "--set",
+        "train.epochs=4",
+        "--quiet",
+    ];
+    args.extend(eval);
+    let o = cppo(&args);
+    assert!(o.status.success(), "resume failed: {}", text(&o.stderr));
+    assert_eq!(json(&resumed.join("validation.json")), log);
+    // The same policy (the stored experiment says 2 epochs where the best came before the
+    // resume).
+    assert_eq!(
+        json(&resumed.join("best_checkpoint.json"))["policy"],
+        best_ckpt["policy"]
+    );
+}
+
 // ---------------------------------------------------------------------------------------------
 // 5. Bad inputs.
 
@@ -414,6 +504,7 @@ fn bad_experiments_fail_with_one_line_and_no_output() {
         ("algo.cost_limit.value=0", "algo.cost_limit.value"),
         ("algo.gamma=nan", "algo.gamma"),
         ("algo.minibatch_size=512", "algo.minibatch_size"),
+        ("train.eval_episodes=0", "train.eval_episodes"),
     ] {
         expect_error(
             &["train", "--config", s(&tiny), "--out", o, "--set", set],

@@ -396,6 +396,8 @@ fn reference_config_names_every_key() {
         "algo.early_terminated",
         "algo.saute",
         "train.curriculum",
+        "train.eval_every",
+        "train.eval_episodes",
         "train.block_line",
         "env.random.block_line",
         "env.velocity_limit",

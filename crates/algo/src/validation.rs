@@ -1,0 +1,105 @@
+//! `train.eval_every`: validating the policy during training and choosing the best one (SB3's
+//! `EvalCallback` with `best_model_save_path`).
+//!
+//! A validation runs `train.eval_episodes` mean-action episodes of the task — its
+//! `[env.perturb]` effects included, at difficulty 1 — on episode seeds drawn from the
+//! validation seed, which comes from stream [`STREAM_VALIDATION`] of the run seed: never the
+//! episodes of `cppo eval`, `cppo compare` or `cppo robustness` (their eval seeds' streams).
+//! It reads the trainer and changes nothing in it, so training with validations is training
+//! without them, bit for bit.
+
+use crate::eval::{evaluate, LoadedPolicy};
+use crate::{TrainError, Trainer};
+use cppo_env::stream_rng;
+use rand::RngCore;
+use serde::{Deserialize, Serialize};
+
+/// Stream of the run seed whose first draw is the validation seed (apart from training's
+/// streams `0..num_envs`, evaluation's `2⁴¹`, `2⁴¹ + 1` and the export's `2⁴¹ + 2`).
+pub const STREAM_VALIDATION: u64 = (1 << 41) + 3;
+
+/// One validation of the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Validation {
+    /// Epochs trained when it ran.
+    pub epoch: usize,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Fraction of episodes that came within the goal radius.
+    pub goal_rate: f64,
+    /// Fraction of episodes that crashed.
+    pub crash_rate: f64,
+    /// Mean episode cost (crash charges included), the cost's units.
+    pub ep_cost: f64,
+    /// Mean episode return.
+    pub ep_return: f64,
+    /// Whether `ep_cost` is within the per-episode cost limit.
+    pub within_limit: bool,
+}
+
+impl Validation {
+    /// Whether this policy is better than `other`: within the limit beats over it; within
+    /// it, the lower crash rate (a crash is a violation even when the mean cost is within
+    /// the limit), then the higher goal rate, then the higher return; over it, the lower
+    /// cost. Equal is not better (the earlier one stays).
+    ///
+    /// ```
+    /// use cppo_algo::Validation;
+    /// let v = |goal_rate, crash_rate, ep_cost, within_limit| Validation {
+    ///     epoch: 0, episodes: 20, goal_rate, crash_rate, ep_cost, ep_return: 1.0, within_limit,
+    /// };
+    /// assert!(v(0.5, 0.0, 1.0, true).better_than(&v(1.0, 0.0, 9.0, false)));
+    /// assert!(v(0.9, 0.0, 4.0, true).better_than(&v(1.0, 0.05, 3.0, true)));
+    /// assert!(v(1.0, 0.0, 4.0, true).better_than(&v(0.9, 0.0, 0.0, true)));
+    /// assert!(v(0.0, 0.5, 6.0, false).better_than(&v(1.0, 0.0, 9.0, false)));
+    /// assert!(!v(1.0, 0.0, 1.0, true).better_than(&v(1.0, 0.0, 1.0, true)));
+    /// ```
+    pub fn better_than(&self, other: &Validation) -> bool {
+        match (self.within_limit, other.within_limit) {
+            (true, false) => true,
+            (false, true) => false,
+            (true, true) => {
+                let key = |v: &Validation| (-v.crash_rate, v.goal_rate, v.ep_return);
+                key(self).partial_cmp(&key(other)) == Some(std::cmp::Ordering::Greater)
+            }
+            (false, false) => self.ep_cost < other.ep_cost,
+        }
+    }
+}
+
+/// The seed of a run's validation episodes (see the module docs).
+pub fn validation_seed(run_seed: u64) -> u64 {
+    stream_rng(run_seed, STREAM_VALIDATION).next_u64()
+}
+
+impl Trainer {
+    /// Validates the current policy (see the module docs): the same episodes at every call.
+    pub fn validate(&self) -> Result<Validation, TrainError> {
+        let cfg = self.config();
+        let model = self.to_model_file()?;
+        let mut policy = LoadedPolicy::from_model(&model, cfg.algo.norm_obs)?;
+        let episodes = cfg.train.eval_episodes;
+        let results = evaluate(
+            &mut policy,
+            &cfg.env,
+            episodes,
+            validation_seed(cfg.seed),
+            false,
+        )
+        .map_err(|e| TrainError::Config(format!("validation: {e}")))?;
+        let n = results.len().max(1) as f64;
+        let mean =
+            |f: &dyn Fn(&crate::EpisodeResult) -> f64| results.iter().map(f).sum::<f64>() / n;
+        let ep_cost = mean(&|r| r.ep_cost);
+        Ok(Validation {
+            epoch: self.epoch(),
+            episodes: results.len(),
+            goal_rate: mean(&|r| f64::from(u8::from(r.goal))),
+            crash_rate: mean(&|r| f64::from(u8::from(r.crash.is_some()))),
+            ep_cost,
+            ep_return: mean(&|r| r.ep_return),
+            within_limit: ep_cost <= cfg.limit_per_episode(),
+        })
+    }
+}
