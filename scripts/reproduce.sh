@@ -104,6 +104,20 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
     --set train.epochs=4800 --quiet > /dev/null
   "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$r/stress" --quiet > "$r/stress.md"
   echo "tuning/robust-delayobs-4800ep: $((SECONDS - start)) s" >> "$out/timings.txt"
+  # The same continuation validated every 25 epochs (train.eval_every), its best checkpoints.
+  r="$out/tuning/robust-delayobs/validated-4800ep"
+  start=$SECONDS
+  mkdir -p "$r"
+  ckpts=()
+  for sd in 107 108 109 110; do
+    rm -rf "$r/seed$sd"
+    cp -a "$out/tuning/robust-delayobs/runs/robust-delayobs-2400ep/seed$sd" "$r/seed$sd"
+    ckpts+=(--checkpoint "$r/seed$sd/best_checkpoint.json")
+  done
+  printf '%s\n' 107 108 109 110 | xargs -P 2 -I{} "$bin" train --resume "$r/seed{}/checkpoint.json" \
+    --set train.epochs=4800 --set train.eval_every=25 --set train.eval_episodes=50 --quiet > /dev/null
+  "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$r/stress" --quiet > "$r/stress.md"
+  echo "tuning/robust-delayobs-validated: $((SECONDS - start)) s" >> "$out/timings.txt"
 fi
 # ---------------------------------------------------------------------------------------------
 run_compare crossing configs/compare-crossing.toml

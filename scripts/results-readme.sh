@@ -154,6 +154,10 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   echo
   cat "$out/tuning/robust-delayobs/resumed-4800ep/stress.md"
   echo
+  echo "The same continuation validated every 25 epochs on 50 episodes (\`--set train.eval_every=25 --set train.eval_episodes=50\`, $(grep '^tuning/robust-delayobs-validated:' "$out/timings.txt" | cut -d: -f2 | sed 's/^ *//')): its *best* checkpoints over the default stress set (\`results/tuning/robust-delayobs/validated-4800ep\`):"
+  echo
+  cat "$out/tuning/robust-delayobs/validated-4800ep/stress.md"
+  echo
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
