@@ -89,35 +89,30 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
     "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$out/tuning/$t/stress-$v" \
       --quiet > "$out/tuning/$t/stress-$v.md"
   done
-  # robust-delayobs continued to 4800 epochs (a resume is the longer run to the byte: nothing
-  # in training depends on train.epochs), two at a time, then the stress set.
-  r="$out/tuning/robust-delayobs/resumed-4800ep"
-  start=$SECONDS
-  mkdir -p "$r"
-  ckpts=()
-  for sd in 107 108 109 110; do
-    rm -rf "$r/seed$sd"
-    cp -a "$out/tuning/robust-delayobs/runs/robust-delayobs-2400ep/seed$sd" "$r/seed$sd"
-    ckpts+=(--checkpoint "$r/seed$sd/checkpoint.json")
-  done
-  printf '%s\n' 107 108 109 110 | xargs -P 2 -I{} "$bin" train --resume "$r/seed{}/checkpoint.json" \
-    --set train.epochs=4800 --quiet > /dev/null
-  "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$r/stress" --quiet > "$r/stress.md"
-  echo "tuning/robust-delayobs-4800ep: $((SECONDS - start)) s" >> "$out/timings.txt"
-  # The same continuation validated every 25 epochs (train.eval_every), its best checkpoints.
-  r="$out/tuning/robust-delayobs/validated-4800ep"
-  start=$SECONDS
-  mkdir -p "$r"
-  ckpts=()
-  for sd in 107 108 109 110; do
-    rm -rf "$r/seed$sd"
-    cp -a "$out/tuning/robust-delayobs/runs/robust-delayobs-2400ep/seed$sd" "$r/seed$sd"
-    ckpts+=(--checkpoint "$r/seed$sd/best_checkpoint.json")
-  done
-  printf '%s\n' 107 108 109 110 | xargs -P 2 -I{} "$bin" train --resume "$r/seed{}/checkpoint.json" \
-    --set train.epochs=4800 --set train.eval_every=25 --set train.eval_episodes=50 --quiet > /dev/null
-  "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$r/stress" --quiet > "$r/stress.md"
-  echo "tuning/robust-delayobs-validated: $((SECONDS - start)) s" >> "$out/timings.txt"
+  # robust-delayobs continued from 2400 to 4800 epochs (a resume is the longer run to the
+  # byte: nothing in training depends on train.epochs), two at a time, then the stress set of
+  # the final checkpoints; then the same continuation validated every 25 epochs
+  # (train.eval_every) and the stress set of its best checkpoints.
+  continue_delayobs() { # name checkpoint-file timing-name extra-train-args...
+    local r="$out/tuning/robust-delayobs/$1" file=$2 timing=$3 start=$SECONDS sd
+    shift 3
+    local ckpts=()
+    mkdir -p "$r"
+    for sd in 107 108 109 110; do
+      rm -rf "$r/seed$sd"
+      cp -a "$out/tuning/robust-delayobs/runs/robust-delayobs-2400ep/seed$sd" "$r/seed$sd"
+      ckpts+=(--checkpoint "$r/seed$sd/$file")
+    done
+    printf '%s\n' 107 108 109 110 | xargs -P 2 -I{} "$bin" train --resume "$r/seed{}/checkpoint.json" \
+      --set train.epochs=4800 "$@" --quiet > /dev/null
+    "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$r/stress" --quiet > "$r/stress.md"
+    grep -v "^tuning/$timing:" "$out/timings.txt" > "$out/timings.tmp" || true
+    echo "tuning/$timing: $((SECONDS - start)) s" >> "$out/timings.tmp"
+    mv "$out/timings.tmp" "$out/timings.txt"
+  }
+  continue_delayobs resumed-4800ep checkpoint.json robust-delayobs-4800ep
+  continue_delayobs validated-4800ep best_checkpoint.json robust-delayobs-validated \
+    --set train.eval_every=25 --set train.eval_episodes=50
 fi
 # ---------------------------------------------------------------------------------------------
 run_compare crossing configs/compare-crossing.toml
