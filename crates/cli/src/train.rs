@@ -36,7 +36,7 @@ pub const RUN_FILES: [&str; 6] = [
 ];
 
 /// [`VALIDATION_FILE`]: the validations so far, in epoch order, and the best of them.
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ValidationLog {
     /// The best validation (the policy in [`BEST_CHECKPOINT_FILE`]).
@@ -50,10 +50,7 @@ impl ValidationLog {
     /// checkpoint redoes the later epochs and their validations, to the same numbers), the
     /// best chosen again among them; empty without the file.
     pub fn resume(path: &Path, epoch: usize) -> Result<Self> {
-        let mut log = Self {
-            best: None,
-            validations: Vec::new(),
-        };
+        let mut log = Self::default();
         if !path.exists() {
             return Ok(log);
         }
@@ -274,10 +271,7 @@ pub fn run_training(
     let mut validations = if cfg.train.eval_every > 0 {
         ValidationLog::resume(&validation_path, trainer.epoch())?
     } else {
-        ValidationLog {
-            best: None,
-            validations: Vec::new(),
-        }
+        ValidationLog::default()
     };
     while !trainer.done() {
         let m = match trainer.run_epoch() {
