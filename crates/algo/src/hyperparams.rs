@@ -296,9 +296,10 @@ pub struct TrainConfig {
     /// eval` or `cppo robustness`); the best so far is written to `best_checkpoint.json`, every
     /// validation to `validation.json`. Best = within the cost limit before over it, then the
     /// lower crash rate, the higher goal rate, the higher return; over the limit, the lower
-    /// cost; ties keep the earlier. 0 = off (default: 0). Training is unchanged by it, bit
-    /// for bit, so it may change on resume (validations start again from there). Left out of
-    /// written configs at 0.
+    /// cost; ties keep the earlier. Validations run on the multiples of N. 0 = off (default:
+    /// 0). Training is unchanged by it, bit for bit, so it may be turned on or changed on
+    /// resume — as long as the run's `validation.json` (if any) was written with the same two
+    /// settings. Left out of written configs at 0.
     #[serde(skip_serializing_if = "is_default")]
     pub eval_every: usize,
     /// Episodes per validation, 1..=10000 (default: 20). Left out of written configs at 20.

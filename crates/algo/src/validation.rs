@@ -80,9 +80,11 @@ impl Trainer {
         let model = self.to_model_file()?;
         let mut policy = LoadedPolicy::from_model(&model, cfg.algo.norm_obs)?;
         let episodes = cfg.train.eval_episodes;
+        // The task as evaluation sees it (with the Saute budget entry `algo.kind = "saute"`
+        // adds), as `cppo eval` runs it.
         let results = evaluate(
             &mut policy,
-            &cfg.env,
+            &cfg.task_env(),
             episodes,
             validation_seed(cfg.seed),
             false,

@@ -39,6 +39,12 @@ pub const RUN_FILES: [&str; 6] = [
 #[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ValidationLog {
+    /// `train.eval_every` of the validations (absent in logs of older versions).
+    #[serde(default)]
+    pub eval_every: Option<usize>,
+    /// `train.eval_episodes` of the validations (absent in logs of older versions).
+    #[serde(default)]
+    pub eval_episodes: Option<usize>,
     /// The best validation (the policy in [`BEST_CHECKPOINT_FILE`]).
     pub best: Option<Validation>,
     /// Every validation, in epoch order.
@@ -46,11 +52,27 @@ pub struct ValidationLog {
 }
 
 impl ValidationLog {
-    /// The log of a resumed run: `path`'s validations up to `epoch` (a resume from an earlier
-    /// checkpoint redoes the later epochs and their validations, to the same numbers), the
-    /// best chosen again among them; empty without the file.
-    pub fn resume(path: &Path, epoch: usize) -> Result<Self> {
-        let mut log = Self::default();
+    /// An empty log for validations every `eval_every` epochs of `eval_episodes` episodes.
+    pub fn new(eval_every: usize, eval_episodes: usize) -> Self {
+        Self {
+            eval_every: Some(eval_every),
+            eval_episodes: Some(eval_episodes),
+            ..Self::default()
+        }
+    }
+
+    /// The log of a resumed run: `path`'s validations up to `epoch`, the best chosen again
+    /// among them; a new log without the file. A resume from a checkpoint before the last
+    /// validations redoes them to the same numbers (and so writes the same best checkpoint
+    /// again), which holds only with the same validation settings: a log written with
+    /// others is an error (validations of other episodes do not compare).
+    pub fn resume(
+        path: &Path,
+        epoch: usize,
+        eval_every: usize,
+        eval_episodes: usize,
+    ) -> Result<Self> {
+        let mut log = Self::new(eval_every, eval_episodes);
         if !path.exists() {
             return Ok(log);
         }
@@ -62,6 +84,18 @@ impl ValidationLog {
                 path.display()
             )
         })?;
+        let other = |stored: Option<usize>, now: usize| stored.is_some_and(|s| s != now);
+        if other(old.eval_every, eval_every)
+            || other(old.eval_episodes, eval_episodes)
+            || old.validations.iter().any(|v| v.episodes != eval_episodes)
+        {
+            bail!(
+                "{}: written with other validation settings than train.eval_every = {eval_every}, \
+                 train.eval_episodes = {eval_episodes}; resume with those of the log, or remove it \
+                 and {BEST_CHECKPOINT_FILE} to validate anew",
+                path.display()
+            );
+        }
         for v in old.validations.into_iter().filter(|v| v.epoch <= epoch) {
             log.push(v);
         }
@@ -268,32 +302,40 @@ pub fn run_training(
     let every = cfg.train.checkpoint_every;
     let mut saved = ckpt.exists().then(|| trainer.epoch());
     let validation_path = opts.out.join(VALIDATION_FILE);
-    let mut validations = if cfg.train.eval_every > 0 {
-        ValidationLog::resume(&validation_path, trainer.epoch())?
+    let (eval_every, eval_episodes) = (cfg.train.eval_every, cfg.train.eval_episodes);
+    let mut validations = if eval_every > 0 {
+        ValidationLog::resume(&validation_path, trainer.epoch(), eval_every, eval_episodes)?
     } else {
         ValidationLog::default()
+    };
+    let kept = |saved: Option<usize>| match saved {
+        Some(epoch) => format!(
+            "the last good checkpoint (epoch {epoch}) is kept: {}",
+            ckpt.display()
+        ),
+        None => "no checkpoint had been written yet".to_string(),
     };
     while !trainer.done() {
         let m = match trainer.run_epoch() {
             Ok(m) => m,
             Err(e) => {
                 bar.abandon();
-                let kept = match saved {
-                    Some(epoch) => format!(
-                        "the last good checkpoint (epoch {epoch}) is kept: {}",
-                        ckpt.display()
-                    ),
-                    None => "no checkpoint had been written yet".to_string(),
-                };
-                bail!("{e}; {kept}");
+                bail!("{e}; {}", kept(saved));
             }
         };
         rows.push(m);
         write_atomic(&opts.out.join(CURVE_FILE), &curve_csv(&rows)?)?;
-        let eval_every = cfg.train.eval_every;
-        if eval_every > 0 && (m.epoch % eval_every == 0 || trainer.done()) {
+        // On the multiples of eval_every only (as SB3's EvalCallback), so that a run extended
+        // later validates as one trained straight to its end.
+        if eval_every > 0 && m.epoch % eval_every == 0 {
             // The best checkpoint first: a log never names a best that was not written.
-            let v = trainer.validate()?;
+            let v = match trainer.validate() {
+                Ok(v) => v,
+                Err(e) => {
+                    bar.abandon();
+                    bail!("{e}; {}", kept(saved));
+                }
+            };
             if validations.push(v) {
                 trainer.save_checkpoint(&opts.out.join(BEST_CHECKPOINT_FILE))?;
             }

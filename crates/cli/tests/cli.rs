@@ -359,6 +359,42 @@ fn validation_keeps_the_best_policy_and_changes_no_training_byte() {
     let o = cppo(&args);
     assert!(o.status.success(), "resume failed: {}", text(&o.stderr));
     assert_eq!(json(&resumed.join("validation.json")), log);
+    // Other validation settings on resume do not mix with the log's: refused, nothing run.
+    let o = cppo(&[
+        "train",
+        "--resume",
+        s(&ckpt),
+        "--set",
+        "train.epochs=6",
+        "--set",
+        "train.eval_every=1",
+        "--set",
+        "train.eval_episodes=4",
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("validation.json")
+            && text(&o.stderr).contains("train.eval_episodes"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert_eq!(json(&resumed.join("validation.json")), log);
+    // Saute validates on its task (with the budget entry its policy observes).
+    let saute = dir.path().join("saute");
+    train_ok(
+        &cfg,
+        &saute,
+        &[
+            "--set",
+            "algo.kind=saute",
+            "--set",
+            "train.eval_every=1",
+            "--set",
+            "train.eval_episodes=2",
+        ],
+    );
+    assert!(saute.join("best_checkpoint.json").exists());
     // The same policy (the stored experiment says 2 epochs where the best came before the
     // resume).
     assert_eq!(

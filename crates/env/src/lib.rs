@@ -49,7 +49,8 @@
 //! observed Δv · `ctrl_hz` minus the nominal thrust of the commanded RPMs along the observed
 //! body z axis plus gravity, low-passed with `obs.disturbance_tau`; zero at reset); with
 //! `obs.frame = "heading"` every vector (velocities, goal, obstacles, goal line, waypoint,
-//! disturbance) is turned by −yaw about z; then, if
+//! disturbance) is turned by −yaw about z; then, if `obs.action_delay`, the episode's action
+//! delay in control steps (1, not noised); then, if
 //! `obs.last_actions` = k > 0, the last k clipped actions, oldest first (cleared at reset,
 //! unlike gym-pybullet-drones' buffer); then, if `obs.safety_budget` is set, the Saute safety
 //! state `safety_budget` ([`BudgetObs`]). [`obs_layout`] names every entry; checkpoints store it.

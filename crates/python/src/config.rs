@@ -247,6 +247,9 @@ mod tests {
         full.obs.waypoint = true;
         full.obs.waypoint_margin = 0.2;
         full.obs.waypoint_lookahead = 2;
+        full.obs.disturbance = true;
+        full.obs.disturbance_tau = 0.5;
+        full.obs.action_delay = true;
         full.reward.distance = cppo_env::RewardDistance::SafePath;
         let defaults = default_table();
         let Ok(Value::Table(t)) = Value::try_from(full) else {
