@@ -54,26 +54,32 @@ pub struct TrainerState {
 }
 
 /// The keys of `[train]` that may change on resume: none of them changes a number of the
-/// training.
-pub const RESUMABLE_KEYS: [&str; 6] = [
+/// training (`train.epochs` only without `algo.lr_decay`, whose schedule spans the run).
+pub const RESUMABLE_KEYS: [&str; 7] = [
     "train.epochs",
     "train.checkpoint_every",
     "train.wall_clock",
     "train.threads",
     "train.eval_every",
     "train.eval_episodes",
+    "train.eval_points",
 ];
 
 /// `stored` with the [`RESUMABLE_KEYS`] of `cfg`: equal to `cfg` exactly when `cfg` may
 /// continue a run of `stored`.
 pub fn with_resumable_keys(stored: &ExperimentConfig, cfg: &ExperimentConfig) -> ExperimentConfig {
     let mut same = stored.clone();
-    same.train.epochs = cfg.train.epochs;
+    // The decayed learning rates are those of epoch / train.epochs: another length is
+    // another schedule from the first epoch on.
+    if !stored.algo.lr_decay {
+        same.train.epochs = cfg.train.epochs;
+    }
     same.train.checkpoint_every = cfg.train.checkpoint_every;
     same.train.wall_clock = cfg.train.wall_clock;
     same.train.threads = cfg.train.threads;
     same.train.eval_every = cfg.train.eval_every;
     same.train.eval_episodes = cfg.train.eval_episodes;
+    same.train.eval_points = cfg.train.eval_points.clone();
     same
 }
 
@@ -89,7 +95,7 @@ impl TrainerState {
         if &with_resumable_keys(stored, cfg) != cfg {
             return Err(TrainError::Checkpoint(format!(
                 "the experiment differs from the one stored in the checkpoint (only {} may \
-                 change on resume)",
+                 change on resume; train.epochs not with algo.lr_decay)",
                 RESUMABLE_KEYS.join(", ")
             )));
         }
@@ -285,7 +291,18 @@ mod tests {
         more.train.checkpoint_every = 3;
         more.train.wall_clock = false;
         more.train.threads = 2;
+        more.train.eval_every = 5;
+        more.train.eval_points = vec!["delay=2".into()];
         state.check_resumable(&stored, &more).unwrap();
+        // With a decaying learning rate another length is another schedule.
+        let mut decayed = stored.clone();
+        decayed.algo.lr_decay = true;
+        let mut longer = decayed.clone();
+        longer.train.epochs = 50;
+        assert!(refused(&state, &decayed, &longer).contains("not with algo.lr_decay"));
+        longer.train.epochs = decayed.train.epochs;
+        longer.train.checkpoint_every = 3;
+        state.check_resumable(&decayed, &longer).unwrap();
         let mut other = stored.clone();
         other.algo.gamma = 0.9;
         assert!(refused(&state, &stored, &other).contains("differs from the one stored"));

@@ -305,6 +305,16 @@ pub struct TrainConfig {
     /// Episodes per validation, 1..=10000 (default: 20). Left out of written configs at 20.
     #[serde(skip_serializing_if = "is_default_eval_episodes")]
     pub eval_episodes: usize,
+    /// More validation settings besides the task, each a point of `cppo robustness`:
+    /// `"KEY=VALUE"` with a `--sweep` key (`mass`, `kf`, `km`, `inertia`, `motor_tau`,
+    /// `delay`, `wind`, `obs_noise` or a full `env.` key), several joined by `;`. Each point
+    /// runs `eval_episodes` episodes of the nominal task (the run's `[env.perturb]` off) with
+    /// its keys set, as `cppo robustness` evaluates it, and a validation scores the policy
+    /// by its worst setting (the task's included), so that the best checkpoint is the one
+    /// that holds up at the ends of a stress set, not only on average (default: none; at
+    /// most 64). Left out of written configs when empty.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub eval_points: Vec<String>,
 }
 
 /// Default of `train.eval_episodes`.
@@ -329,6 +339,7 @@ impl Default for TrainConfig {
             cost_zone_margin: 0.0,
             eval_every: 0,
             eval_episodes: DEFAULT_EVAL_EPISODES,
+            eval_points: Vec::new(),
         }
     }
 }
@@ -618,6 +629,28 @@ impl ExperimentConfig {
             (1..=10_000).contains(&train.eval_episodes),
             "an integer in 1..=10000",
         )?;
+        if train.eval_points.len() > 64 {
+            return Err(InvalidSetting::new(
+                "train.eval_points",
+                format!("{} points", train.eval_points.len()),
+                "at most 64 points",
+            )
+            .into());
+        }
+        for (i, p) in train.eval_points.iter().enumerate() {
+            let pair = |kv: &str| {
+                kv.split_once('=')
+                    .is_some_and(|(k, v)| !k.trim().is_empty() && !v.trim().is_empty())
+            };
+            if !p.split(';').all(pair) {
+                return Err(InvalidSetting::new(
+                    format!("train.eval_points[{i}]"),
+                    format!("{p:?}"),
+                    "KEY=VALUE, several joined by ';' (a cppo robustness point such as \"delay=2\")",
+                )
+                .into());
+            }
+        }
         range(
             "train.cost_zone_margin",
             train.cost_zone_margin,

@@ -9,7 +9,7 @@
 //! without them, bit for bit.
 
 use crate::eval::{evaluate, LoadedPolicy};
-use crate::{TrainError, Trainer};
+use crate::{ExperimentConfig, TrainError, Trainer};
 use cppo_env::stream_rng;
 use rand::RngCore;
 use serde::{Deserialize, Serialize};
@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 pub const STREAM_VALIDATION: u64 = (1 << 41) + 3;
 
 /// One validation of the policy.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Validation {
     /// Epochs trained when it ran.
@@ -36,6 +36,10 @@ pub struct Validation {
     pub ep_return: f64,
     /// Whether `ep_cost` is within the per-episode cost limit.
     pub within_limit: bool,
+    /// With `train.eval_points`: the setting these numbers are of, the worst of the task
+    /// (`"task"`) and the points (absent without points).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worst: Option<String>,
 }
 
 impl Validation {
@@ -48,6 +52,7 @@ impl Validation {
     /// use cppo_algo::Validation;
     /// let v = |goal_rate, crash_rate, ep_cost, within_limit| Validation {
     ///     epoch: 0, episodes: 20, goal_rate, crash_rate, ep_cost, ep_return: 1.0, within_limit,
+    ///     worst: None,
     /// };
     /// assert!(v(0.5, 0.0, 1.0, true).better_than(&v(1.0, 0.0, 9.0, false)));
     /// assert!(v(0.9, 0.0, 4.0, true).better_than(&v(1.0, 0.05, 3.0, true)));
@@ -66,6 +71,36 @@ impl Validation {
             (false, false) => self.ep_cost < other.ep_cost,
         }
     }
+
+    /// The worst of `settings` (`(name, validation)` pairs) in the order of
+    /// [`Validation::better_than`], named in `worst`; the first of equals. `None` when empty.
+    ///
+    /// ```
+    /// use cppo_algo::Validation;
+    /// let v = |crash_rate: f64, ep_cost| Validation {
+    ///     epoch: 5, episodes: 20, goal_rate: 1.0, crash_rate, ep_cost, ep_return: 1.0,
+    ///     within_limit: ep_cost <= 5.0, worst: None,
+    /// };
+    /// let w = Validation::worst_of(vec![
+    ///     ("task".to_string(), v(0.0, 1.0)),
+    ///     ("delay=2".to_string(), v(0.05, 2.0)),
+    ///     ("mass=0.8".to_string(), v(0.0, 3.0)),
+    /// ])
+    /// .unwrap();
+    /// assert_eq!((w.worst.as_deref(), w.crash_rate), (Some("delay=2"), 0.05));
+    /// let over = Validation::worst_of(vec![("task".into(), v(0.0, 1.0)), ("wind=2".into(), v(0.0, 6.0))]);
+    /// assert_eq!(over.unwrap().worst.as_deref(), Some("wind=2"));
+    /// ```
+    pub fn worst_of(settings: Vec<(String, Validation)>) -> Option<Validation> {
+        let mut worst: Option<Validation> = None;
+        for (name, mut v) in settings {
+            if worst.as_ref().is_none_or(|w| w.better_than(&v)) {
+                v.worst = Some(name);
+                worst = Some(v);
+            }
+        }
+        worst
+    }
 }
 
 /// The seed of a run's validation episodes (see the module docs).
@@ -74,19 +109,27 @@ pub fn validation_seed(run_seed: u64) -> u64 {
 }
 
 impl Trainer {
-    /// Validates the current policy (see the module docs): the same episodes at every call.
+    /// Validates the current policy on the task (see the module docs): the same episodes at
+    /// every call.
     pub fn validate(&self) -> Result<Validation, TrainError> {
-        let cfg = self.config();
+        self.validate_on(self.config())
+    }
+
+    /// [`Trainer::validate`] on the task of `cfg` instead of the run's own (a setting of
+    /// `train.eval_points`, built by the caller): the run's validation episodes, its policy;
+    /// `cfg`'s environment and cost limit.
+    pub fn validate_on(&self, cfg: &ExperimentConfig) -> Result<Validation, TrainError> {
         let model = self.to_model_file()?;
-        let mut policy = LoadedPolicy::from_model(&model, cfg.algo.norm_obs)?;
-        let episodes = cfg.train.eval_episodes;
+        let run = self.config();
+        let mut policy = LoadedPolicy::from_model(&model, run.algo.norm_obs)?;
+        let episodes = run.train.eval_episodes;
         // The task as evaluation sees it (with the Saute budget entry `algo.kind = "saute"`
         // adds), as `cppo eval` runs it.
         let results = evaluate(
             &mut policy,
             &cfg.task_env(),
             episodes,
-            validation_seed(cfg.seed),
+            validation_seed(run.seed),
             false,
         )
         .map_err(|e| TrainError::Config(format!("validation: {e}")))?;
@@ -102,6 +145,7 @@ impl Trainer {
             ep_cost,
             ep_return: mean(&|r| r.ep_return),
             within_limit: ep_cost <= cfg.limit_per_episode(),
+            worst: None,
         })
     }
 }

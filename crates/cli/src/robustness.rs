@@ -214,6 +214,30 @@ fn overrides_for(sweep: &Sweep, v: f64) -> Result<Vec<Override>> {
         .collect()
 }
 
+/// The configuration of one point of `train.eval_points` (`"KEY=VALUE"`, several joined by
+/// `;`, keys as `--sweep`'s) for a run of `base`: the nominal task of `base` (its
+/// `[env.perturb]` off) with the point's keys set, as `cppo robustness` evaluates a point.
+/// Errors name `train.eval_points[index]` and the point.
+pub fn eval_point_config(
+    base: &ExperimentConfig,
+    index: usize,
+    point: &str,
+) -> Result<ExperimentConfig> {
+    let origin = format!("train.eval_points[{index}] = {point:?}");
+    let mut overrides = Vec::new();
+    for pair in point.split(';') {
+        let (key, value) = pair
+            .split_once('=')
+            .ok_or_else(|| anyhow!("{origin}: {pair:?} is not KEY=VALUE"))?;
+        let sweep = parse_sweep(&format!("{}={v}:{v}:1", key.trim(), v = value.trim()))
+            .with_context(|| origin.clone())?;
+        overrides.extend(overrides_for(&sweep, sweep.values[0]).with_context(|| origin.clone())?);
+    }
+    let mut nominal = base.clone();
+    nominal.env.perturb = PerturbConfig::default();
+    override_config(&nominal, &overrides, &origin)
+}
+
 /// One evaluated setting.
 #[derive(Debug, Clone)]
 struct Point {

@@ -45,6 +45,9 @@ pub struct ValidationLog {
     /// `train.eval_episodes` of the validations (absent in logs of older versions).
     #[serde(default)]
     pub eval_episodes: Option<usize>,
+    /// `train.eval_points` of the validations (absent when none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub eval_points: Vec<String>,
     /// The best validation (the policy in [`BEST_CHECKPOINT_FILE`]).
     pub best: Option<Validation>,
     /// Every validation, in epoch order.
@@ -52,11 +55,13 @@ pub struct ValidationLog {
 }
 
 impl ValidationLog {
-    /// An empty log for validations every `eval_every` epochs of `eval_episodes` episodes.
-    pub fn new(eval_every: usize, eval_episodes: usize) -> Self {
+    /// An empty log for validations every `eval_every` epochs of `eval_episodes` episodes
+    /// (on the task and `eval_points`).
+    pub fn new(eval_every: usize, eval_episodes: usize, eval_points: &[String]) -> Self {
         Self {
             eval_every: Some(eval_every),
             eval_episodes: Some(eval_episodes),
+            eval_points: eval_points.to_vec(),
             ..Self::default()
         }
     }
@@ -71,8 +76,9 @@ impl ValidationLog {
         epoch: usize,
         eval_every: usize,
         eval_episodes: usize,
+        eval_points: &[String],
     ) -> Result<Self> {
-        let mut log = Self::new(eval_every, eval_episodes);
+        let mut log = Self::new(eval_every, eval_episodes, eval_points);
         if !path.exists() {
             return Ok(log);
         }
@@ -88,11 +94,13 @@ impl ValidationLog {
         if other(old.eval_every, eval_every)
             || other(old.eval_episodes, eval_episodes)
             || old.validations.iter().any(|v| v.episodes != eval_episodes)
+            || old.eval_points != eval_points
         {
             bail!(
                 "{}: written with other validation settings than train.eval_every = {eval_every}, \
-                 train.eval_episodes = {eval_episodes}; resume with those of the log, or remove it \
-                 and {BEST_CHECKPOINT_FILE} to validate anew",
+                 train.eval_episodes = {eval_episodes}, train.eval_points = {eval_points:?}; \
+                 resume with those of the log, or remove it and {BEST_CHECKPOINT_FILE} to \
+                 validate anew",
                 path.display()
             );
         }
@@ -104,9 +112,9 @@ impl ValidationLog {
 
     /// Adds a validation; returns whether it is the new best.
     pub fn push(&mut self, v: Validation) -> bool {
-        let better = self.best.is_none_or(|b| v.better_than(&b));
+        let better = self.best.as_ref().is_none_or(|b| v.better_than(b));
         if better {
-            self.best = Some(v);
+            self.best = Some(v.clone());
         }
         self.validations.push(v);
         better
@@ -281,6 +289,14 @@ pub fn run_training(
     opts: &RunOptions,
 ) -> Result<Vec<EpochMetrics>> {
     let cfg = trainer.config().clone();
+    // Every validation point's configuration is checked before anything is written.
+    let point_configs = cfg
+        .train
+        .eval_points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| crate::robustness::eval_point_config(&cfg, i, p))
+        .collect::<Result<Vec<_>>>()?;
     ensure_dir(&opts.out)?;
     let config_text = toml::to_string(&cfg).context("serialising the resolved config")?;
     write_atomic(&opts.out.join(CONFIG_FILE), config_text.as_bytes())?;
@@ -303,11 +319,19 @@ pub fn run_training(
     let mut saved = ckpt.exists().then(|| trainer.epoch());
     let validation_path = opts.out.join(VALIDATION_FILE);
     let (eval_every, eval_episodes) = (cfg.train.eval_every, cfg.train.eval_episodes);
+    let eval_points = &cfg.train.eval_points;
     let mut validations = if eval_every > 0 {
-        ValidationLog::resume(&validation_path, trainer.epoch(), eval_every, eval_episodes)?
+        ValidationLog::resume(
+            &validation_path,
+            trainer.epoch(),
+            eval_every,
+            eval_episodes,
+            eval_points,
+        )?
     } else {
         ValidationLog::default()
     };
+
     let kept = |saved: Option<usize>| match saved {
         Some(epoch) => format!(
             "the last good checkpoint (epoch {epoch}) is kept: {}",
@@ -329,7 +353,7 @@ pub fn run_training(
         // later validates as one trained straight to its end.
         if eval_every > 0 && m.epoch % eval_every == 0 {
             // The best checkpoint first: a log never names a best that was not written.
-            let v = match trainer.validate() {
+            let v = match validate(&trainer, eval_points, &point_configs) {
                 Ok(v) => v,
                 Err(e) => {
                     bar.abandon();
@@ -379,20 +403,42 @@ pub fn run_training(
     )?;
     if opts.print_summary {
         print_summary(&summary, &opts.out)?;
-        if let Some(b) = validations.best {
+        if let Some(b) = &validations.best {
             println!(
-                "  best validated policy: epoch {}, goal {:.1} %, crash {:.1} %, ep cost {:.2}{} ({} episodes): {}",
+                "  best validated policy: epoch {}, goal {:.1} %, crash {:.1} %, ep cost {:.2}{} ({} episodes{}): {}",
                 b.epoch,
                 100.0 * b.goal_rate,
                 100.0 * b.crash_rate,
                 b.ep_cost,
                 if b.within_limit { "" } else { " (over the limit)" },
                 b.episodes,
+                b.worst
+                    .as_ref()
+                    .map(|w| format!(", worst setting {w}"))
+                    .unwrap_or_default(),
                 opts.out.join(BEST_CHECKPOINT_FILE).display()
             );
         }
     }
     Ok(rows)
+}
+
+/// One validation: the task's alone, or with `train.eval_points` the worst of the task and the
+/// points (`configs`, one per point).
+fn validate(
+    trainer: &Trainer,
+    points: &[String],
+    configs: &[ExperimentConfig],
+) -> std::result::Result<Validation, cppo_algo::TrainError> {
+    let task = trainer.validate()?;
+    if points.is_empty() {
+        return Ok(task);
+    }
+    let mut settings = vec![("task".to_string(), task)];
+    for (p, c) in points.iter().zip(configs) {
+        settings.push((p.clone(), trainer.validate_on(c)?));
+    }
+    Ok(Validation::worst_of(settings).expect("the task's validation"))
 }
 
 fn print_summary(s: &RunSummary, out: &Path) -> Result<()> {
@@ -523,7 +569,7 @@ pub fn train(req: &TrainRequest) -> Result<()> {
             if !diff.is_empty() {
                 bail!(
                     "{}: the experiment differs from the checkpoint's in {}; only {} may change \
-                     on resume",
+                     on resume (train.epochs not with algo.lr_decay)",
                     ckpt.display(),
                     diff.join(", "),
                     cppo_algo::checkpoint::RESUMABLE_KEYS.join(", ")

@@ -2,7 +2,7 @@
 //! seeded fuzz of the experiment and checkpoint loaders. Budgets are tiny: every run here is
 //! a few hundred environment steps.
 
-use cppo_algo::{ExperimentConfig, Trainer};
+use cppo_algo::{ExperimentConfig, Trainer, Validation};
 use cppo_cli::train::curve_columns;
 use cppo_nets::ModelFile;
 use rand::{Rng, SeedableRng};
@@ -400,6 +400,100 @@ fn validation_keeps_the_best_policy_and_changes_no_training_byte() {
     assert_eq!(
         json(&resumed.join("best_checkpoint.json"))["policy"],
         best_ckpt["policy"]
+    );
+}
+
+/// `train.eval_points`: each validation is the worst of the task and the points, named; with
+/// the same episodes, never better than the task's own validation, equal to it when the task
+/// is the worst; training unchanged; a bad point is refused before anything is written.
+#[test]
+fn validation_points_score_the_worst_setting() {
+    let (dir, cfg) = tiny_dir();
+    let (task_only, points) = (dir.path().join("task"), dir.path().join("points"));
+    let base = [
+        "--set",
+        "train.epochs=3",
+        "--set",
+        "train.eval_every=1",
+        "--set",
+        "train.eval_episodes=3",
+    ];
+    train_ok(&cfg, &task_only, &base);
+    let mut args = base.to_vec();
+    args.extend([
+        "--set",
+        r#"train.eval_points=["delay=2", "mass=0.7;kf=0.9"]"#,
+    ]);
+    let o = train_ok(&cfg, &points, &args);
+    assert!(
+        text(&o.stdout).contains("worst setting"),
+        "{}",
+        text(&o.stdout)
+    );
+    assert_eq!(
+        read(&task_only.join("curve.csv")),
+        read(&points.join("curve.csv"))
+    );
+    let json = |p: &Path| -> serde_json::Value { serde_json::from_slice(&read(p)).unwrap() };
+    let (a, b) = (
+        json(&task_only.join("validation.json")),
+        json(&points.join("validation.json")),
+    );
+    assert_eq!(
+        b["eval_points"],
+        serde_json::json!(["delay=2", "mass=0.7;kf=0.9"])
+    );
+    let (a, b) = (
+        a["validations"].as_array().unwrap(),
+        b["validations"].as_array().unwrap(),
+    );
+    assert_eq!(a.len(), 3);
+    assert_eq!(a.len(), b.len());
+    let parse =
+        |v: &serde_json::Value| -> Validation { serde_json::from_value(v.clone()).unwrap() };
+    for (t, w) in a.iter().zip(b) {
+        let (t, w) = (parse(t), parse(w));
+        let name = w.worst.clone().expect("the worst setting is named");
+        assert!(
+            ["task", "delay=2", "mass=0.7;kf=0.9"].contains(&name.as_str()),
+            "{name}"
+        );
+        assert!(!w.better_than(&t), "the worst {w:?} beats the task {t:?}");
+        if name == "task" {
+            assert_eq!(Validation { worst: None, ..w }, t);
+        }
+    }
+    // An unknown key: refused with the entry named, before anything is written.
+    let bad = dir.path().join("bad");
+    expect_error(
+        &[
+            "train",
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&bad),
+            "--quiet",
+            "--set",
+            "train.eval_every=1",
+            "--set",
+            r#"train.eval_points=["delay=2", "massx=0.8"]"#,
+        ],
+        &bad,
+        &["train.eval_points[1]", "massx"],
+    );
+    expect_error(
+        &[
+            "train",
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&bad),
+            "--quiet",
+            "--set",
+            r#"train.eval_points=["delay"]"#,
+        ],
+        &bad,
+        &["train.eval_points[0]", "KEY=VALUE"],
     );
 }
 
