@@ -52,7 +52,8 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       random-fixed random-proximity random-speed random-block random-approach random-velocity \
       random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 random-pathreward4 random-rate random-zone random-rate2 random-budget random-lookahead robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small \
-      robust-observer robust-observer2 robust-seeds robust-budget2 robust-delay2 robust-delayobs; do
+      robust-observer robust-observer2 robust-seeds robust-budget2 robust-delay2 robust-delayobs \
+      robust-delayobs-decay robust-delayobs-points; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
   # How the obstacle crashes on random layouts happen: the evaluation's crash episodes
@@ -81,16 +82,21 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       --seed 7 --out "$out/tuning/$t/stress-$v" --quiet > "$out/tuning/$t/stress-$v.md"
   done
   # The same on the four tuning seeds 107-110 (the budget of the robust flagship).
-  for tv in robust-seeds/robust robust-budget2/robust-2400ep robust-delay2/robust-delay2-4800ep \
-      robust-delayobs/robust-delayobs-2400ep; do
+  # (NAME/VARIANT[:FILE]: FILE the checkpoint file, best_checkpoint.json for validated runs.)
+  for tvf in robust-seeds/robust robust-budget2/robust-2400ep robust-delay2/robust-delay2-4800ep \
+      robust-delayobs/robust-delayobs-2400ep \
+      robust-delayobs-decay/robust-delayobs-decay-4800ep:best_checkpoint.json \
+      robust-delayobs-points/robust-delayobs-points-4800ep:best_checkpoint.json; do
+    tv=${tvf%%:*} file=checkpoint.json
+    [[ $tvf == *:* ]] && file=${tvf#*:}
     t=${tv%%/*} v=${tv#*/}
     ckpts=()
-    for sd in 107 108 109 110; do ckpts+=(--checkpoint "$out/tuning/$t/runs/$v/seed$sd/checkpoint.json"); done
+    for sd in 107 108 109 110; do ckpts+=(--checkpoint "$out/tuning/$t/runs/$v/seed$sd/$file"); done
     "$bin" robustness "${ckpts[@]}" --stress --episodes 50 --seed 7 --out "$out/tuning/$t/stress-$v" \
       --quiet > "$out/tuning/$t/stress-$v.md"
   done
   # robust-delayobs continued from 2400 to 4800 epochs (a resume is the longer run to the
-  # byte: nothing in training depends on train.epochs), two at a time, then the stress set of
+  # byte: without algo.lr_decay nothing in training depends on train.epochs), two at a time, then the stress set of
   # the final checkpoints; then the same continuation validated every 25 epochs
   # (train.eval_every) and the stress set of its best checkpoints.
   continue_delayobs() { # name checkpoint-file timing-name extra-train-args...

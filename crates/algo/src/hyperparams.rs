@@ -298,8 +298,8 @@ pub struct TrainConfig {
     /// lower crash rate, the higher goal rate, the higher return; over the limit, the lower
     /// cost; ties keep the earlier. Validations run on the multiples of N. 0 = off (default:
     /// 0). Training is unchanged by it, bit for bit, so it may be turned on or changed on
-    /// resume — as long as the run's `validation.json` (if any) was written with the same two
-    /// settings. Left out of written configs at 0.
+    /// resume — as long as the run's `validation.json` (if any) was written with the same
+    /// `eval_every`, `eval_episodes` and `eval_points`. Left out of written configs at 0.
     #[serde(skip_serializing_if = "is_default")]
     pub eval_every: usize,
     /// Episodes per validation, 1..=10000 (default: 20). Left out of written configs at 20.
@@ -385,7 +385,8 @@ pub struct AlgoConfig {
     pub pi_lr: f64,
     /// Critic learning rate (default: 1e-4).
     pub vf_lr: f64,
-    /// Linear learning-rate decay to 0 over the run (default: false).
+    /// Linear learning-rate decay to 0 over the run, `train.epochs` long, which therefore may
+    /// not change on resume (default: false).
     pub lr_decay: bool,
     /// Adam epsilon (default: 1e-5).
     pub adam_eps: f64,
@@ -650,6 +651,14 @@ impl ExperimentConfig {
                 )
                 .into());
             }
+        }
+        if !train.eval_points.is_empty() && train.eval_every == 0 {
+            return Err(InvalidSetting::new(
+                "train.eval_points",
+                format!("{} points", train.eval_points.len()),
+                "none while train.eval_every = 0 (the points are validated only with it)",
+            )
+            .into());
         }
         range(
             "train.cost_zone_margin",

@@ -5,6 +5,9 @@
 //! `[env.perturb]` effects included, at difficulty 1 — on episode seeds drawn from the
 //! validation seed, which comes from stream [`STREAM_VALIDATION`] of the run seed: never the
 //! episodes of `cppo eval`, `cppo compare` or `cppo robustness` (their eval seeds' streams).
+//! With `train.eval_points` it runs as many episodes at each point as well (the nominal
+//! task with the point's `cppo robustness` keys set, configurations the CLI builds) and
+//! scores the policy by its worst setting ([`Validation::worst_of`]).
 //! It reads the trainer and changes nothing in it, so training with validations is training
 //! without them, bit for bit.
 

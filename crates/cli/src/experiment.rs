@@ -133,6 +133,9 @@ pub fn load_experiment(path: Option<&Path>, overrides: &[Override]) -> Result<Ex
     let cfg = apply_all(cfg, table, overrides, &origin)?;
     cfg.validate()
         .map_err(|e| anyhow!("{origin}: invalid setting: {e}"))?;
+    // The validation points' keys are the CLI's (cppo robustness's): checked here, before a
+    // run's folder is touched.
+    crate::robustness::eval_point_configs(&cfg).with_context(|| origin.clone())?;
     Ok(cfg)
 }
 

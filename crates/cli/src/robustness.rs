@@ -121,18 +121,7 @@ pub fn parse_sweep(s: &str) -> Result<Sweep> {
     if n == 1 && lo != hi {
         bail!("--sweep {s:?}: one point needs LO = HI");
     }
-    let (nominal, integer) = shorthand(key)
-        .map(|(_, nom, int)| (Some(nom), int))
-        .unwrap_or_else(|| match key {
-            "env.perturb.action_delay" => (Some(0.0), true),
-            _ if key.ends_with("_scale") => (Some(1.0), false),
-            _ => (None, false),
-        });
-    if shorthand(key).is_none() && !key.starts_with("env.") {
-        bail!(
-            "--sweep {s:?}: unknown key {key:?}, expected one of mass, kf, km, inertia, motor_tau, delay, wind, obs_noise or a full key such as env.perturb.wind.gust_sigma"
-        );
-    }
+    let (nominal, integer) = key_kind(key).map_err(|e| anyhow!("--sweep {s:?}: {e}"))?;
     let values: Vec<f64> = (0..n)
         .map(|i| {
             if n == 1 {
@@ -214,6 +203,24 @@ fn overrides_for(sweep: &Sweep, v: f64) -> Result<Vec<Override>> {
         .collect()
 }
 
+/// The nominal value (if known) of a swept key and whether it takes whole numbers; an error
+/// for a key that is neither a shorthand nor a full `env.` key.
+fn key_kind(key: &str) -> Result<(Option<f64>, bool)> {
+    if let Some((_, nominal, integer)) = shorthand(key) {
+        return Ok((Some(nominal), integer));
+    }
+    if !key.starts_with("env.") {
+        bail!(
+            "unknown key {key:?}, expected one of mass, kf, km, inertia, motor_tau, delay, wind, obs_noise or a full key such as env.perturb.wind.gust_sigma"
+        );
+    }
+    Ok(match key {
+        "env.perturb.action_delay" => (Some(0.0), true),
+        _ if key.ends_with("_scale") => (Some(1.0), false),
+        _ => (None, false),
+    })
+}
+
 /// The configuration of one point of `train.eval_points` (`"KEY=VALUE"`, several joined by
 /// `;`, keys as `--sweep`'s) for a run of `base`: the nominal task of `base` (its
 /// `[env.perturb]` off) with the point's keys set, as `cppo robustness` evaluates a point.
@@ -225,17 +232,60 @@ pub fn eval_point_config(
 ) -> Result<ExperimentConfig> {
     let origin = format!("train.eval_points[{index}] = {point:?}");
     let mut overrides = Vec::new();
+    let mut keys = Vec::new();
     for pair in point.split(';') {
         let (key, value) = pair
             .split_once('=')
             .ok_or_else(|| anyhow!("{origin}: {pair:?} is not KEY=VALUE"))?;
-        let sweep = parse_sweep(&format!("{}={v}:{v}:1", key.trim(), v = value.trim()))
-            .with_context(|| origin.clone())?;
-        overrides.extend(overrides_for(&sweep, sweep.values[0]).with_context(|| origin.clone())?);
+        let (key, value) = (key.trim(), value.trim());
+        let (nominal, integer) = key_kind(key).map_err(|e| anyhow!("{origin}: {e}"))?;
+        let v = value
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| {
+                anyhow!("{origin}: the value {value:?} of {key} is not a finite number")
+            })?;
+        if integer && v.fract() != 0.0 {
+            bail!("{origin}: {key} takes a whole number of control steps, got {value}");
+        }
+        if keys.contains(&key) {
+            bail!("{origin}: {key} is set twice");
+        }
+        keys.push(key);
+        let sweep = Sweep {
+            key: key.to_string(),
+            values: vec![v],
+            nominal,
+            integer,
+        };
+        overrides.extend(overrides_for(&sweep, v).with_context(|| origin.clone())?);
     }
     let mut nominal = base.clone();
     nominal.env.perturb = PerturbConfig::default();
     override_config(&nominal, &overrides, &origin)
+}
+
+/// The configurations of `cfg`'s `train.eval_points`, in order, each checked: its keys, its
+/// values, and that it leaves the observation as the run's policy sees it (a point that
+/// changed it could not be validated). Errors name the entry.
+pub fn eval_point_configs(cfg: &ExperimentConfig) -> Result<Vec<ExperimentConfig>> {
+    let layout = cppo_env::obs_layout(&cfg.task_env());
+    cfg.train
+        .eval_points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let c = eval_point_config(cfg, i, p)?;
+            if cppo_env::obs_layout(&c.task_env()) != layout {
+                bail!(
+                    "train.eval_points[{i}] = {p:?}: changes the observation the policy sees \
+                     (expected keys that perturb the task, such as delay=2 or mass=0.8)"
+                );
+            }
+            Ok(c)
+        })
+        .collect()
 }
 
 /// One evaluated setting.

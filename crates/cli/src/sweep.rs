@@ -201,6 +201,7 @@ impl LoadedPlan {
                 .map_err(|err| anyhow!("{what}: config: {}", one_line(&err, &e.config)))?;
             cfg.validate()
                 .map_err(|err| anyhow!("{what}: invalid setting: {err}"))?;
+            crate::robustness::eval_point_configs(&cfg).with_context(|| what.clone())?;
             if toml::to_string(&cfg)? != e.config {
                 bail!(
                     "{what}: this cppo reads the config differently from the one that wrote \

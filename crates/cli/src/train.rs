@@ -290,13 +290,7 @@ pub fn run_training(
 ) -> Result<Vec<EpochMetrics>> {
     let cfg = trainer.config().clone();
     // Every validation point's configuration is checked before anything is written.
-    let point_configs = cfg
-        .train
-        .eval_points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| crate::robustness::eval_point_config(&cfg, i, p))
-        .collect::<Result<Vec<_>>>()?;
+    let point_configs = crate::robustness::eval_point_configs(&cfg)?;
     ensure_dir(&opts.out)?;
     let config_text = toml::to_string(&cfg).context("serialising the resolved config")?;
     write_atomic(&opts.out.join(CONFIG_FILE), config_text.as_bytes())?;
@@ -436,7 +430,10 @@ fn validate(
     }
     let mut settings = vec![("task".to_string(), task)];
     for (p, c) in points.iter().zip(configs) {
-        settings.push((p.clone(), trainer.validate_on(c)?));
+        let v = trainer
+            .validate_on(c)
+            .map_err(|e| cppo_algo::TrainError::Config(format!("train.eval_points {p:?}: {e}")))?;
+        settings.push((p.clone(), v));
     }
     Ok(Validation::worst_of(settings).expect("the task's validation"))
 }
@@ -576,6 +573,7 @@ pub fn train(req: &TrainRequest) -> Result<()> {
                 );
             }
             check_run_memory(&cfg)?;
+            crate::robustness::eval_point_configs(&cfg)?;
             let trainer = Trainer::from_checkpoint(&model, cfg)
                 .map_err(|e| anyhow!("{}: {e}", ckpt.display()))?;
             let out = req

@@ -495,6 +495,63 @@ fn validation_points_score_the_worst_setting() {
         &bad,
         &["train.eval_points[0]", "KEY=VALUE"],
     );
+    // A point that changes what the policy observes cannot validate it; a point without
+    // validations is a mistake; a bad point never costs an existing run its files (--force).
+    let bad_point = |point: &str, needles: &[&str]| {
+        let set = format!("train.eval_points=[{point:?}]");
+        expect_error(
+            &[
+                "train",
+                "--config",
+                s(&cfg),
+                "--out",
+                s(&bad),
+                "--quiet",
+                "--set",
+                "train.eval_every=1",
+                "--set",
+                &set,
+            ],
+            &bad,
+            needles,
+        );
+    };
+    bad_point(
+        "env.obs.safety_budget.limit=1;env.obs.safety_budget.gamma=0.99",
+        &["train.eval_points[0]", "observation"],
+    );
+    bad_point("delay=0.5", &["train.eval_points[0]", "whole number"]);
+    bad_point("mass=0.8;mass=1.2", &["train.eval_points[0]", "twice"]);
+    expect_error(
+        &[
+            "train",
+            "--config",
+            s(&cfg),
+            "--out",
+            s(&bad),
+            "--quiet",
+            "--set",
+            r#"train.eval_points=["delay=2"]"#,
+        ],
+        &bad,
+        &["train.eval_points", "train.eval_every = 0"],
+    );
+    let before = read(&task_only.join("checkpoint.json"));
+    let o = cppo(&[
+        "train",
+        "--config",
+        s(&cfg),
+        "--out",
+        s(&task_only),
+        "--force",
+        "--quiet",
+        "--set",
+        "train.eval_every=1",
+        "--set",
+        r#"train.eval_points=["massx=0.8"]"#,
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o.stderr));
+    assert_eq!(read(&task_only.join("checkpoint.json")), before);
 }
 
 // ---------------------------------------------------------------------------------------------

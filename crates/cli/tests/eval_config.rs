@@ -398,6 +398,7 @@ fn reference_config_names_every_key() {
         "train.curriculum",
         "train.eval_every",
         "train.eval_episodes",
+        "train.eval_points",
         "train.block_line",
         "env.random.block_line",
         "env.velocity_limit",
