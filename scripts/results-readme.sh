@@ -17,11 +17,11 @@ section() { # name title command
   echo "![more training curves]($1/curves_more.svg)"
   echo
 }
-stress_tables() { # compare seeds variant...: the stress-set tables of a robust tuning compare's variants
-  local t=$1 seeds=$2
+stress_tables() { # compare seeds variant...: the stress-set tables of a robust tuning compare's variants (env CKPT: the checkpoint file, default checkpoint.json)
+  local t=$1 seeds=$2 file=${CKPT:-checkpoint.json}
   shift 2
   for v in "$@"; do
-    echo "\`$v\` over the default stress set (seeds $seeds, 50 episodes each, eval seed 7; \`cppo robustness --checkpoint results/tuning/$t/runs/$v/seed…/checkpoint.json … --stress --episodes 50 --seed 7\`):"
+    echo "\`$v\` over the default stress set (seeds $seeds, 50 episodes each, eval seed 7; \`cppo robustness --checkpoint results/tuning/$t/runs/$v/seed…/$file … --stress --episodes 50 --seed 7\`):"
     echo
     cat "$out/tuning/$t/stress-$v.md"
     echo
@@ -158,6 +158,12 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   echo
   cat "$out/tuning/robust-delayobs/validated-4800ep/stress.md"
   echo
+  section tuning/robust-delayobs-decay "Tuning: the delay observed, 4800 epochs from the start with decayed learning rates, validated every 25 epochs (crossing)" "cppo compare --config configs/tuning/robust-delayobs-decay.toml"
+  CKPT=best_checkpoint.json stress_tables robust-delayobs-decay 107–110 robust-delayobs-decay-4800ep
+  if [[ -d "$out/tuning/robust-delayobs-points" ]]; then
+    section tuning/robust-delayobs-points "Tuning: the same training validated also at the stress set's ends (train.eval_points; crossing)" "cppo compare --config configs/tuning/robust-delayobs-points.toml"
+    CKPT=best_checkpoint.json stress_tables robust-delayobs-points 107–110 robust-delayobs-points-4800ep
+  fi
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
