@@ -5,7 +5,9 @@
 # `crossing` (`cppo robustness --stress`, 100 held-out episodes per point and seed, eval seed
 # 1000000). Writes results/robustness/{runs,nominal,robust}/ and {nominal,robust}.md.
 # The robust flagship reports seeds 5-9: seeds 0-4 of a first version (±5 % authority, 150
-# epochs) were looked at to choose its settings, so they are not reported.
+# epochs) were looked at to choose its settings, so they are not reported. The robust
+# flagship validates during training (train.eval_every, train.eval_points): its *best*
+# checkpoints (best_checkpoint.json) are swept; the nominal flagship's final ones.
 # Usage: scripts/robustness.sh [OUT]
 #   (env: BIN, SEEDS="0 1 2 3 4" (nominal), ROBUST_SEEDS="5 6 7 8 9", EPISODES=100, JOBS=2)
 set -euo pipefail
@@ -28,9 +30,9 @@ start=$SECONDS
 echo "training: $((SECONDS - start)) s"
 for name in nominal robust; do
   ckpts=()
-  list=$seeds
-  [[ $name == robust ]] && list=$robust_seeds
-  for s in $list; do ckpts+=(--checkpoint "$out/runs/$name/seed$s/checkpoint.json"); done
+  list=$seeds file=checkpoint.json
+  [[ $name == robust ]] && list=$robust_seeds file=best_checkpoint.json
+  for s in $list; do ckpts+=(--checkpoint "$out/runs/$name/seed$s/$file"); done
   t=$SECONDS
   "$bin" robustness "${ckpts[@]}" --stress --episodes "$episodes" --jobs "$jobs" \
     --out "$out/$name" --quiet > "$out/$name.md"
@@ -43,11 +45,14 @@ echo "robustness total: $((SECONDS - start)) s" > "$out/timings.txt"
   echo "## Robustness: nominal vs robust flagship on crossing (issue 14)"
   echo
   echo "Command: \`scripts/robustness.sh\` ($((SECONDS - start)) s on this machine). Nominal:"
-  echo "\`configs/cppo.toml\`, seeds $seeds. Robust: \`configs/cppo-robust.toml\` (every"
-  echo "\`[env.perturb]\` effect on in training — lag drawn from [0, 30 ms] and a delay of 0 or 1"
-  echo "step per episode, mass and inertia ±20 %, KF and KM ±10 %, wind 0–2 m/s with gusts, realistic"
-  echo "noise —, the last two actions and the disturbance observer (\`env.obs.disturbance\`) observed,"
-  echo "±25 % RPM authority, 2400 epochs), seeds $robust_seeds (chosen on the tuning seeds 105–110,"
+  echo "\`configs/cppo.toml\`, seeds $seeds, final checkpoints. Robust: \`configs/cppo-robust.toml\`"
+  echo "(every \`[env.perturb]\` effect on in training — lag drawn from [0, 30 ms] and a delay of 0–2"
+  echo "steps per episode, mass and inertia ±20 %, KF and KM ±10 %, wind 0–2 m/s with gusts, realistic"
+  echo "noise —, the last two actions, the disturbance observer (\`env.obs.disturbance\`) and the"
+  echo "episode's delay (\`env.obs.action_delay\`) observed, ±25 % RPM authority, 4800 epochs with"
+  echo "decayed learning rates), seeds $robust_seeds, the *best* checkpoint of each run: validated every"
+  echo "25 epochs on 50 of its own held-out episodes of the task and of each end of the stress set"
+  echo "(\`train.eval_points\`), the best by its worst setting (chosen on the tuning seeds 105–110,"
   echo "eval seed 7: \`results/tuning/robust-*\`)."
   echo "Each point changes one effect of the nominal simulator (\`cppo robustness --stress\`: the"
   echo "checkpoint's own perturbations are switched off first); $episodes held-out episodes per seed"
