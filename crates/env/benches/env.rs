@@ -16,7 +16,8 @@
 //! position and attitude controller on the observations (written here, `hover_actions`), so
 //! the episodes last their 240 steps as a trained policy's do, on the robust flagship's task
 //! (`configs/cppo-robust.toml` without or with its `[env.perturb]` effects: ±25 % authority,
-//! the last two actions and the disturbance observer observed, no end at the goal). Fixed actions make heavier drones sink
+//! the last two actions, the disturbance observer and the action delay observed, no end at the
+//! goal). Fixed actions make heavier drones sink
 //! into floor crashes and resets that a trained policy does not have; this is the price of the
 //! effects in flight. The controller subtracts the observed disturbance estimate from its
 //! commanded acceleration, so heavy drones hold their height: no crash in 160 episodes with
@@ -98,6 +99,9 @@ fn perturbed() -> EnvConfig {
     p.motor.tau = 0.0;
     p.motor.tau_max = 0.03;
     p.action_delay = 0;
+    // The flagship draws 0-2 steps; with two the hand-tuned PD controller of
+    // `vec_env_step_hovering` crashes (154 episodes of 680), and the delay's ring buffer
+    // costs the same at any length.
     p.action_delay_max = 1;
     p.airframe.mass_spread = 0.2;
     p.airframe.inertia_spread = 0.2;
@@ -147,6 +151,7 @@ fn robust_task() -> EnvConfig {
     cfg.action_scale = 0.25;
     cfg.obs.last_actions = 2;
     cfg.obs.disturbance = true;
+    cfg.obs.action_delay = true;
     cfg.termination.terminate_on_goal = false;
     cfg
 }
