@@ -463,79 +463,40 @@ fn validation_points_score_the_worst_setting() {
             assert_eq!(Validation { worst: None, ..w }, t);
         }
     }
-    // An unknown key: refused with the entry named, before anything is written.
+    // Bad points are refused with the entry named, before anything is written: an unknown
+    // key, no value, a point that changes what the policy observes, a fractional delay, a
+    // key set twice, points without validations.
     let bad = dir.path().join("bad");
-    expect_error(
-        &[
-            "train",
-            "--config",
-            s(&cfg),
-            "--out",
-            s(&bad),
-            "--quiet",
-            "--set",
-            "train.eval_every=1",
-            "--set",
-            r#"train.eval_points=["delay=2", "massx=0.8"]"#,
-        ],
-        &bad,
-        &["train.eval_points[1]", "massx"],
-    );
-    expect_error(
-        &[
-            "train",
-            "--config",
-            s(&cfg),
-            "--out",
-            s(&bad),
-            "--quiet",
-            "--set",
-            r#"train.eval_points=["delay"]"#,
-        ],
-        &bad,
-        &["train.eval_points[0]", "KEY=VALUE"],
-    );
-    // A point that changes what the policy observes cannot validate it; a point without
-    // validations is a mistake; a bad point never costs an existing run its files (--force).
+    let bad_train = |sets: &[&str], needles: &[&str]| {
+        let mut args = vec!["train", "--config", s(&cfg), "--out", s(&bad), "--quiet"];
+        for set in sets {
+            args.extend(["--set", set]);
+        }
+        expect_error(&args, &bad, needles);
+    };
     let bad_point = |point: &str, needles: &[&str]| {
         let set = format!("train.eval_points=[{point:?}]");
-        expect_error(
-            &[
-                "train",
-                "--config",
-                s(&cfg),
-                "--out",
-                s(&bad),
-                "--quiet",
-                "--set",
-                "train.eval_every=1",
-                "--set",
-                &set,
-            ],
-            &bad,
-            needles,
-        );
+        bad_train(&["train.eval_every=1", &set], needles);
     };
+    bad_train(
+        &[
+            "train.eval_every=1",
+            r#"train.eval_points=["delay=2", "massx=0.8"]"#,
+        ],
+        &["train.eval_points[1]", "massx"],
+    );
+    bad_point("delay", &["train.eval_points[0]", "KEY=VALUE"]);
     bad_point(
         "env.obs.safety_budget.limit=1;env.obs.safety_budget.gamma=0.99",
         &["train.eval_points[0]", "observation"],
     );
     bad_point("delay=0.5", &["train.eval_points[0]", "whole number"]);
     bad_point("mass=0.8;mass=1.2", &["train.eval_points[0]", "twice"]);
-    expect_error(
-        &[
-            "train",
-            "--config",
-            s(&cfg),
-            "--out",
-            s(&bad),
-            "--quiet",
-            "--set",
-            r#"train.eval_points=["delay=2"]"#,
-        ],
-        &bad,
+    bad_train(
+        &[r#"train.eval_points=["delay=2"]"#],
         &["train.eval_points", "train.eval_every = 0"],
     );
+    // A bad point never costs an existing run its files (--force).
     let before = read(&task_only.join("checkpoint.json"));
     let o = cppo(&[
         "train",
