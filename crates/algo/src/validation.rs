@@ -115,40 +115,50 @@ impl Trainer {
     /// Validates the current policy on the task (see the module docs): the same episodes at
     /// every call.
     pub fn validate(&self) -> Result<Validation, TrainError> {
-        self.validate_on(self.config())
+        let run = self.config();
+        let mut v = self.validate_settings(&[("task", run)])?;
+        Ok(v.remove(0))
     }
 
-    /// [`Trainer::validate`] on the task of `cfg` instead of the run's own (a setting of
-    /// `train.eval_points`, built by the caller): the run's validation episodes, its policy;
-    /// `cfg`'s environment and cost limit.
-    pub fn validate_on(&self, cfg: &ExperimentConfig) -> Result<Validation, TrainError> {
+    /// [`Trainer::validate`] on the task of each of the named `settings` (the run's own, or a
+    /// point of `train.eval_points` built by the caller), in order, with one copy of the
+    /// policy: the run's validation episodes and policy, each setting's environment and cost
+    /// limit. An error names the setting.
+    pub fn validate_settings(
+        &self,
+        settings: &[(&str, &ExperimentConfig)],
+    ) -> Result<Vec<Validation>, TrainError> {
         let model = self.to_model_file()?;
         let run = self.config();
         let mut policy = LoadedPolicy::from_model(&model, run.algo.norm_obs)?;
         let episodes = run.train.eval_episodes;
-        // The task as evaluation sees it (with the Saute budget entry `algo.kind = "saute"`
-        // adds), as `cppo eval` runs it.
-        let results = evaluate(
-            &mut policy,
-            &cfg.task_env(),
-            episodes,
-            validation_seed(run.seed),
-            false,
-        )
-        .map_err(|e| TrainError::Config(format!("validation: {e}")))?;
-        let n = results.len().max(1) as f64;
-        let mean =
-            |f: &dyn Fn(&crate::EpisodeResult) -> f64| results.iter().map(f).sum::<f64>() / n;
-        let ep_cost = mean(&|r| r.ep_cost);
-        Ok(Validation {
-            epoch: self.epoch(),
-            episodes: results.len(),
-            goal_rate: mean(&|r| f64::from(u8::from(r.goal))),
-            crash_rate: mean(&|r| f64::from(u8::from(r.crash.is_some()))),
-            ep_cost,
-            ep_return: mean(&|r| r.ep_return),
-            within_limit: ep_cost <= cfg.limit_per_episode(),
-            worst: None,
-        })
+        let mut out = Vec::with_capacity(settings.len());
+        for &(name, cfg) in settings {
+            // The task as evaluation sees it (with the Saute budget entry `algo.kind =
+            // "saute"` adds), as `cppo eval` runs it.
+            let results = evaluate(
+                &mut policy,
+                &cfg.task_env(),
+                episodes,
+                validation_seed(run.seed),
+                false,
+            )
+            .map_err(|e| TrainError::Config(format!("validation ({name}): {e}")))?;
+            let n = results.len().max(1) as f64;
+            let mean =
+                |f: &dyn Fn(&crate::EpisodeResult) -> f64| results.iter().map(f).sum::<f64>() / n;
+            let ep_cost = mean(&|r| r.ep_cost);
+            out.push(Validation {
+                epoch: self.epoch(),
+                episodes: results.len(),
+                goal_rate: mean(&|r| f64::from(u8::from(r.goal))),
+                crash_rate: mean(&|r| f64::from(u8::from(r.crash.is_some()))),
+                ep_cost,
+                ep_return: mean(&|r| r.ep_return),
+                within_limit: ep_cost <= cfg.limit_per_episode(),
+                worst: None,
+            });
+        }
+        Ok(out)
     }
 }

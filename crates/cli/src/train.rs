@@ -424,18 +424,14 @@ fn validate(
     points: &[String],
     configs: &[ExperimentConfig],
 ) -> std::result::Result<Validation, cppo_algo::TrainError> {
-    let task = trainer.validate()?;
+    let mut settings = vec![("task", trainer.config())];
+    settings.extend(points.iter().map(String::as_str).zip(configs));
+    let mut vals = trainer.validate_settings(&settings)?;
     if points.is_empty() {
-        return Ok(task);
+        return Ok(vals.remove(0));
     }
-    let mut settings = vec![("task".to_string(), task)];
-    for (p, c) in points.iter().zip(configs) {
-        let v = trainer
-            .validate_on(c)
-            .map_err(|e| cppo_algo::TrainError::Config(format!("train.eval_points {p:?}: {e}")))?;
-        settings.push((p.clone(), v));
-    }
-    Ok(Validation::worst_of(settings).expect("the task's validation"))
+    let named = settings.iter().map(|(n, _)| n.to_string()).zip(vals);
+    Ok(Validation::worst_of(named.collect()).expect("the task's validation"))
 }
 
 fn print_summary(s: &RunSummary, out: &Path) -> Result<()> {
