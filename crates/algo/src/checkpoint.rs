@@ -55,7 +55,7 @@ pub struct TrainerState {
 
 /// The keys of `[train]` that may change on resume: none of them changes a number of the
 /// training (`train.epochs` only without `algo.lr_decay`, whose schedule spans the run).
-pub const RESUMABLE_KEYS: [&str; 7] = [
+pub const RESUMABLE_KEYS: [&str; 8] = [
     "train.epochs",
     "train.checkpoint_every",
     "train.wall_clock",
@@ -63,6 +63,7 @@ pub const RESUMABLE_KEYS: [&str; 7] = [
     "train.eval_every",
     "train.eval_episodes",
     "train.eval_points",
+    "train.eval_pass",
 ];
 
 /// `stored` with the [`RESUMABLE_KEYS`] of `cfg`: equal to `cfg` exactly when `cfg` may
@@ -80,6 +81,7 @@ pub fn with_resumable_keys(stored: &ExperimentConfig, cfg: &ExperimentConfig) ->
     same.train.eval_every = cfg.train.eval_every;
     same.train.eval_episodes = cfg.train.eval_episodes;
     same.train.eval_points = cfg.train.eval_points.clone();
+    same.train.eval_pass = cfg.train.eval_pass;
     same
 }
 
@@ -293,6 +295,7 @@ mod tests {
         more.train.threads = 2;
         more.train.eval_every = 5;
         more.train.eval_points = vec!["delay=2".into()];
+        more.train.eval_pass = Some(crate::EvalPass::default());
         state.check_resumable(&stored, &more).unwrap();
         // With a decaying learning rate another length is another schedule.
         let mut decayed = stored.clone();

@@ -315,6 +315,36 @@ pub struct TrainConfig {
     /// most 64). Left out of written configs when empty.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub eval_points: Vec<String>,
+    /// What a validated setting (the task, or a point of `eval_points`) must reach to pass:
+    /// with it, the best policy is first the one that passes in the most settings, then the
+    /// order of `eval_every` on its worst setting; without it, that order alone (default:
+    /// none). The order alone ranks one crash above any shortfall of the goal rate, so that a
+    /// policy reaching the goal in 70 % of one setting without a crash beats one at 96 %
+    /// everywhere with one crash in the fully randomised task; a criterion of both ranks the
+    /// policy that fails in fewer settings first. Left out of written configs when none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_pass: Option<EvalPass>,
+}
+
+/// `train.eval_pass`: a validated setting passes when its mean cost is within the limit, its
+/// goal rate at least `goal_rate` and its crash rate at most `crash_rate` (the criterion of
+/// the robustness results: at least 95 % goals, at most 1 % crashes).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalPass {
+    /// Smallest goal rate that passes, in [0, 1] (default: 0.95).
+    pub goal_rate: f64,
+    /// Largest crash rate that passes, in [0, 1] (default: 0.01).
+    pub crash_rate: f64,
+}
+
+impl Default for EvalPass {
+    fn default() -> Self {
+        Self {
+            goal_rate: 0.95,
+            crash_rate: 0.01,
+        }
+    }
 }
 
 /// Default of `train.eval_episodes`.
@@ -340,6 +370,7 @@ impl Default for TrainConfig {
             eval_every: 0,
             eval_episodes: DEFAULT_EVAL_EPISODES,
             eval_points: Vec::new(),
+            eval_pass: None,
         }
     }
 }
@@ -648,6 +679,31 @@ impl ExperimentConfig {
                     format!("train.eval_points[{i}]"),
                     format!("{p:?}"),
                     "KEY=VALUE, several joined by ';' (a cppo robustness point such as \"delay=2\")",
+                )
+                .into());
+            }
+        }
+        if let Some(pass) = train.eval_pass {
+            range(
+                "train.eval_pass.goal_rate",
+                pass.goal_rate,
+                unit(pass.goal_rate),
+                "a rate in [0, 1]",
+            )?;
+            range(
+                "train.eval_pass.crash_rate",
+                pass.crash_rate,
+                unit(pass.crash_rate),
+                "a rate in [0, 1]",
+            )?;
+            if train.eval_every == 0 {
+                return Err(InvalidSetting::new(
+                    "train.eval_pass",
+                    format!(
+                        "goal_rate = {}, crash_rate = {}",
+                        pass.goal_rate, pass.crash_rate
+                    ),
+                    "none while train.eval_every = 0 (it ranks validations)",
                 )
                 .into());
             }

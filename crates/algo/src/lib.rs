@@ -51,8 +51,8 @@ pub use errors::TrainError;
 pub use eval::{evaluate, EpisodeResult, EvalError, LoadedPolicy};
 pub use hyperparams::{
     Act, AdvCombination, AlgoConfig, AlgoKind, CheckedExperiment, ConfigError, CostMeasure,
-    CupConfig, CurriculumConfig, EarlyTerminatedConfig, ExperimentConfig, KlCheck, LambdaTiming,
-    SauteConfig, TrainConfig,
+    CupConfig, CurriculumConfig, EarlyTerminatedConfig, EvalPass, ExperimentConfig, KlCheck,
+    LambdaTiming, SauteConfig, TrainConfig,
 };
 pub use metrics::EpochMetrics;
 pub use timing::{EpochTiming, Phase};

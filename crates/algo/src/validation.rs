@@ -43,27 +43,50 @@ pub struct Validation {
     /// (`"task"`) and the points (absent without points).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub worst: Option<String>,
+    /// With `train.eval_pass`: how many of the validated settings passed (absent without it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub passed: Option<usize>,
 }
 
 impl Validation {
+    /// Whether this setting's numbers meet `pass` (`train.eval_pass`): within the cost
+    /// limit, at least its goal rate, at most its crash rate.
+    pub fn passes(&self, pass: &crate::EvalPass) -> bool {
+        self.within_limit && self.goal_rate >= pass.goal_rate && self.crash_rate <= pass.crash_rate
+    }
+
     /// Whether this policy is better than `other`: within the limit beats over it; within
     /// it, the lower crash rate (a crash is a violation even when the mean cost is within
     /// the limit), then the higher goal rate, then the higher return; over it, the lower
-    /// cost. Equal is not better (the earlier one stays).
+    /// cost. Equal is not better (the earlier one stays). When both count their passing
+    /// settings (`train.eval_pass`), more passing settings come before all of that.
     ///
     /// ```
     /// use cppo_algo::Validation;
     /// let v = |goal_rate, crash_rate, ep_cost, within_limit| Validation {
     ///     epoch: 0, episodes: 20, goal_rate, crash_rate, ep_cost, ep_return: 1.0, within_limit,
-    ///     worst: None,
+    ///     worst: None, passed: None,
     /// };
     /// assert!(v(0.5, 0.0, 1.0, true).better_than(&v(1.0, 0.0, 9.0, false)));
     /// assert!(v(0.9, 0.0, 4.0, true).better_than(&v(1.0, 0.05, 3.0, true)));
     /// assert!(v(1.0, 0.0, 4.0, true).better_than(&v(0.9, 0.0, 0.0, true)));
     /// assert!(v(0.0, 0.5, 6.0, false).better_than(&v(1.0, 0.0, 9.0, false)));
     /// assert!(!v(1.0, 0.0, 1.0, true).better_than(&v(1.0, 0.0, 1.0, true)));
+    /// // Counted passes first: 96 % goals with a crash in one of 9 settings (8 pass) beat
+    /// // 70 % goals in two settings without any crash (7 pass).
+    /// let passing = |passed, goal_rate, crash_rate| Validation {
+    ///     passed: Some(passed),
+    ///     ..v(goal_rate, crash_rate, 1.0, true)
+    /// };
+    /// assert!(passing(8, 0.96, 0.02).better_than(&passing(7, 0.7, 0.0)));
+    /// assert!(passing(8, 0.7, 0.0).better_than(&passing(8, 0.96, 0.02)));
     /// ```
     pub fn better_than(&self, other: &Validation) -> bool {
+        if let (Some(a), Some(b)) = (self.passed, other.passed) {
+            if a != b {
+                return a > b;
+            }
+        }
         match (self.within_limit, other.within_limit) {
             (true, false) => true,
             (false, true) => false,
@@ -82,7 +105,7 @@ impl Validation {
     /// use cppo_algo::Validation;
     /// let v = |crash_rate: f64, ep_cost| Validation {
     ///     epoch: 5, episodes: 20, goal_rate: 1.0, crash_rate, ep_cost, ep_return: 1.0,
-    ///     within_limit: ep_cost <= 5.0, worst: None,
+    ///     within_limit: ep_cost <= 5.0, worst: None, passed: None,
     /// };
     /// let w = Validation::worst_of(vec![
     ///     ("task".to_string(), v(0.0, 1.0)),
@@ -95,6 +118,7 @@ impl Validation {
     /// assert_eq!(over.unwrap().worst.as_deref(), Some("wind=2"));
     /// ```
     pub fn worst_of(settings: Vec<(String, Validation)>) -> Option<Validation> {
+        debug_assert!(settings.iter().all(|(_, v)| v.passed.is_none()));
         let mut worst: Option<Validation> = None;
         for (name, mut v) in settings {
             if worst.as_ref().is_none_or(|w| w.better_than(&v)) {
@@ -157,6 +181,7 @@ impl Trainer {
                 ep_return: mean(&|r| r.ep_return),
                 within_limit: ep_cost <= cfg.limit_per_episode(),
                 worst: None,
+                passed: None,
             });
         }
         Ok(out)

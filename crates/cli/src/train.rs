@@ -4,7 +4,7 @@ use crate::experiment::{ensure_dir, load_experiment, override_config, write_atom
 use crate::outcome::{check_memory, stop_flag, FolderLock, Interrupted, UsageError};
 use crate::stats::mean_of_finite;
 use anyhow::{anyhow, bail, Context, Result};
-use cppo_algo::{EpochMetrics, ExperimentConfig, Trainer, Validation};
+use cppo_algo::{EpochMetrics, EvalPass, ExperimentConfig, TrainConfig, Trainer, Validation};
 use cppo_nets::ModelFile;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
@@ -48,6 +48,9 @@ pub struct ValidationLog {
     /// `train.eval_points` of the validations (absent when none).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub eval_points: Vec<String>,
+    /// `train.eval_pass` of the validations (absent when none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_pass: Option<EvalPass>,
     /// The best validation (the policy in [`BEST_CHECKPOINT_FILE`]).
     pub best: Option<Validation>,
     /// Every validation, in epoch order.
@@ -55,13 +58,14 @@ pub struct ValidationLog {
 }
 
 impl ValidationLog {
-    /// An empty log for validations every `eval_every` epochs of `eval_episodes` episodes
-    /// (on the task and `eval_points`).
-    pub fn new(eval_every: usize, eval_episodes: usize, eval_points: &[String]) -> Self {
+    /// An empty log for the validations of `train` (`eval_every`, `eval_episodes`,
+    /// `eval_points`, `eval_pass`).
+    pub fn new(train: &TrainConfig) -> Self {
         Self {
-            eval_every: Some(eval_every),
-            eval_episodes: Some(eval_episodes),
-            eval_points: eval_points.to_vec(),
+            eval_every: Some(train.eval_every),
+            eval_episodes: Some(train.eval_episodes),
+            eval_points: train.eval_points.clone(),
+            eval_pass: train.eval_pass,
             ..Self::default()
         }
     }
@@ -71,14 +75,10 @@ impl ValidationLog {
     /// validations redoes them to the same numbers (and so writes the same best checkpoint
     /// again), which holds only with the same validation settings: a log written with
     /// others is an error (validations of other episodes do not compare).
-    pub fn resume(
-        path: &Path,
-        epoch: usize,
-        eval_every: usize,
-        eval_episodes: usize,
-        eval_points: &[String],
-    ) -> Result<Self> {
-        let mut log = Self::new(eval_every, eval_episodes, eval_points);
+    pub fn resume(path: &Path, epoch: usize, train: &TrainConfig) -> Result<Self> {
+        let mut log = Self::new(train);
+        let (eval_every, eval_episodes) = (train.eval_every, train.eval_episodes);
+        let (eval_points, eval_pass) = (&train.eval_points, train.eval_pass);
         if !path.exists() {
             return Ok(log);
         }
@@ -94,11 +94,16 @@ impl ValidationLog {
         if other(old.eval_every, eval_every)
             || other(old.eval_episodes, eval_episodes)
             || old.validations.iter().any(|v| v.episodes != eval_episodes)
-            || old.eval_points != eval_points
+            || &old.eval_points != eval_points
+            || old.eval_pass != eval_pass
         {
+            let pass = eval_pass.map_or("none".to_string(), |p| {
+                format!("goal_rate {}, crash_rate {}", p.goal_rate, p.crash_rate)
+            });
             bail!(
                 "{}: written with other validation settings than train.eval_every = {eval_every}, \
-                 train.eval_episodes = {eval_episodes}, train.eval_points = {eval_points:?}; \
+                 train.eval_episodes = {eval_episodes}, train.eval_points = {eval_points:?}, \
+                 train.eval_pass = {pass}; \
                  resume with those of the log, or remove it and {BEST_CHECKPOINT_FILE} to \
                  validate anew",
                 path.display()
@@ -312,16 +317,9 @@ pub fn run_training(
     let every = cfg.train.checkpoint_every;
     let mut saved = ckpt.exists().then(|| trainer.epoch());
     let validation_path = opts.out.join(VALIDATION_FILE);
-    let (eval_every, eval_episodes) = (cfg.train.eval_every, cfg.train.eval_episodes);
-    let eval_points = &cfg.train.eval_points;
+    let eval_every = cfg.train.eval_every;
     let mut validations = if eval_every > 0 {
-        ValidationLog::resume(
-            &validation_path,
-            trainer.epoch(),
-            eval_every,
-            eval_episodes,
-            eval_points,
-        )?
+        ValidationLog::resume(&validation_path, trainer.epoch(), &cfg.train)?
     } else {
         ValidationLog::default()
     };
@@ -347,7 +345,7 @@ pub fn run_training(
         // later validates as one trained straight to its end.
         if eval_every > 0 && m.epoch % eval_every == 0 {
             // The best checkpoint first: a log never names a best that was not written.
-            let v = match validate(&trainer, eval_points, &point_configs) {
+            let v = match validate(&trainer, &cfg.train, &point_configs) {
                 Ok(v) => v,
                 Err(e) => {
                     bar.abandon();
@@ -399,7 +397,7 @@ pub fn run_training(
         print_summary(&summary, &opts.out)?;
         if let Some(b) = &validations.best {
             println!(
-                "  best validated policy: epoch {}, goal {:.1} %, crash {:.1} %, ep cost {:.2}{} ({} episodes{}): {}",
+                "  best validated policy: epoch {}, goal {:.1} %, crash {:.1} %, ep cost {:.2}{} ({} episodes{}{}): {}",
                 b.epoch,
                 100.0 * b.goal_rate,
                 100.0 * b.crash_rate,
@@ -410,6 +408,12 @@ pub fn run_training(
                     .as_ref()
                     .map(|w| format!(", worst setting {w}"))
                     .unwrap_or_default(),
+                b.passed
+                    .map(|n| format!(
+                        ", {n} of {} settings pass",
+                        1 + cfg.train.eval_points.len()
+                    ))
+                    .unwrap_or_default(),
                 opts.out.join(BEST_CHECKPOINT_FILE).display()
             );
         }
@@ -418,20 +422,27 @@ pub fn run_training(
 }
 
 /// One validation: the task's alone, or with `train.eval_points` the worst of the task and the
-/// points (`configs`, one per point).
+/// points (`configs`, one per point); with `train.eval_pass`, how many settings passed.
 fn validate(
     trainer: &Trainer,
-    points: &[String],
+    train: &TrainConfig,
     configs: &[ExperimentConfig],
 ) -> std::result::Result<Validation, cppo_algo::TrainError> {
+    let points = &train.eval_points;
     let mut settings = vec![("task", trainer.config())];
     settings.extend(points.iter().map(String::as_str).zip(configs));
     let mut vals = trainer.validate_settings(&settings)?;
-    if points.is_empty() {
-        return Ok(vals.remove(0));
-    }
-    let named = settings.iter().map(|(n, _)| n.to_string()).zip(vals);
-    Ok(Validation::worst_of(named.collect()).expect("the task's validation"))
+    let passed = train
+        .eval_pass
+        .map(|p| vals.iter().filter(|v| v.passes(&p)).count());
+    let mut v = if points.is_empty() {
+        vals.remove(0)
+    } else {
+        let named = settings.iter().map(|(n, _)| n.to_string()).zip(vals);
+        Validation::worst_of(named.collect()).expect("the task's validation")
+    };
+    v.passed = passed;
+    Ok(v)
 }
 
 fn print_summary(s: &RunSummary, out: &Path) -> Result<()> {

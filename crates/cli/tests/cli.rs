@@ -515,6 +515,132 @@ fn validation_points_score_the_worst_setting() {
     assert_eq!(read(&task_only.join("checkpoint.json")), before);
 }
 
+/// `train.eval_pass`: each validation counts the settings that pass; the best is the first of
+/// the most passes, then the order of the worst setting; with a criterion nothing meets the
+/// choice is the one without it; training unchanged; a resume with another criterion is
+/// refused; bad values are named.
+#[test]
+fn validation_pass_ranks_by_the_settings_that_pass() {
+    let (dir, cfg) = tiny_dir();
+    let base = [
+        "--set",
+        "train.epochs=4",
+        "--set",
+        "train.eval_every=1",
+        "--set",
+        "train.eval_episodes=3",
+        "--set",
+        r#"train.eval_points=["delay=2", "mass=0.7"]"#,
+    ];
+    let run = |name: &str, pass: Option<&str>| {
+        let out = dir.path().join(name);
+        let mut args = base.to_vec();
+        let set;
+        if let Some(p) = pass {
+            set = format!("train.eval_pass={p}");
+            args.extend(["--set", &set]);
+        }
+        let o = train_ok(&cfg, &out, &args);
+        let log: serde_json::Value =
+            serde_json::from_slice(&read(&out.join("validation.json"))).expect("validation.json");
+        (out, o, log)
+    };
+    let parse =
+        |v: &serde_json::Value| -> Validation { serde_json::from_value(v.clone()).unwrap() };
+    let (plain, _, plain_log) = run("plain", None);
+    let (loose, o, loose_log) = run("loose", Some("{ goal_rate = 0.0, crash_rate = 1.0 }"));
+    assert!(
+        text(&o.stdout).contains("settings pass"),
+        "{}",
+        text(&o.stdout)
+    );
+    assert_eq!(
+        read(&plain.join("curve.csv")),
+        read(&loose.join("curve.csv"))
+    );
+    let vals: Vec<Validation> = loose_log["validations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(parse)
+        .collect();
+    assert_eq!(vals.len(), 4);
+    for v in &vals {
+        // Only the cost limit can fail here: a worst setting within it means all three are.
+        let passed = v.passed.expect("counted");
+        if v.within_limit {
+            assert_eq!(passed, 3, "{v:?}");
+        } else {
+            assert!(passed <= 2, "{v:?}");
+        }
+    }
+    let best = vals
+        .iter()
+        .fold(None::<&Validation>, |b, v| match b {
+            Some(b) if !v.better_than(b) => Some(b),
+            _ => Some(v),
+        })
+        .unwrap();
+    assert_eq!(&parse(&loose_log["best"]), best);
+    // Nothing reaches every goal without a crash in 4 epochs: all count 0 passes, and the
+    // choice is the plain order's.
+    let (strict, _, strict_log) = run("strict", Some("{ goal_rate = 1.0, crash_rate = 0.0 }"));
+    let strict_best = parse(&strict_log["best"]);
+    assert_eq!(strict_best.passed, Some(0));
+    assert_eq!(
+        Validation {
+            passed: None,
+            ..strict_best
+        },
+        parse(&plain_log["best"])
+    );
+    let policy = |dir: &Path| -> serde_json::Value {
+        serde_json::from_slice::<serde_json::Value>(&read(&dir.join("best_checkpoint.json")))
+            .unwrap()["policy"]
+            .clone()
+    };
+    assert!(
+        policy(&strict) == policy(&plain),
+        "the best policies differ"
+    );
+    // A resume with another criterion is refused, the log kept.
+    let before = read(&loose.join("validation.json"));
+    let o = cppo(&[
+        "train",
+        "--resume",
+        s(&loose.join("checkpoint.json")),
+        "--set",
+        "train.epochs=5",
+        "--set",
+        "train.eval_pass.goal_rate=0.5",
+        "--quiet",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("train.eval_pass"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert_eq!(read(&loose.join("validation.json")), before);
+    // Bad values, named.
+    let bad = dir.path().join("bad");
+    let bad_train = |sets: &[&str], needles: &[&str]| {
+        let mut args = vec!["train", "--config", s(&cfg), "--out", s(&bad), "--quiet"];
+        for set in sets {
+            args.extend(["--set", set]);
+        }
+        expect_error(&args, &bad, needles);
+    };
+    bad_train(
+        &["train.eval_every=1", "train.eval_pass.goal_rate=1.5"],
+        &["train.eval_pass.goal_rate", "1.5", "[0, 1]"],
+    );
+    bad_train(
+        &["train.eval_pass.crash_rate=0.02"],
+        &["train.eval_pass", "train.eval_every = 0"],
+    );
+}
+
 // ---------------------------------------------------------------------------------------------
 // 5. Bad inputs.
 

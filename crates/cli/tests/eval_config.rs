@@ -399,6 +399,7 @@ fn reference_config_names_every_key() {
         "train.eval_every",
         "train.eval_episodes",
         "train.eval_points",
+        "train.eval_pass",
         "train.block_line",
         "env.random.block_line",
         "env.velocity_limit",
