@@ -164,6 +164,10 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
     section tuning/robust-delayobs-points "Tuning: the same training validated also at the stress set's ends (train.eval_points; crossing)" "cppo compare --config configs/tuning/robust-delayobs-points.toml"
     CKPT=best_checkpoint.json stress_tables robust-delayobs-points 107–110 robust-delayobs-points-4800ep
   fi
+  if [[ -d "$out/tuning/robust-delayobs-pass" ]]; then
+    section tuning/robust-delayobs-pass "Tuning: the same training, the best checkpoint first by the settings that meet the stress criterion (train.eval_pass; crossing)" "cppo compare --config configs/tuning/robust-delayobs-pass.toml"
+    CKPT=best_checkpoint.json stress_tables robust-delayobs-pass 107–110 robust-delayobs-pass-4800ep
+  fi
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
