@@ -447,11 +447,12 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
             k_held.set(l, drag_speed_sum(&rpm[l]));
         }
     }
-    // Rotor model: the actual speeds (rotor i of every lane in `speed[i]`), from those of the
-    // last physics step, advanced in the lanes as `MotorStep::advance` does one drone.
+    // Rotor model: the actual speeds, from those of the last physics step.
     let motor = extras.motor;
-    let lag = motor.map(|m| MotorLanes::<R>::new(m, c, rpm));
-    let mut speed: [R; 4] = std::array::from_fn(|i| R::from_fn(|l| s[l].last_rpm[i]));
+    let mut speed = [[0.0; 4]; MAX_LANES];
+    for l in 0..R::LANES {
+        speed[l] = s[l].last_rpm;
+    }
     let ext: Option<[R; 3]> = extras
         .force
         .map(|e| std::array::from_fn(|i| R::from_fn(|l| e[l][i])));
@@ -475,9 +476,18 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
     };
     let mut contact = [0u32; MAX_LANES];
     for _ in 0..n {
-        if let Some(m) = &lag {
-            speed = m.advance(speed);
-            (f, tz) = m.forces(&speed);
+        if let Some(motors) = motor {
+            for l in 0..R::LANES {
+                // A lane without a rotor model keeps the held forces, as in the loop without.
+                let Some(m) = motors[l] else {
+                    speed[l] = rpm[l];
+                    continue;
+                };
+                speed[l] = m.advance(speed[l], &rpm[l]);
+                let (fl, tl) = rotor_forces(c[l], &speed[l]);
+                set_lane(&mut f, l, fl);
+                tz.set(l, -tl[0] + tl[1] - tl[2] + tl[3]);
+            }
         }
         let r = rotation(q);
 
@@ -646,7 +656,7 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
         if DRAG {
             if motor.is_some() {
                 for l in 0..R::LANES {
-                    k_rot.set(l, drag_speed_sum(&lane(&speed, l)));
+                    k_rot.set(l, drag_speed_sum(&speed[l]));
                 }
             } else {
                 k_rot = k_held;
@@ -660,80 +670,7 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
         d.pos = lane(&pos, l);
         d.vel = lane(&v, l);
         d.ang_vel = lane(&w, l);
-        d.last_rpm = if motor.is_some() {
-            lane(&speed, l)
-        } else {
-            rpm[l]
-        };
-    }
-}
-
-/// The rotor models of a kernel's lanes ([`MotorStep`] per lane, or none: commands act at
-/// once), in lanes: every operation of [`MotorStep::advance`] and [`rotor_forces`] on all
-/// lanes at once, with the same numbers per lane (a per-lane loop of them cost 6 % of a
-/// perturbed environment step).
-struct MotorLanes<R: Real> {
-    /// The commanded speeds, rotor i of every lane in `cmd[i]`.
-    cmd: [R; 4],
-    /// e^(−dt/τ) per lane.
-    keep: R,
-    /// Largest speed change per physics step per lane, and which lanes have a finite one
-    /// (`None`: no lane has).
-    max_step: R,
-    limited: Option<R::Mask>,
-    /// Lanes with a rotor model (the others keep the command).
-    modelled: R::Mask,
-    kf: R,
-    km: R,
-}
-
-impl<R: Real> MotorLanes<R> {
-    #[inline(always)]
-    fn new(motors: &[Option<MotorStep>], c: &[&Consts], rpm: &[[f64; 4]]) -> Self {
-        let keep = R::from_fn(|l| motors[l].map_or(0.0, |m| m.keep));
-        let max_step = R::from_fn(|l| motors[l].map_or(f64::INFINITY, |m| m.max_step));
-        let finite = max_step.lt(R::splat(f64::INFINITY));
-        let any_finite = (0..R::LANES).any(|l| R::mask_get(finite, l));
-        // 1 in the lanes with a model: a mask from a comparison.
-        let modelled = R::from_fn(|l| f64::from(u8::from(motors[l].is_some()))).gt(R::splat(0.0));
-        Self {
-            cmd: std::array::from_fn(|i| R::from_fn(|l| rpm[l][i])),
-            keep,
-            max_step,
-            limited: any_finite.then_some(finite),
-            modelled,
-            kf: R::from_fn(|l| c[l].kf),
-            km: R::from_fn(|l| c[l].km),
-        }
-    }
-
-    /// [`MotorStep::advance`] in every lane with a model; the command in the others.
-    #[inline(always)]
-    fn advance(&self, w: [R; 4]) -> [R; 4] {
-        std::array::from_fn(|i| {
-            let u = self.cmd[i];
-            let lagged = u + (w[i] - u) * self.keep;
-            let next = match self.limited {
-                Some(finite) => {
-                    // f64::clamp(−max, max), lane by lane (NaN stays NaN).
-                    let (hi, d) = (self.max_step, lagged - w[i]);
-                    let d = R::select(d.lt(-hi), -hi, d);
-                    let d = R::select(d.gt(hi), hi, d);
-                    R::select(finite, w[i] + d, lagged)
-                }
-                None => lagged,
-            };
-            R::select(self.modelled, next, u)
-        })
-    }
-
-    /// [`rotor_forces`] of the speeds `w` in every lane: thrusts and the yaw torque.
-    #[inline(always)]
-    fn forces(&self, w: &[R; 4]) -> ([R; 4], R) {
-        let w2 = w.map(|x| x * x);
-        let f = w2.map(|x| x * self.kf);
-        let t = w2.map(|x| x * self.km);
-        (f, -t[0] + t[1] - t[2] + t[3])
+        d.last_rpm = if motor.is_some() { speed[l] } else { rpm[l] };
     }
 }
 
