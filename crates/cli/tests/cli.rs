@@ -403,6 +403,13 @@ fn validation_keeps_the_best_policy_and_changes_no_training_byte() {
     );
 }
 
+/// A validated run `o` (in `dir`) whose summary mentions `needle` and whose training curve is
+/// the one of `plain` (validation changes no number of the training).
+fn trained_alike(o: &Output, needle: &str, plain: &Path, dir: &Path) {
+    assert!(text(&o.stdout).contains(needle), "{}", text(&o.stdout));
+    assert_eq!(read(&plain.join("curve.csv")), read(&dir.join("curve.csv")));
+}
+
 /// `train.eval_points`: each validation is the worst of the task and the points, named; with
 /// the same episodes, never better than the task's own validation, equal to it when the task
 /// is the worst; training unchanged; a bad point is refused before anything is written.
@@ -425,15 +432,7 @@ fn validation_points_score_the_worst_setting() {
         r#"train.eval_points=["delay=2", "mass=0.7;kf=0.9"]"#,
     ]);
     let o = train_ok(&cfg, &points, &args);
-    assert!(
-        text(&o.stdout).contains("worst setting"),
-        "{}",
-        text(&o.stdout)
-    );
-    assert_eq!(
-        read(&task_only.join("curve.csv")),
-        read(&points.join("curve.csv"))
-    );
+    trained_alike(&o, "worst setting", &task_only, &points);
     let json = |p: &Path| -> serde_json::Value { serde_json::from_slice(&read(p)).unwrap() };
     let (a, b) = (
         json(&task_only.join("validation.json")),
@@ -549,15 +548,7 @@ fn validation_pass_ranks_by_the_settings_that_pass() {
         |v: &serde_json::Value| -> Validation { serde_json::from_value(v.clone()).unwrap() };
     let (plain, _, plain_log) = run("plain", None);
     let (loose, o, loose_log) = run("loose", Some("{ goal_rate = 0.0, crash_rate = 1.0 }"));
-    assert!(
-        text(&o.stdout).contains("settings pass"),
-        "{}",
-        text(&o.stdout)
-    );
-    assert_eq!(
-        read(&plain.join("curve.csv")),
-        read(&loose.join("curve.csv"))
-    );
+    trained_alike(&o, "settings pass", &plain, &loose);
     let vals: Vec<Validation> = loose_log["validations"]
         .as_array()
         .unwrap()
