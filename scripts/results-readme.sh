@@ -168,6 +168,10 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
     section tuning/robust-delayobs-pass "Tuning: the same training, the best checkpoint first by the settings that meet the stress criterion (train.eval_pass; crossing)" "cppo compare --config configs/tuning/robust-delayobs-pass.toml"
     CKPT=best_checkpoint.json stress_tables robust-delayobs-pass 107–110 robust-delayobs-pass-4800ep
   fi
+  if [[ -d "$out/tuning/robust-lag50" ]]; then
+    section tuning/robust-lag50 "Tuning: the same with the motor lag drawn from 0–50 ms (crossing)" "cppo compare --config configs/tuning/robust-lag50.toml"
+    CKPT=best_checkpoint.json stress_tables robust-lag50 107–110 robust-lag50-4800ep
+  fi
   echo "# Older comparisons (measured before the crash cost, the new KL stop and the quantile multiplier)"
   echo
   section report-fixed "The report's layout with cppo's task and trainer (5 seeds)" "cppo compare --config configs/compare-report-fixed.toml"
