@@ -168,6 +168,12 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
     section tuning/robust-delayobs-pass "Tuning: the same training, the best checkpoint first by the settings that meet the stress criterion (train.eval_pass; crossing)" "cppo compare --config configs/tuning/robust-delayobs-pass.toml"
     CKPT=best_checkpoint.json stress_tables robust-delayobs-pass 107–110 robust-delayobs-pass-4800ep
   fi
+  if [[ -d "$out/tuning/random-validated" ]]; then
+    section tuning/random-validated "Tuning: the random-layout CPPO validated every 25 epochs with train.eval_pass (final checkpoints; best ones below)" "cppo compare --config configs/tuning/random-validated.toml"
+    for sd in 100 101 102; do
+      listing "Seed $sd, best checkpoint (\`cppo eval --checkpoint results/tuning/random-validated/runs/cppo-validated/seed$sd/best_checkpoint.json --seed 7\`):" "$out/tuning/random-validated/best-eval/seed$sd.txt"
+    done
+  fi
   if [[ -d "$out/tuning/robust-lag50" ]]; then
     section tuning/robust-lag50 "Tuning: the same with the motor lag drawn from 0–50 ms (crossing)" "cppo compare --config configs/tuning/robust-lag50.toml"
     CKPT=best_checkpoint.json stress_tables robust-lag50 107–110 robust-lag50-4800ep
