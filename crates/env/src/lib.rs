@@ -106,9 +106,8 @@ pub use config::{
 pub use cppo_dynamics::InvalidSetting;
 pub use geometry::{Arena, Obstacle, SurfaceQuery};
 pub use perturb::{
-    fill_standard_normal, standard_normal, standard_normals, AirframeConfig, MotorConfig,
-    ObsNoiseConfig, PerturbConfig, PerturbSnapshot, Perturber, SpreadKind, WindConfig,
-    NORMAL_SAMPLER,
+    fill_standard_normal, standard_normal, AirframeConfig, MotorConfig, ObsNoiseConfig,
+    PerturbConfig, PerturbSnapshot, Perturber, SpreadKind, WindConfig, NORMAL_SAMPLER,
 };
 pub use scenario::{max_obstacles_at, random_layout, safe_path_exists, GridScratch, Layout};
 pub use task::{

@@ -455,33 +455,6 @@ pub fn fill_standard_normal(rng: &mut ChaCha8Rng, out: &mut [f64]) {
     }
 }
 
-/// [`fill_standard_normal`] of a block of `N` ≤ 16 (the observation noise's 12, the gusts' 3):
-/// the same values and the same stream position after it, cheaper. Two passes: every
-/// rectangle sample first (no branch, no draw: a loop the compiler unrolls and overlaps),
-/// then, in order, the draws that missed their rectangle (about 1 %), which take their
-/// further words from the stream after the block exactly as the one-pass loop does.
-#[inline]
-pub fn standard_normals<const N: usize>(rng: &mut ChaCha8Rng) -> [f64; N] {
-    const { assert!(N <= 16) };
-    let z = &*ZIGGURAT;
-    let mut bits = [0u32; N];
-    rng.fill(&mut bits[..]);
-    let mut out = [0.0; N];
-    let mut missed = 0u32;
-    for i in 0..N {
-        let hz = bits[i] as i32;
-        let iz = (hz & 127) as usize;
-        out[i] = f64::from(hz) * z.w[iz];
-        missed |= u32::from(hz.unsigned_abs() >= z.k[iz]) << i;
-    }
-    while missed != 0 {
-        let i = missed.trailing_zeros() as usize;
-        out[i] = ziggurat_slow(rng, bits[i] as i32);
-        missed &= missed - 1;
-    }
-    out
-}
-
 /// [`standard_normal`] after a first draw `hz` that missed its layer's rectangle.
 #[cold]
 fn ziggurat_slow(rng: &mut ChaCha8Rng, mut hz: i32) -> f64 {
@@ -753,7 +726,8 @@ impl Perturber {
             return;
         }
         let s = self.noise_sigma;
-        let n: [f64; 12] = standard_normals(&mut self.rng);
+        let mut n = [0.0; 12];
+        fill_standard_normal(&mut self.rng, &mut n);
         for i in 0..12 {
             self.offset[i] = self.bias[i] + s[i / 3] * n[i];
         }
@@ -880,7 +854,8 @@ impl Perturber {
         }
         if self.wind_ep {
             if self.cfg.wind.gust_sigma > 0.0 {
-                let n: [f64; 3] = standard_normals(&mut self.rng);
+                let mut n = [0.0; 3];
+                fill_standard_normal(&mut self.rng, &mut n);
                 for i in 0..3 {
                     self.gust[i] = self.gust[i] * self.gust_keep + self.gust_kick * n[i];
                 }

@@ -341,33 +341,6 @@ fn the_normal_sampler_draws_the_pinned_values() {
     assert_eq!(block, pinned);
 }
 
-/// The fixed-size blocks are the slice sampler's values and leave the stream where it does,
-/// wedge and tail draws included (about 1 % of the samples: some 900 here).
-#[test]
-fn fixed_blocks_draw_what_the_slice_sampler_draws() {
-    fn check<const N: usize>(seed: u64) -> usize {
-        let (mut a, mut b) = (
-            ChaCha8Rng::seed_from_u64(seed),
-            ChaCha8Rng::seed_from_u64(seed),
-        );
-        let mut slow = 0;
-        for _ in 0..200 {
-            let mut want = [0.0; N];
-            fill_standard_normal(&mut a, &mut want);
-            let before = b.get_word_pos();
-            let got: [f64; N] = standard_normals(&mut b);
-            assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "seed {seed}");
-            assert_eq!(a.get_word_pos(), b.get_word_pos(), "seed {seed}");
-            slow += usize::from(b.get_word_pos() - before > N as u128);
-        }
-        slow
-    }
-    let slow: usize = (0..20)
-        .map(|s| check::<12>(s) + check::<3>(s) + check::<16>(s))
-        .sum();
-    assert!(slow > 500, "only {slow} blocks drew past their words");
-}
-
 #[test]
 fn the_normal_sampler_has_the_normal_moments_and_tails() {
     // 2·10⁶ samples, one at a time and in blocks of 12 (the observation noise's): mean 0 and
