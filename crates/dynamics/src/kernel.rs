@@ -447,11 +447,13 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
             k_held.set(l, drag_speed_sum(&rpm[l]));
         }
     }
-    // Rotor model: the actual speeds, from those of the last physics step.
-    let motor = extras.motor;
-    let mut speed = [[0.0; 4]; MAX_LANES];
+    // Rotor model: the actual speeds (rotor i of every lane in `speed[i]`), from those of the
+    // last physics step.
+    let motor = extras.motor.map(|m| LaneMotor::<R>::new(m, c));
+    let mut speed: [R; 4] = gather(s, |d| d.last_rpm);
+    let mut held = [R::splat(0.0); 4];
     for l in 0..R::LANES {
-        speed[l] = s[l].last_rpm;
+        set_lane(&mut held, l, rpm[l]);
     }
     let ext: Option<[R; 3]> = extras
         .force
@@ -476,18 +478,9 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
     };
     let mut contact = [0u32; MAX_LANES];
     for _ in 0..n {
-        if let Some(motors) = motor {
-            for l in 0..R::LANES {
-                // A lane without a rotor model keeps the held forces, as in the loop without.
-                let Some(m) = motors[l] else {
-                    speed[l] = rpm[l];
-                    continue;
-                };
-                speed[l] = m.advance(speed[l], &rpm[l]);
-                let (fl, tl) = rotor_forces(c[l], &speed[l]);
-                set_lane(&mut f, l, fl);
-                tz.set(l, -tl[0] + tl[1] - tl[2] + tl[3]);
-            }
+        if let Some(m) = &motor {
+            speed = m.advance(speed, &held);
+            (f, tz) = m.forces(&speed);
         }
         let r = rotation(q);
 
@@ -656,7 +649,7 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
         if DRAG {
             if motor.is_some() {
                 for l in 0..R::LANES {
-                    k_rot.set(l, drag_speed_sum(&speed[l]));
+                    k_rot.set(l, drag_speed_sum(&lane(&speed, l)));
                 }
             } else {
                 k_rot = k_held;
@@ -670,7 +663,86 @@ fn run_pyb<R: Real, const GND: bool, const DRAG: bool, const FRESH: bool>(
         d.pos = lane(&pos, l);
         d.vel = lane(&v, l);
         d.ang_vel = lane(&w, l);
-        d.last_rpm = if motor.is_some() { speed[l] } else { rpm[l] };
+        d.last_rpm = if motor.is_some() {
+            lane(&speed, l)
+        } else {
+            rpm[l]
+        };
+    }
+}
+
+/// The rotor models of a call's lanes ([`MotorStep`] per lane, `None`: the command acts at
+/// once), applied to all lanes at a time: each lane gets exactly [`MotorStep::advance`] and
+/// [`rotor_forces`] of its own model (the same operations in the same order, selected per
+/// lane), without moving speeds and forces between lanes and scalars on every step.
+struct LaneMotor<R: Real> {
+    /// Lanes with a rotor model.
+    on: R::Mask,
+    /// Lanes whose model limits the rate (finite `max_step`).
+    limited: R::Mask,
+    /// Every lane has a model and none limits the rate.
+    lag_only: bool,
+    keep: R,
+    max_step: R,
+    kf: R,
+    km: R,
+}
+
+impl<R: Real> LaneMotor<R> {
+    #[inline(always)]
+    fn new(m: &[Option<MotorStep>], c: &[&Consts]) -> Self {
+        let mask = |f: &dyn Fn(usize) -> bool| {
+            R::from_fn(|l| if f(l) { 1.0 } else { 0.0 }).gt(R::splat(0.5))
+        };
+        Self {
+            on: mask(&|l| m[l].is_some()),
+            limited: mask(&|l| m[l].is_some_and(|m| m.max_step.is_finite())),
+            lag_only: m[..R::LANES]
+                .iter()
+                .all(|m| m.is_some_and(|m| !m.max_step.is_finite())),
+            keep: R::from_fn(|l| m[l].map_or(0.0, |m| m.keep)),
+            max_step: R::from_fn(|l| m[l].map_or(0.0, |m| m.max_step)),
+            kf: R::from_fn(|l| c[l].kf),
+            km: R::from_fn(|l| c[l].km),
+        }
+    }
+
+    /// [`MotorStep::advance`] per lane; lanes without a model take the command `u`.
+    #[inline(always)]
+    fn advance(&self, w: [R; 4], u: &[R; 4]) -> [R; 4] {
+        // A plain loop: `array::from_fn` here was left as a call per rotor.
+        let mut out = w;
+        if self.lag_only {
+            // Every lane lags without a rate limit (the common case): no selects.
+            for i in 0..4 {
+                out[i] = u[i] + (w[i] - u[i]) * self.keep;
+            }
+            return out;
+        }
+        let lo = -self.max_step;
+        for i in 0..4 {
+            let lagged = u[i] + (w[i] - u[i]) * self.keep;
+            // `f64::clamp(x, -m, m)`: below first, then above; NaN stays NaN.
+            let x = lagged - w[i];
+            let x = R::select(x.lt(lo), lo, x);
+            let x = R::select(x.gt(self.max_step), self.max_step, x);
+            let next = R::select(self.limited, w[i] + x, lagged);
+            out[i] = R::select(self.on, next, u[i]);
+        }
+        out
+    }
+
+    /// [`rotor_forces`] of every lane and its yaw torque −t₀ + t₁ − t₂ + t₃.
+    #[inline(always)]
+    fn forces(&self, w: &[R; 4]) -> ([R; 4], R) {
+        let mut f = [R::splat(0.0); 4];
+        let mut t = [R::splat(0.0); 4];
+        for i in 0..4 {
+            let w2 = w[i] * w[i];
+            f[i] = w2 * self.kf;
+            t[i] = w2 * self.km;
+        }
+        (f, -t[0] + t[1] - t[2] + t[3])
     }
 }
 

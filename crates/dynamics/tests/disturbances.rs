@@ -70,6 +70,82 @@ fn motor_lag_delays_the_climb() {
     assert!(slow.drone(0).vel[2] < 0.6 * fast.drone(0).vel[2]);
 }
 
+/// The rotor speeds of a control step are the model's recurrence to the bit, per physics
+/// step w ← u + (w − u)·e^(−dt/τ), then (with a rate limit) w + clamp(that − w, ±limit·dt):
+/// for four worlds stepped together (each its own lag, so the kernel's lanes differ), with a
+/// rate limit in one lane and a world without a model in another, and for one world alone.
+#[test]
+fn rotor_speeds_follow_the_recurrence_bit_for_bit_in_every_lane() {
+    let lag = |tau: f64| MotorParams {
+        tau,
+        rate_limit: f64::INFINITY,
+    };
+    let groups: [Vec<Option<MotorParams>>; 3] = [
+        vec![
+            Some(lag(0.01)),
+            Some(lag(0.02)),
+            Some(lag(0.03)),
+            Some(lag(0.045)),
+        ],
+        vec![
+            Some(lag(0.01)),
+            Some(MotorParams {
+                tau: 0.02,
+                rate_limit: 2.4e4,
+            }),
+            None,
+            Some(lag(0.03)),
+        ],
+        vec![Some(lag(0.025))],
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for models in groups {
+        let mut worlds: Vec<World> = models
+            .iter()
+            .map(|m| {
+                let mut w = world_with(Physics::Pyb, DroneParams::cf2x(), None);
+                w.set_motor(*m).unwrap();
+                let mut s = *w.drone(0);
+                s.last_rpm = [HOVER_RPM; 4];
+                w.set_drone(0, s);
+                w
+            })
+            .collect();
+        let mut expect: Vec<[f64; 4]> = vec![[HOVER_RPM; 4]; worlds.len()];
+        let dt = worlds[0].config().dt();
+        let substeps = worlds[0].config().substeps();
+        for step in 0..30 {
+            let rpm = random_rpms(worlds.len(), &mut rng);
+            World::step_control_each(worlds.iter_mut().zip(rpm.iter().copied()));
+            for ((e, m), u) in expect.iter_mut().zip(&models).zip(&rpm) {
+                for _ in 0..substeps {
+                    for i in 0..4 {
+                        e[i] = match m {
+                            None => u[i],
+                            Some(m) => {
+                                let lagged = u[i] + (e[i] - u[i]) * (-dt / m.tau).exp();
+                                if m.rate_limit.is_finite() {
+                                    let most = m.rate_limit * dt;
+                                    e[i] + (lagged - e[i]).clamp(-most, most)
+                                } else {
+                                    lagged
+                                }
+                            }
+                        };
+                    }
+                }
+            }
+            for (k, (w, e)) in worlds.iter().zip(&expect).enumerate() {
+                assert_eq!(
+                    w.drone(0).last_rpm,
+                    *e,
+                    "step {step}, world {k} ({models:?})"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn motor_rate_limit_ramps_linearly() {
     let motor = MotorParams {

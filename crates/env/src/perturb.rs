@@ -422,14 +422,13 @@ impl PerturbConfig {
 #[inline]
 pub fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     let hz = rng.next_u32() as i32;
-    ziggurat_sample(rng, hz)
+    ziggurat_sample(&ZIGGURAT, rng, hz)
 }
 
 /// The sample of a first 32-bit draw `hz`: its layer's rectangle in the common case, else
 /// the wedge or tail draws of [`ziggurat_slow`].
 #[inline]
-fn ziggurat_sample(rng: &mut ChaCha8Rng, hz: i32) -> f64 {
-    let z = &*ZIGGURAT;
+fn ziggurat_sample(z: &Ziggurat, rng: &mut ChaCha8Rng, hz: i32) -> f64 {
     let iz = (hz & 127) as usize;
     if hz.unsigned_abs() < z.k[iz] {
         f64::from(hz) * z.w[iz]
@@ -444,13 +443,28 @@ fn ziggurat_sample(rng: &mut ChaCha8Rng, hz: i32) -> f64 {
 /// `out.len()` calls of [`standard_normal`]; the same distribution, cheaper per sample.
 #[inline]
 pub fn fill_standard_normal(rng: &mut ChaCha8Rng, out: &mut [f64]) {
+    // The table's initialisation check once per call, not once per sample.
+    let z = &*ZIGGURAT;
     // Longer slices go in blocks of 16 (the perturbations never ask for more than 12).
     for out in out.chunks_mut(16) {
         let mut bits = [0u32; 16];
         let bits = &mut bits[..out.len()];
-        rng.fill(bits);
+        // The words `rng.fill(bits)` would give, in the same order (`fill` goes through the
+        // byte-wise `fill_bytes`: a `memcpy` call and a loop over the words, measured at
+        // about twice the instructions of these loads). A `u64` of the stream is its next two
+        // words, the first in the low half (`BlockRng::next_u64`, across a block boundary
+        // too): half the calls.
+        let mut pairs = bits.chunks_exact_mut(2);
+        for p in pairs.by_ref() {
+            let x = rng.next_u64();
+            p[0] = x as u32;
+            p[1] = (x >> 32) as u32;
+        }
+        for b in pairs.into_remainder() {
+            *b = rng.next_u32();
+        }
         for (o, &b) in out.iter_mut().zip(bits.iter()) {
-            *o = ziggurat_sample(rng, b as i32);
+            *o = ziggurat_sample(z, rng, b as i32);
         }
     }
 }
@@ -866,7 +880,11 @@ impl Perturber {
             return rpm;
         }
         let out = std::mem::replace(&mut self.delayed[self.head], rpm);
-        self.head = (self.head + 1) % self.delayed.len();
+        // The ring's next slot without a division (`%` by a length known only at run time).
+        self.head += 1;
+        if self.head == self.delayed.len() {
+            self.head = 0;
+        }
         out
     }
 
@@ -989,5 +1007,43 @@ impl Perturber {
             world.set_external_force(0, self.wind_ep.then(|| self.wind_force()));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`fill_standard_normal`] as it was written first: the words through `Rng::fill`.
+    fn fill_through_fill_bytes(rng: &mut ChaCha8Rng, out: &mut [f64]) {
+        for out in out.chunks_mut(16) {
+            let mut bits = [0u32; 16];
+            let bits = &mut bits[..out.len()];
+            rng.fill(bits);
+            for (o, &b) in out.iter_mut().zip(bits.iter()) {
+                *o = ziggurat_sample(&ZIGGURAT, rng, b as i32);
+            }
+        }
+    }
+
+    /// The word loads of `fill_standard_normal` read the stream exactly as `fill` does: the
+    /// same samples and the same stream position after blocks of every length the
+    /// perturbations use and odd ones, across ChaCha's 64-word block boundaries at every
+    /// offset (odd lengths shift the pairs of `next_u64` by one word).
+    #[test]
+    fn the_block_sampler_reads_the_stream_as_fill_does() {
+        let mut a = ChaCha8Rng::seed_from_u64(11);
+        a.set_stream(STREAM_PERTURB);
+        let mut b = a.clone();
+        let lengths = [12, 3, 1, 5, 16, 2, 7, 12, 20, 3];
+        let (mut x, mut y) = ([0.0; 20], [0.0; 20]);
+        for i in 0..20_000 {
+            let n = lengths[i % lengths.len()];
+            fill_standard_normal(&mut a, &mut x[..n]);
+            fill_through_fill_bytes(&mut b, &mut y[..n]);
+            assert_eq!(x[..n], y[..n], "block {i} of {n}");
+        }
+        assert_eq!(a.get_word_pos(), b.get_word_pos());
+        assert_eq!(a.next_u32(), b.next_u32());
     }
 }
