@@ -30,8 +30,9 @@
 //! which is OmniSafe's `PIDLagrangian.pid_update` (without its `diff_norm` / `sum_norm` options).
 //! One difference: OmniSafe reports λ = 0 before the first update, here it is `lambda_init`
 //! (= the formula's value with P = D = 0). [`Multiplier::terms`] exposes `Kp·P`, `I` and
-//! `Kd·D` for logging. The integral is not clamped at `λ_max` (as in OmniSafe): after a long
-//! violation it must unwind before λ leaves the bound.
+//! `Kd·D` for logging. By default the integral is not clamped at `λ_max` (as in OmniSafe):
+//! after a long violation it must unwind before λ leaves the bound. `integral_max` bounds it
+//! (anti-windup): `I = min(I, integral_max)` after each step.
 //!
 //! Adam normalises the step: its first step is `lr` whatever the size of `e`, and later steps
 //! stay of order `lr`, so λ moves by about `lr` per epoch while the sign of `e` persists. The
@@ -156,6 +157,14 @@ pub struct LagrangeConfig {
     /// > 0 and finite; omit for no bound (default: none, as OmniSafe).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error_clip: Option<f64>,
+    /// Upper bound of the PID integral `I`, dimensionless like λ, ≥ `lambda_init` and finite;
+    /// omit for no bound (default: none, as OmniSafe). Anti-windup: while λ sits at
+    /// `lambda_max`, an unbounded integral keeps growing (the early crashes of a randomised
+    /// training wound it to 4–5 × `lambda_max`), and once the policy is within the limit it
+    /// must unwind for as many epochs before λ can fall; set it to `lambda_max` to make λ
+    /// leave the bound as soon as the error turns.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub integral_max: Option<f64>,
     /// Epochs at the start of a run during which λ stays at `lambda_init` and the rule's state
     /// (integral, averages, Adam moments) does not move. An untrained policy crashes in most
     /// episodes, and with crashes charged the rest of the horizon its J is tens of times the
@@ -198,6 +207,7 @@ impl Default for LagrangeConfig {
             lambda_max: None,
             error_scale: ErrorScale::None,
             error_clip: None,
+            integral_max: None,
             warmup_epochs: 0,
             lr: None,
             adam_beta1: 0.9,
@@ -286,6 +296,16 @@ impl LagrangeConfig {
         if let Some(lr) = self.lr {
             require(pos(lr), "algo.lagrange.lr", lr, POS)?;
         }
+        if let Some(m) = self.integral_max {
+            let expected =
+                format!(">= algo.lagrange.lambda_init ({init}) and finite (omit it for no bound)");
+            require(
+                m.is_finite() && m >= init,
+                "algo.lagrange.integral_max",
+                m,
+                &expected,
+            )?;
+        }
         if let Some(c) = self.error_clip {
             require(
                 pos(c),
@@ -359,6 +379,7 @@ impl LagrangeConfig {
                     ema_alpha_p: self.ema_alpha_p,
                     ema_alpha_d: self.ema_alpha_d,
                     d_delay: self.d_delay,
+                    integral_max: self.integral_max.unwrap_or(f64::INFINITY),
                     error_ema: 0.0,
                     integral: init,
                     cost_rise: 0.0,
@@ -614,6 +635,8 @@ struct PidRule {
     ema_alpha_d: f64,
     /// Epochs between the cost EMAs the derivative compares, ≥ 1.
     d_delay: usize,
+    /// Upper bound of `integral` (∞: none).
+    integral_max: f64,
     /// P, the EMA of the error (starts at 0).
     error_ema: f64,
     /// I, the sum of `Ki·e` seeded with `lambda_init`, ≥ 0.
@@ -631,7 +654,9 @@ impl PidRule {
     /// the bounds.
     fn step(&mut self, e: f64, cost: f64) -> f64 {
         let (ap, ad) = (self.ema_alpha_p, self.ema_alpha_d);
-        self.integral = (self.integral + self.ki * e).max(0.0);
+        self.integral = (self.integral + self.ki * e)
+            .max(0.0)
+            .min(self.integral_max);
         self.error_ema = ap * self.error_ema + (1.0 - ap) * e;
         self.cost_ema = ad * self.cost_ema + (1.0 - ad) * cost;
         let delayed = self.cost_ema_history.front().copied().unwrap_or(0.0);
@@ -765,6 +790,9 @@ impl TryFrom<MultiplierRecord> for Multiplier {
                 }
                 if r.pid_i < 0.0 || r.pid_d < 0.0 {
                     return bad("negative PID integral or PID derivative");
+                }
+                if r.pid_i > pid.integral_max {
+                    return bad("PID integral above algo.lagrange.integral_max");
                 }
                 let n = r.cost_history.len();
                 if n == 0 || n > pid.d_delay {
@@ -959,6 +987,60 @@ mod tests {
         let json = serde_json::to_string(&warm).unwrap();
         let back: Multiplier = serde_json::from_str(&json).unwrap();
         assert_eq!(back, warm);
+    }
+
+    /// 100 epochs at e = +1 wind an unbounded integral to 50 while λ sits at its bound 10;
+    /// with `integral_max = 10` the integral stops there. When the error turns (e = −1) the
+    /// bounded λ falls at once (10 − 0.5), the unbounded one stays at 10 for 80 more epochs.
+    #[test]
+    fn pid_integral_max_stops_the_windup() {
+        let free_cfg = LagrangeConfig {
+            rule: UpdateRule::Pid,
+            lambda_init: 0.0,
+            lambda_max: Some(10.0),
+            kp: 0.0,
+            ki: 0.5,
+            kd: 0.0,
+            ..LagrangeConfig::default()
+        };
+        let bounded_cfg = LagrangeConfig {
+            integral_max: Some(10.0),
+            ..free_cfg.clone()
+        };
+        let (mut free, mut bounded) = (Multiplier::new(free_cfg), Multiplier::new(bounded_cfg));
+        for _ in 0..100 {
+            free.update(2.0, 1.0);
+            bounded.update(2.0, 1.0);
+        }
+        assert_eq!((free.lambda(), bounded.lambda()), (10.0, 10.0));
+        assert_eq!(
+            (free.terms().integral, bounded.terms().integral),
+            (50.0, 10.0)
+        );
+        bounded.update(0.0, 1.0);
+        assert_eq!(bounded.lambda(), 9.5);
+        let stuck = (0..80)
+            .take_while(|_| free.update(0.0, 1.0) == 10.0)
+            .count();
+        assert_eq!(stuck, 80);
+        // A record whose integral is above its configuration's bound is refused.
+        let json = serde_json::to_string(&free).unwrap();
+        assert!(serde_json::from_str::<Multiplier>(&json).is_ok());
+        assert_eq!(json.matches(r#""warmup_epochs""#).count(), 1, "{json}");
+        let bounded_json = json.replace(
+            r#""warmup_epochs""#,
+            r#""integral_max":1.0,"warmup_epochs""#,
+        );
+        let err = serde_json::from_str::<Multiplier>(&bounded_json).unwrap_err();
+        assert!(err.to_string().contains("integral_max"), "{err}");
+        // The bound may not be below lambda_init.
+        let low = LagrangeConfig {
+            lambda_init: 2.0,
+            integral_max: Some(1.0),
+            ..LagrangeConfig::omnisafe_cppo_pid()
+        };
+        let err = low.validate().unwrap_err().to_string();
+        assert!(err.contains("algo.lagrange.integral_max"), "{err}");
     }
 
     #[test]
