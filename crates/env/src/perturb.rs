@@ -447,25 +447,39 @@ pub fn fill_standard_normal(rng: &mut ChaCha8Rng, out: &mut [f64]) {
     let z = &*ZIGGURAT;
     // Longer slices go in blocks of 16 (the perturbations never ask for more than 12).
     for out in out.chunks_mut(16) {
-        let mut bits = [0u32; 16];
-        let bits = &mut bits[..out.len()];
-        // The words `rng.fill(bits)` would give, in the same order (`fill` goes through the
-        // byte-wise `fill_bytes`: a `memcpy` call and a loop over the words, measured at
-        // about twice the instructions of these loads). A `u64` of the stream is its next two
-        // words, the first in the low half (`BlockRng::next_u64`, across a block boundary
-        // too): half the calls.
-        let mut pairs = bits.chunks_exact_mut(2);
-        for p in pairs.by_ref() {
-            let x = rng.next_u64();
-            p[0] = x as u32;
-            p[1] = (x >> 32) as u32;
-        }
-        for b in pairs.into_remainder() {
-            *b = rng.next_u32();
-        }
-        for (o, &b) in out.iter_mut().zip(bits.iter()) {
-            *o = ziggurat_sample(z, rng, b as i32);
-        }
+        fill_block(z, rng, out);
+    }
+}
+
+/// [`fill_standard_normal`] of a block whose length is known where it is called (the
+/// perturbations' 3 gust and 12 noise samples a step): the same draws, the loops unrolled.
+#[inline]
+pub(crate) fn fill_standard_normal_n<const N: usize>(rng: &mut ChaCha8Rng, out: &mut [f64; N]) {
+    const { assert!(N <= 16, "one block of at most 16") };
+    fill_block(&ZIGGURAT, rng, out);
+}
+
+/// One block of [`fill_standard_normal`] (`out.len()` ≤ 16).
+#[inline(always)]
+fn fill_block(z: &Ziggurat, rng: &mut ChaCha8Rng, out: &mut [f64]) {
+    let mut bits = [0u32; 16];
+    let bits = &mut bits[..out.len()];
+    // The words `rng.fill(bits)` would give, in the same order (`fill` goes through the
+    // byte-wise `fill_bytes`: a `memcpy` call and a loop over the words, measured at about
+    // twice the instructions of these loads). A `u64` of the stream is its next two words,
+    // the first in the low half (`BlockRng::next_u64`, across a block boundary too): half
+    // the calls.
+    let mut pairs = bits.chunks_exact_mut(2);
+    for p in pairs.by_ref() {
+        let x = rng.next_u64();
+        p[0] = x as u32;
+        p[1] = (x >> 32) as u32;
+    }
+    for b in pairs.into_remainder() {
+        *b = rng.next_u32();
+    }
+    for (o, &b) in out.iter_mut().zip(bits.iter()) {
+        *o = ziggurat_sample(z, rng, b as i32);
     }
 }
 
@@ -740,10 +754,10 @@ impl Perturber {
             return;
         }
         let s = self.noise_sigma;
-        let mut n = [0.0; 12];
-        fill_standard_normal(&mut self.rng, &mut n);
+        let n = &mut self.offset;
+        fill_standard_normal_n(&mut self.rng, n);
         for i in 0..12 {
-            self.offset[i] = self.bias[i] + s[i / 3] * n[i];
+            n[i] = self.bias[i] + s[i / 3] * n[i];
         }
     }
 
@@ -869,7 +883,7 @@ impl Perturber {
         if self.wind_ep {
             if self.cfg.wind.gust_sigma > 0.0 {
                 let mut n = [0.0; 3];
-                fill_standard_normal(&mut self.rng, &mut n);
+                fill_standard_normal_n(&mut self.rng, &mut n);
                 for i in 0..3 {
                     self.gust[i] = self.gust[i] * self.gust_keep + self.gust_kick * n[i];
                 }

@@ -683,11 +683,19 @@ impl NavEnv {
             self.budget_z = b.step(self.budget_z, cost, self.budget_norm);
         }
         self.perturb.after_step();
-        if self.cfg.obs.disturbance {
-            let (seen, seen_rpy) = self.observed(&st, rpy);
-            self.update_disturbance(&seen, seen_rpy);
+        // The believed state once, for the disturbance estimate and the observation.
+        if self.perturb.perturbs_observations() {
+            let (seen, seen_rpy) = self.perturb.observe(&st, rpy);
+            if self.cfg.obs.disturbance {
+                self.update_disturbance(&seen, seen_rpy);
+            }
+            self.write_obs_seen(obs, &seen, seen_rpy, &dists);
+        } else {
+            if self.cfg.obs.disturbance {
+                self.update_disturbance(&st, rpy);
+            }
+            self.write_obs_seen(obs, &st, rpy, &dists);
         }
-        self.write_obs_from(obs, &st, rpy, &dists);
         StepInfo {
             reward,
             cost,
@@ -733,23 +741,36 @@ impl NavEnv {
         rpy: [f64; 3],
         dists: &[f64; crate::config::MAX_OBSTACLES],
     ) {
+        if self.perturb.perturbs_observations() {
+            let (seen, seen_rpy) = self.perturb.observe(st, rpy);
+            self.write_obs_seen(obs, &seen, seen_rpy, dists);
+        } else {
+            self.write_obs_seen(obs, st, rpy, dists);
+        }
+    }
+
+    /// [`NavEnv::write_obs_from`] with the state and Euler angles as the policy believes them
+    /// (`env.perturb`'s noise and bias already added; `dists` are the true state's).
+    fn write_obs_seen(
+        &self,
+        obs: &mut [f32],
+        st: &DroneState,
+        rpy: [f64; 3],
+        dists: &[f64; crate::config::MAX_OBSTACLES],
+    ) {
         debug_assert_eq!(obs.len(), self.obs_dim);
         // Observation noise: everything below is computed from the state the policy believes.
-        let (noisy, noisy_dists);
-        let (st, rpy, dists) = if self.perturb.perturbs_observations() {
-            let (s, r) = self.observed(st, rpy);
-            noisy = s;
-            // The distances only order the obstacle slots: with one obstacle there is nothing
-            // to order (the crossing layout), and the slots query the believed position anyway.
-            noisy_dists = if self.layout.obstacles().len() > 1 && self.cfg.obs.nearest_obstacles > 0
-            {
-                self.obstacle_distances(noisy.pos)
-            } else {
-                *dists
-            };
-            (&noisy, r, &noisy_dists)
+        // The distances only order the obstacle slots: with one obstacle there is nothing to
+        // order (the crossing layout), and the slots query the believed position anyway.
+        let noisy_dists;
+        let dists = if self.perturb.perturbs_observations()
+            && self.layout.obstacles().len() > 1
+            && self.cfg.obs.nearest_obstacles > 0
+        {
+            noisy_dists = self.obstacle_distances(st.pos);
+            &noisy_dists
         } else {
-            (st, rpy, dists)
+            dists
         };
         let p = st.pos;
         let kin = [
