@@ -23,6 +23,12 @@
 //! commanded acceleration, so heavy drones hold their height: no crash in 160 episodes with
 //! every effect on. `hover_controller` times the controller alone (the same in every variant).
 //!
+//! `vec_env_step_flying` sends the same controller along a trained policy's path on `crossing`
+//! (start, beside the sphere, goal in 6 s, then held: every episode reaches the goal, none
+//! crashes): the attitude of flight instead of an exact hover, whose angles of ~1e-10 rad take
+//! libm's shortcuts in the trigonometry of the observer and so flatter the nominal variant.
+//! `flying_controller` times its controller alone, to be taken out of both variants.
+//!
 //! `step_many` does the same work as `vec_env_step` (same episodes, same automatic resets) with
 //! [`NavEnv::step_many`], which steps the physics of four environments at a time; it is what
 //! `VecEnv::step` achieves once it calls `NavEnv::step_many`.
@@ -190,12 +196,25 @@ const MIXER: [[f64; 3]; 4] = [
 /// estimate at `disturbance` (a disturbance-observer controller: it holds its height on a
 /// heavier drone). Gains found by hand, per 0.15 of action authority (`scale`).
 fn hover_actions(obs: &[f32], d: usize, scale: f64, disturbance: usize, out: &mut [f32]) {
-    const G: f64 = 9.8;
     const TARGET: [f64; 3] = [0.0, 0.0, 1.0];
+    track_actions(obs, d, scale, disturbance, |_| TARGET, out);
+}
+
+/// [`hover_actions`] towards a target per drone (`target(i)` for drone `i`).
+fn track_actions(
+    obs: &[f32],
+    d: usize,
+    scale: f64,
+    disturbance: usize,
+    target: impl Fn(usize) -> [f64; 3],
+    out: &mut [f32],
+) {
+    const G: f64 = 9.8;
     let (k_att, k_rate) = (0.15 / scale, 0.0225 / scale);
-    for (o, a) in obs.chunks_exact(d).zip(out.chunks_exact_mut(4)) {
+    for (n, (o, a)) in obs.chunks_exact(d).zip(out.chunks_exact_mut(4)).enumerate() {
         let o = |i: usize| f64::from(o[i]);
-        let acc = [0, 1, 2].map(|i| 2.0 * (TARGET[i] - o(i)) - 2.0 * o(6 + i) - o(disturbance + i));
+        let t = target(n);
+        let acc = [0, 1, 2].map(|i| 2.0 * (t[i] - o(i)) - 2.0 * o(6 + i) - o(disturbance + i));
         let collective = (((G + acc[2]) / G).max(0.3).sqrt() - 1.0) / scale;
         let roll = (-acc[1] / G).clamp(-0.3, 0.3);
         let pitch = (acc[0] / G).clamp(-0.3, 0.3);
@@ -230,6 +249,58 @@ fn vec_env_step_hovering(bencher: Bencher, effects: &str) {
         });
 }
 
+/// Where a drone of `vec_env_step_flying` is sent `step` control steps into its episode: from
+/// the start (0, 0, 1) around the sphere (centre (1, 0, 1), radius 0.2) by (1, 0.5, 1) to the
+/// goal (2, 0, 1) in 6 s, then held there: a trained policy's path on `crossing`.
+fn flight_target(step: u32) -> [f64; 3] {
+    let s = (f64::from(step) / 180.0).min(1.0);
+    let (a, b, u) = if s < 0.5 {
+        ([0.0, 0.0, 1.0], [1.0, 0.5, 1.0], 2.0 * s)
+    } else {
+        ([1.0, 0.5, 1.0], [2.0, 0.0, 1.0], 2.0 * s - 1.0)
+    };
+    [0, 1, 2].map(|i| a[i] + u * (b[i] - a[i]))
+}
+
+/// `vec_env_step_hovering`, but each drone flies `flight_target`'s path to the goal, tilting
+/// as it goes: the attitude (and so the trigonometry of the disturbance observer and the
+/// observation) is that of flight, not of an exact hover. No crash in 160 episodes with
+/// every effect on.
+#[divan::bench(args = ["nominal", "perturbed", "motor", "delay", "airframe", "wind", "noise"])]
+fn vec_env_step_flying(bencher: Bencher, effects: &str) {
+    let cfg = robust_task_with(effects);
+    let mut env = VecEnv::new(&cfg, ENVS, 1).unwrap();
+    env.reset();
+    let d = env.obs_dim();
+    let dist = disturbance_index(&cfg);
+    let mut actions = vec![0.0f32; ENVS * 4];
+    let mut steps = [0u32; ENVS];
+    bencher
+        .counter(ItemsCount::new(ENVS * STEPS))
+        .bench_local(|| {
+            for _ in 0..STEPS {
+                let target = |i: usize| flight_target(steps[i]);
+                track_actions(
+                    env.observations(),
+                    d,
+                    cfg.action_scale,
+                    dist,
+                    target,
+                    &mut actions,
+                );
+                env.step(black_box(&actions));
+                for (n, info) in steps.iter_mut().zip(env.infos()) {
+                    *n = if info.terminated || info.truncated {
+                        0
+                    } else {
+                        *n + 1
+                    };
+                }
+            }
+            black_box(env.rewards()[0])
+        });
+}
+
 #[divan::bench]
 fn hover_controller(bencher: Bencher) {
     let cfg = robust_task_with("perturbed");
@@ -244,6 +315,44 @@ fn hover_controller(bencher: Bencher) {
         .bench_local(|| {
             for _ in 0..STEPS {
                 hover_actions(black_box(&obs), d, cfg.action_scale, dist, &mut actions);
+            }
+            black_box(actions[0])
+        });
+}
+
+/// The controller of `vec_env_step_flying` alone (targets and step counters included): what
+/// that bench times besides the environment, to subtract from both of its variants.
+#[divan::bench]
+fn flying_controller(bencher: Bencher) {
+    let cfg = robust_task_with("perturbed");
+    let mut env = VecEnv::new(&cfg, ENVS, 1).unwrap();
+    env.reset();
+    let d = env.obs_dim();
+    let dist = disturbance_index(&cfg);
+    let obs = env.observations().to_vec();
+    let infos = env.infos().to_vec();
+    let mut actions = vec![0.0f32; ENVS * 4];
+    let mut steps = [0u32; ENVS];
+    bencher
+        .counter(ItemsCount::new(ENVS * STEPS))
+        .bench_local(|| {
+            for _ in 0..STEPS {
+                let target = |i: usize| flight_target(steps[i]);
+                track_actions(
+                    black_box(&obs),
+                    d,
+                    cfg.action_scale,
+                    dist,
+                    target,
+                    &mut actions,
+                );
+                for (n, info) in steps.iter_mut().zip(black_box(&infos)) {
+                    *n = if info.terminated || info.truncated || *n >= 240 {
+                        0
+                    } else {
+                        *n + 1
+                    };
+                }
             }
             black_box(actions[0])
         });
