@@ -230,13 +230,20 @@ fn track_actions(
     }
 }
 
-#[divan::bench(args = ["nominal", "perturbed", "motor", "delay", "airframe", "wind", "noise"])]
-fn vec_env_step_hovering(bencher: Bencher, effects: &str) {
+/// The robust task with `effects` ([`robust_task_with`]), 16 environments after their reset,
+/// the observation length and where the disturbance estimate is in it.
+fn robust_env(effects: &str) -> (EnvConfig, VecEnv, usize, usize) {
     let cfg = robust_task_with(effects);
     let mut env = VecEnv::new(&cfg, ENVS, 1).unwrap();
     env.reset();
     let d = env.obs_dim();
     let dist = disturbance_index(&cfg);
+    (cfg, env, d, dist)
+}
+
+#[divan::bench(args = ["nominal", "perturbed", "motor", "delay", "airframe", "wind", "noise"])]
+fn vec_env_step_hovering(bencher: Bencher, effects: &str) {
+    let (cfg, mut env, d, dist) = robust_env(effects);
     let mut actions = vec![0.0f32; ENVS * 4];
     bencher
         .counter(ItemsCount::new(ENVS * STEPS))
@@ -262,40 +269,44 @@ fn flight_target(step: u32) -> [f64; 3] {
     [0, 1, 2].map(|i| a[i] + u * (b[i] - a[i]))
 }
 
+/// The actions of `vec_env_step_flying`: drone `i` tracks `flight_target(steps[i])`.
+fn flying_actions(
+    obs: &[f32],
+    d: usize,
+    cfg: &EnvConfig,
+    dist: usize,
+    steps: &[u32],
+    out: &mut [f32],
+) {
+    let target = |i: usize| flight_target(steps[i]);
+    track_actions(obs, d, cfg.action_scale, dist, target, out);
+}
+
+/// Each drone's step in its episode after a step with `infos` (0 after an episode's end, and
+/// after the horizon of 240 steps).
+fn advance_steps(steps: &mut [u32], infos: &[StepInfo]) {
+    for (n, info) in steps.iter_mut().zip(infos) {
+        let ended = info.terminated || info.truncated || *n + 1 >= 240;
+        *n = if ended { 0 } else { *n + 1 };
+    }
+}
+
 /// `vec_env_step_hovering`, but each drone flies `flight_target`'s path to the goal, tilting
 /// as it goes: the attitude (and so the trigonometry of the disturbance observer and the
 /// observation) is that of flight, not of an exact hover. No crash in 160 episodes with
 /// every effect on.
 #[divan::bench(args = ["nominal", "perturbed", "motor", "delay", "airframe", "wind", "noise"])]
 fn vec_env_step_flying(bencher: Bencher, effects: &str) {
-    let cfg = robust_task_with(effects);
-    let mut env = VecEnv::new(&cfg, ENVS, 1).unwrap();
-    env.reset();
-    let d = env.obs_dim();
-    let dist = disturbance_index(&cfg);
+    let (cfg, mut env, d, dist) = robust_env(effects);
     let mut actions = vec![0.0f32; ENVS * 4];
     let mut steps = [0u32; ENVS];
     bencher
         .counter(ItemsCount::new(ENVS * STEPS))
         .bench_local(|| {
             for _ in 0..STEPS {
-                let target = |i: usize| flight_target(steps[i]);
-                track_actions(
-                    env.observations(),
-                    d,
-                    cfg.action_scale,
-                    dist,
-                    target,
-                    &mut actions,
-                );
+                flying_actions(env.observations(), d, &cfg, dist, &steps, &mut actions);
                 env.step(black_box(&actions));
-                for (n, info) in steps.iter_mut().zip(env.infos()) {
-                    *n = if info.terminated || info.truncated {
-                        0
-                    } else {
-                        *n + 1
-                    };
-                }
+                advance_steps(&mut steps, env.infos());
             }
             black_box(env.rewards()[0])
         });
@@ -303,11 +314,7 @@ fn vec_env_step_flying(bencher: Bencher, effects: &str) {
 
 #[divan::bench]
 fn hover_controller(bencher: Bencher) {
-    let cfg = robust_task_with("perturbed");
-    let mut env = VecEnv::new(&cfg, ENVS, 1).unwrap();
-    env.reset();
-    let d = env.obs_dim();
-    let dist = disturbance_index(&cfg);
+    let (cfg, env, d, dist) = robust_env("perturbed");
     let obs = env.observations().to_vec();
     let mut actions = vec![0.0f32; ENVS * 4];
     bencher
@@ -324,11 +331,7 @@ fn hover_controller(bencher: Bencher) {
 /// that bench times besides the environment, to subtract from both of its variants.
 #[divan::bench]
 fn flying_controller(bencher: Bencher) {
-    let cfg = robust_task_with("perturbed");
-    let mut env = VecEnv::new(&cfg, ENVS, 1).unwrap();
-    env.reset();
-    let d = env.obs_dim();
-    let dist = disturbance_index(&cfg);
+    let (cfg, env, d, dist) = robust_env("perturbed");
     let obs = env.observations().to_vec();
     let infos = env.infos().to_vec();
     let mut actions = vec![0.0f32; ENVS * 4];
@@ -337,22 +340,8 @@ fn flying_controller(bencher: Bencher) {
         .counter(ItemsCount::new(ENVS * STEPS))
         .bench_local(|| {
             for _ in 0..STEPS {
-                let target = |i: usize| flight_target(steps[i]);
-                track_actions(
-                    black_box(&obs),
-                    d,
-                    cfg.action_scale,
-                    dist,
-                    target,
-                    &mut actions,
-                );
-                for (n, info) in steps.iter_mut().zip(black_box(&infos)) {
-                    *n = if info.terminated || info.truncated || *n >= 240 {
-                        0
-                    } else {
-                        *n + 1
-                    };
-                }
+                flying_actions(black_box(&obs), d, &cfg, dist, &steps, &mut actions);
+                advance_steps(&mut steps, black_box(&infos));
             }
             black_box(actions[0])
         });
