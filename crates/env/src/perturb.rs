@@ -1060,4 +1060,25 @@ mod tests {
         assert_eq!(a.get_word_pos(), b.get_word_pos());
         assert_eq!(a.next_u32(), b.next_u32());
     }
+
+    /// The fixed-length blocks of the per-step draws (3 gust and 12 noise normals) are the
+    /// slice sampler's values and leave the stream where it does, wedge and tail draws
+    /// included (20 000 blocks of 15 normals reach them thousands of times).
+    #[test]
+    fn fixed_length_blocks_are_the_slice_blocks() {
+        let mut a = ChaCha8Rng::seed_from_u64(11);
+        a.set_stream(STREAM_PERTURB);
+        let mut b = a.clone();
+        let (mut g, mut n) = ([0.0; 3], [0.0; 12]);
+        let mut y = [0.0; 12];
+        for i in 0..20_000 {
+            fill_standard_normal_n(&mut a, &mut g);
+            fill_standard_normal(&mut b, &mut y[..3]);
+            assert_eq!(g[..], y[..3], "gust block {i}");
+            fill_standard_normal_n(&mut a, &mut n);
+            fill_standard_normal(&mut b, &mut y);
+            assert_eq!(n, y, "noise block {i}");
+        }
+        assert_eq!(a.get_word_pos(), b.get_word_pos());
+    }
 }
