@@ -683,7 +683,9 @@ impl NavEnv {
             self.budget_z = b.step(self.budget_z, cost, self.budget_norm);
         }
         self.perturb.after_step();
-        // The believed state once, for the disturbance estimate and the observation.
+        // The believed state once, for the disturbance estimate and the observation; two
+        // branches, as in `write_obs_from`, because `observed` (a copy of the state) measured
+        // +44 instructions a step on the nominal path (callgrind, `vec_env_step_flying`).
         if self.perturb.perturbs_observations() {
             let (seen, seen_rpy) = self.perturb.observe(&st, rpy);
             if self.cfg.obs.disturbance {
