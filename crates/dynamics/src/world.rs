@@ -97,8 +97,8 @@ pub struct World {
 // `World::step_group` splits groups for kernels of 4, 2 and 1 lanes.
 const _: () = assert!(MAX_LANES == 4);
 
-/// The immutable part of a [`World`].
-#[derive(Debug)]
+/// The settings part of a [`World`], shared by its clones until one changes it (copy on write).
+#[derive(Debug, Clone)]
 struct Setup {
     params: DroneParams,
     config: SimConfig,
@@ -154,11 +154,16 @@ impl World {
         if self.setup.params == params {
             return;
         }
-        let config = self.setup.config;
-        match Arc::get_mut(&mut self.setup) {
-            Some(su) => *su = Setup::new(params, config),
-            None => self.setup = Arc::new(Setup::new(params, config)),
+        let su = Arc::make_mut(&mut self.setup);
+        // The floor's collision mesh (a sine and cosine per rim vertex: most of the cost of a
+        // new setup) depends only on the collision body, which the airframe spread keeps.
+        if params.collision_radius != su.params.collision_radius
+            || params.collision_height != su.params.collision_height
+        {
+            su.geometry = FloorGeometry::new(params.collision_radius, params.collision_height);
         }
+        su.consts = Consts::new(&params, &su.config);
+        su.params = params;
     }
 
     /// Replaces the rotor dynamics (e.g. a motor lag scaled per episode), keeping the drones,
@@ -173,15 +178,10 @@ impl World {
         if self.setup.config.motor == motor {
             return Ok(());
         }
-        let config = SimConfig {
-            motor,
-            ..self.setup.config
-        };
-        let params = self.setup.params;
-        match Arc::get_mut(&mut self.setup) {
-            Some(su) => *su = Setup::new(params, config),
-            None => self.setup = Arc::new(Setup::new(params, config)),
-        }
+        // Only the rotor model changes: the airframe constants and the floor's mesh stay.
+        let su = Arc::make_mut(&mut self.setup);
+        su.config.motor = motor;
+        su.motor = MotorStep::new(motor.as_ref(), su.config.dt());
         Ok(())
     }
 

@@ -390,6 +390,42 @@ fn set_params_changes_the_physics_and_back() {
     assert_eq!(a.drone(0), b.drone(0));
 }
 
+/// `set_params` keeps the floor's collision mesh when the collision body is unchanged and
+/// rebuilds it when it is not: either way, a tilted drone dropped onto the floor moves as in a
+/// world built with the new parameters, to the bit.
+#[test]
+fn set_params_is_a_world_built_with_those_params() {
+    let mut heavy = DroneParams::cf2x();
+    heavy.mass *= 1.1;
+    heavy.arm *= 0.95;
+    let mut wide = heavy;
+    wide.collision_radius *= 1.5;
+    wide.collision_height *= 0.7;
+    let start = DroneState::new(
+        [0.0, 0.0, 0.08],
+        quat_from_rpy([0.3, -0.2, 0.1]),
+        [0.0, 0.0, -0.5],
+        [0.0; 3],
+    );
+    for to in [heavy, wide] {
+        let mut changed = world_with(Physics::Pyb, DroneParams::cf2x(), None);
+        changed.set_drone(0, start);
+        let shared = changed.clone(); // the setup is shared: set_params must not touch it
+        changed.set_params(to);
+        assert_eq!(*shared.params(), DroneParams::cf2x());
+        let mut built = world_with(Physics::Pyb, to, None);
+        built.set_drone(0, start);
+        let mut touched = false;
+        for _ in 0..30 {
+            changed.step_control(&[[0.2 * HOVER_RPM; 4]]);
+            built.step_control(&[[0.2 * HOVER_RPM; 4]]);
+            assert_eq!(changed.drone(0), built.drone(0));
+            touched |= changed.drone(0).contact > 0;
+        }
+        assert!(touched, "the drone reached the floor");
+    }
+}
+
 #[test]
 fn set_motor_is_a_world_built_with_that_motor() {
     let lag = MotorParams {
