@@ -9,7 +9,8 @@
 # flagship validates during training (train.eval_every, train.eval_points): its *best*
 # checkpoints (best_checkpoint.json) are swept; the nominal flagship's final ones.
 # Usage: scripts/robustness.sh [OUT]
-#   (env: BIN, SEEDS="0 1 2 3 4" (nominal), ROBUST_SEEDS="5 6 7 8 9", EPISODES=100, JOBS=2)
+#   (env: BIN, SEEDS="0 1 2 3 4" (nominal), ROBUST_SEEDS="5 6 7 8 9", EPISODES=100, JOBS=2;
+#   README_ONLY=1 rewrites OUT/README.md from the tables and timings.txt already in OUT)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${BIN:-target/release/cppo}
@@ -18,9 +19,16 @@ seeds=${SEEDS:-0 1 2 3 4}
 robust_seeds=${ROBUST_SEEDS:-5 6 7 8 9}
 episodes=${EPISODES:-100}
 jobs=${JOBS:-2}
+start=$SECONDS
+if [[ ${README_ONLY:-0} == 1 ]]; then
+  for f in nominal.md robust.md timings.txt; do
+    [[ -f "$out/$f" ]] || { echo "error: README_ONLY=1 needs $out/$f (run the script once without it)" >&2; exit 1; }
+  done
+  total=$(sed -n 's/^robustness total: \([0-9]*\) s$/\1/p' "$out/timings.txt")
+  [[ -n $total ]] || { echo "error: $out/timings.txt: no 'robustness total: N s' line" >&2; exit 1; }
+else
 [[ -x "$bin" ]] || cargo build --release --locked
 mkdir -p "$out/runs"
-start=$SECONDS
 # $jobs runs side by side, each on the default threads (results do not depend on either).
 {
   for s in $seeds; do echo "nominal configs/cppo.toml $s"; done
@@ -38,19 +46,23 @@ for name in nominal robust; do
     --out "$out/$name" --quiet > "$out/$name.md"
   echo "robustness $name: $((SECONDS - t)) s"
 done
-echo "robustness total: $((SECONDS - start)) s" > "$out/timings.txt"
+total=$((SECONDS - start))
+echo "robustness total: $total s" > "$out/timings.txt"
+fi
 
 # Side by side: the pooled rows of both tables (5 seeds × 100 episodes per point).
 {
   echo "## Robustness: nominal vs robust flagship on crossing (issue 14)"
   echo
-  echo "Command: \`scripts/robustness.sh\` ($((SECONDS - start)) s on this machine). Nominal:"
+  echo "Command: \`scripts/robustness.sh\` ($total s on this machine). Nominal:"
   echo "\`configs/cppo.toml\`, seeds $seeds, final checkpoints. Robust: \`configs/cppo-robust.toml\`"
   echo "(every \`[env.perturb]\` effect on in training — lag drawn from [0, 30 ms] and a delay of 0–2"
   echo "steps per episode, mass and inertia ±20 %, KF and KM ±10 %, wind 0–2 m/s with gusts, realistic"
   echo "noise —, the last two actions, the disturbance observer (\`env.obs.disturbance\`) and the"
   echo "episode's delay (\`env.obs.action_delay\`) observed, ±25 % RPM authority, 4800 epochs with"
-  echo "decayed learning rates), seeds $robust_seeds, the *best* checkpoint of each run: validated every"
+  echo "decayed learning rates, the PID multiplier's integral bounded at 10"
+  echo "(\`algo.lagrange.integral_max\`, against its wind-up while the untrained policy crashes)),"
+  echo "seeds $robust_seeds, the *best* checkpoint of each run: validated every"
   echo "25 epochs on 50 of its own held-out episodes of the task and of each end of the stress set"
   echo "(\`train.eval_points\`), the best first by how many of those 9 settings meet the stress"
   echo "criterion below (\`train.eval_pass\`), then by its worst setting (chosen on the tuning seeds"

@@ -15,10 +15,12 @@
 //!   GFLOP/s (matrix-product FLOP of the full update, `Trainer::update_flop`) as a fraction of
 //!   that peak (of twice the peak on 2 threads).
 //!
-//! `robust_epoch_4096_steps` trains the robust flagship (`configs/cppo-robust.toml`, as a run
-//! would: its KL stop on) without (`nominal`) and with its `[env.perturb]` effects, one thread:
-//! the price of the effects in training throughput. The report after the table splits both
-//! epochs (CPU time, median of 8) into rollout and the rest.
+//! `robust_epoch_4096_steps` trains the robust flagship (`configs/cppo-robust.toml`) without
+//! (`nominal`) and with its `[env.perturb]` effects, one thread, the KL stop off on both sides:
+//! with it on, the two updates stop at different iterations and their difference swamps the
+//! environment's. So both epochs do the same update work and the difference is the price of
+//! the effects in training throughput. The report after the table splits both epochs (CPU
+//! time, median of 8) into rollout and the rest.
 //!
 //! One thread is reported in **CPU time** of the trainer's thread (Linux schedstat): on a
 //! shared machine a thread waiting for a core does not count, so the figure is what one core
@@ -66,6 +68,8 @@ fn robust_config(effects: &str) -> ExperimentConfig {
     cfg.train.epochs = usize::MAX / 2;
     cfg.train.wall_clock = false;
     cfg.train.threads = 1;
+    // The same update work with and without the effects (see the module docs).
+    cfg.algo.target_kl = 0.0;
     match effects {
         "nominal" => cfg.env.perturb = Default::default(),
         "perturbed" => {}
@@ -95,7 +99,7 @@ fn report_robust() {
         let mut tr = Trainer::new(robust_config(effects)).expect("the robust flagship is valid");
         let (r, rest) = median_epoch(&mut tr);
         let steps = tr.config().train.steps_per_epoch as f64;
-        rows.push(steps / (r + rest));
+        rows.push((steps / (r + rest), steps / r));
         println!(
             "robust flagship, {effects} [CPU time, median of 8 epochs; load {}]: epoch {:.1} ms = \
              {:.0} env steps/s; rollout {:.1} ms ({:.0} %), update and rest {:.1} ms",
@@ -108,8 +112,10 @@ fn report_robust() {
         );
     }
     println!(
-        "robust flagship: the effects cost {:.1} % of training env steps/s",
-        100.0 * (1.0 - rows[1] / rows[0])
+        "robust flagship: the effects cost {:.1} % of training env steps/s ({:.1} % of the \
+         rollout's)",
+        100.0 * (1.0 - rows[1].0 / rows[0].0),
+        100.0 * (1.0 - rows[1].1 / rows[0].1)
     );
 }
 
