@@ -17,7 +17,7 @@
 
 use std::sync::{Arc, Mutex, RwLock};
 
-use cppo_nets::parallel::{add_assign, chunk_ranges};
+use cppo_nets::parallel::{add_assign, chunk_ranges, sum_two_into, zero_add_into};
 use cppo_nets::{
     Adam, GaussianPolicy, PolicyWorkspace, PpoBatch, PpoStats, PpoSums, ValueNet, ValueWorkspace,
 };
@@ -315,7 +315,15 @@ impl Shared<'_> {
                 rows,
                 train,
                 clip,
-            } => self.gradient(i, start, rows, train, clip),
+            } => {
+                // Claims go network by network (policy chunks first, then the critics'), so
+                // that one thread's consecutive tasks share a network's weights in cache and
+                // the two threads start on the two heaviest tasks; the task (3 · chunk + net)
+                // owns its buffers whatever claims it, so the order changes no bit.
+                let chunks = rows.div_ceil(UPDATE_CHUNK_ROWS);
+                let task = 3 * (i % chunks) + i / chunks;
+                self.gradient(task, start, rows, train, clip)
+            }
             Job::Steps {
                 train,
                 chunks,
@@ -416,11 +424,20 @@ impl Shared<'_> {
     }
 }
 
-/// `dst` = the sum of the chunk gradients, in chunk order.
+/// `dst` = the sum of the chunk gradients, in chunk order, from zero (the first two chunks
+/// in one pass: the same bits as zeroing `dst` and adding each chunk in turn).
 fn sum_chunks<'t>(dst: &mut [f32], chunks: impl Iterator<Item = &'t Mutex<Task>>) {
-    dst.iter_mut().for_each(|x| *x = 0.0);
-    for t in chunks {
-        add_assign(dst, &t.lock().expect("update task lock").grads);
+    // Each network's steps lock only its own chunks' tasks: holding two is uncontended.
+    let mut chunks = chunks.map(|t| t.lock().expect("update task lock"));
+    match (chunks.next(), chunks.next()) {
+        (None, _) => dst.fill(0.0),
+        (Some(a), None) => zero_add_into(dst, &a.grads),
+        (Some(a), Some(b)) => {
+            sum_two_into(dst, &a.grads, &b.grads);
+            for t in chunks {
+                add_assign(dst, &t.grads);
+            }
+        }
     }
 }
 

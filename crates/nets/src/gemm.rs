@@ -221,8 +221,10 @@ mod avx {
     }
 
     /// Inner dimensions up to which a row block of A is packed on the stack (beyond, the
-    /// tiles read A where it is, with the same arithmetic).
-    const KC: usize = 512;
+    /// tiles read A where it is, with the same arithmetic). The stack buffer is zeroed on every
+    /// call: at 512 that was an 8 KB `memset` per product, about 2 % of an update of 64-wide
+    /// layers, whose inner dimensions are at most 64 (hidden widths up to 128 still pack).
+    const KC: usize = 128;
 
     /// One k step of a tile: `acc[r][v] = fma(A[r, p], B[p, v-th 8 columns], acc[r][v])`, with
     /// `col(r)` = A[r, p] and `brow` the tile's columns of B's row p.
@@ -473,6 +475,9 @@ mod tests {
             (30, 32, 64),
             (5, 3, 8),
             (2, 9, 25),
+            // Inner dimensions at and beyond `KC`: packed, then read where A is.
+            (6, 128, 16),
+            (5, 200, 25),
         ] {
             for a_trans in [false, true] {
                 for which in 0..6 {
