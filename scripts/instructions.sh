@@ -8,11 +8,14 @@
 #   each variant (nominal, every effect, one effect at a time) run for 10 and for 30 samples
 #   of 480 env steps; the difference over the 20 extra samples is the count per env step, so
 #   the set-up cancels out.
-# - training: `cppo train` of `configs/cppo-robust.toml` with the KL stop off (the same
-#   update work on both sides), with and without its `[env.perturb]` effects, for 2 and for
-#   4 epochs; the difference is the count of 2 epochs.
+# - training: `cppo train` of `configs/cppo-robust.toml` on one thread (callgrind serialises
+#   threads, and the update crew's spinning would count) with the KL stop off (the same
+#   update work on both sides) and epochs of 1024 env steps (callgrind runs the update's
+#   vector code about a thousand times slower than the CPU; the update's work per env step
+#   does not depend on the epoch's length), with and without its `[env.perturb]` effects,
+#   for 1 and for 3 epochs; the difference over 2 epochs is the count per env step.
 #
-# Needs valgrind (`apt-get install valgrind`). Takes about 15 minutes on the 2-core VM.
+# Needs valgrind (`apt-get install valgrind`). Takes about 10 minutes on the 2-core VM.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-results/robustness/instructions.txt}
@@ -26,8 +29,11 @@ trap 'rm -rf "$tmp"' EXIT
 
 # Instructions of one callgrind run (its "Collected" total).
 collected() {
-    valgrind --tool=callgrind --callgrind-out-file="$tmp/cg.out" "$@" 2>&1 >/dev/null |
-        sed -n 's/.*Collected : \([0-9]*\).*/\1/p'
+    local n
+    n=$(valgrind --tool=callgrind --callgrind-out-file="$tmp/cg.out" "$@" 2>&1 >/dev/null |
+        sed -n 's/.*Collected : \([0-9]*\).*/\1/p')
+    [[ $n =~ ^[0-9]+$ ]] || { echo "error: callgrind counted nothing for: $*" >&2; return 1; }
+    echo "$n"
 }
 
 # The robust flagship trained for $1 epochs, KL stop off; the rest of the arguments are added.
@@ -35,8 +41,10 @@ train() {
     local epochs=$1
     shift
     collected target/release/cppo train --config configs/cppo-robust.toml \
-        --set algo.target_kl=0 --set train.epochs="$epochs" --set train.eval_every=1000 \
-        "$@" --out "$tmp/run"
+        --set algo.target_kl=0 --set train.threads=1 --set train.epochs="$epochs" \
+        --set train.steps_per_epoch=1024 \
+        --set train.eval_every=1000 \
+        "$@" --force --out "$tmp/run"
 }
 
 {
@@ -49,13 +57,13 @@ train() {
             echo "$e $(((z - a) / (20 * 480)))"
         done
     done
-    echo "## training: cppo train configs/cppo-robust.toml, KL stop off: instructions per epoch of 4096 env steps"
-    a=$(train 2 --set 'env.perturb={}')
-    z=$(train 4 --set 'env.perturb={}')
-    echo "nominal $(((z - a) / 2))"
-    a=$(train 2)
-    z=$(train 4)
-    echo "perturbed $(((z - a) / 2))"
+    echo "## training: cppo train configs/cppo-robust.toml, KL stop off: instructions per env step"
+    a=$(train 1 --set 'env.perturb={}')
+    z=$(train 3 --set 'env.perturb={}')
+    echo "nominal $(((z - a) / 2048))"
+    a=$(train 1)
+    z=$(train 3)
+    echo "perturbed $(((z - a) / 2048))"
 } | tee "$tmp/report"
 
 python3 - "$tmp/report" <<'PY' | tee -a "$tmp/report"
