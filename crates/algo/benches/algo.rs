@@ -19,13 +19,15 @@
 //! (`nominal`) and with its `[env.perturb]` effects, one thread, the KL stop off on both sides:
 //! with it on, the two updates stop at different iterations and their difference swamps the
 //! environment's. So both epochs do the same update work and the difference is the price of
-//! the effects in training throughput. The report after the table splits both epochs (CPU
-//! time, median of 8) into rollout and the rest.
+//! the effects in training throughput. The report after the table gives both sides' fastest
+//! epoch and fastest rollout of 8 (wall clock).
 //!
 //! One thread is reported in **CPU time** of the trainer's thread (Linux schedstat): on a
 //! shared machine a thread waiting for a core does not count, so the figure is what one core
 //! delivers. Two threads are reported in wall-clock time, the fastest of the epochs, next to
-//! the load average: they are only meaningful on an otherwise idle machine.
+//! the load average: they are only meaningful on an otherwise idle machine. One thread's
+//! fastest epoch by the wall clock is printed too: some VMs advance the thread CPU clock in
+//! scheduler ticks (4 ms on the VM of December 2026), coarse against a 100 ms epoch.
 
 use std::time::Instant;
 
@@ -78,37 +80,35 @@ fn robust_config(effects: &str) -> ExperimentConfig {
     cfg
 }
 
-/// Median CPU-time epoch (rollout, rest) of 8, after one warm-up epoch.
-fn median_epoch(tr: &mut Trainer) -> (f64, f64) {
+/// The fastest epoch and the fastest rollout of 8 by the wall clock (seconds), after one
+/// warm-up epoch. Wall clock, not the thread's CPU clock: some VMs advance that in scheduler
+/// ticks (4 ms here), as long as a rollout.
+fn fastest_epoch(tr: &mut Trainer) -> (f64, f64) {
     tr.run_epoch().expect("finite");
-    let mut epochs: Vec<(f64, f64)> = (0..8)
-        .map(|_| {
-            tr.run_epoch().expect("finite");
-            let t = tr.last_timing();
-            let cpu = |p: &cppo_algo::timing::Phase| p.cpu_s.unwrap_or(p.wall_s);
-            (cpu(&t.rollout), cpu(&t.update) + cpu(&t.other))
-        })
-        .collect();
-    epochs.sort_by(|a, b| (a.0 + a.1).total_cmp(&(b.0 + b.1)));
-    epochs[epochs.len() / 2]
+    let (mut epoch, mut rollout) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..8 {
+        tr.run_epoch().expect("finite");
+        let t = tr.last_timing();
+        epoch = epoch.min(t.rollout.wall_s + t.update.wall_s + t.other.wall_s);
+        rollout = rollout.min(t.rollout.wall_s);
+    }
+    (epoch, rollout)
 }
 
 fn report_robust() {
     let mut rows = Vec::new();
     for effects in ["nominal", "perturbed"] {
         let mut tr = Trainer::new(robust_config(effects)).expect("the robust flagship is valid");
-        let (r, rest) = median_epoch(&mut tr);
+        let (epoch, rollout) = fastest_epoch(&mut tr);
         let steps = tr.config().train.steps_per_epoch as f64;
-        rows.push((steps / (r + rest), steps / r));
+        rows.push((steps / epoch, steps / rollout));
         println!(
-            "robust flagship, {effects} [CPU time, median of 8 epochs; load {}]: epoch {:.1} ms = \
-             {:.0} env steps/s; rollout {:.1} ms ({:.0} %), update and rest {:.1} ms",
+            "robust flagship, {effects} [wall clock, fastest of 8 epochs; load {}]: epoch {:.1} ms \
+             = {:.0} env steps/s; fastest rollout {:.1} ms",
             loadavg(),
-            1e3 * (r + rest),
-            steps / (r + rest),
-            1e3 * r,
-            100.0 * r / (r + rest),
-            1e3 * rest
+            1e3 * epoch,
+            steps / epoch,
+            1e3 * rollout,
         );
     }
     println!(
@@ -254,10 +254,14 @@ fn report(kind: AlgoKind, threads: usize, peak: f64) {
     let flop = tr.update_flop();
     let steps = tr.config().train.steps_per_epoch as f64;
     let mut epochs = Vec::new();
+    // The fastest epoch by the wall clock too: some VMs advance the thread CPU clock in
+    // scheduler ticks (4 ms here), coarse against a 100 ms epoch.
+    let mut fastest_wall = f64::INFINITY;
     for _ in 0..8 {
         tr.run_epoch().expect("finite");
         let t = tr.last_timing();
         let phases = [t.rollout, t.update, t.other];
+        fastest_wall = fastest_wall.min(phases.iter().map(|p| p.wall_s).sum::<f64>());
         let secs: Vec<f64> = if threads == 1 {
             phases.iter().map(|p| p.cpu_s.unwrap_or(p.wall_s)).collect()
         } else {
@@ -299,6 +303,14 @@ fn report(kind: AlgoKind, threads: usize, peak: f64) {
         ceiling,
         threads
     );
+    if threads == 1 {
+        println!(
+            "{kind:?}, 1 thread(s) [wall clock, fastest of the 8 epochs]: epoch {:.1} ms = {:.0} \
+             env steps/s",
+            1e3 * fastest_wall,
+            steps / fastest_wall
+        );
+    }
 }
 
 #[divan::bench(args = [1, 2], sample_count = 10, sample_size = 1)]
