@@ -53,7 +53,8 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       random-heading random-heading2 random-heading3 random-heading4 random-heading5 random-block2 random-velocity2 random-waypoint random-waypoint2 random-pathreward random-pathreward2 random-pathreward3 random-pathreward4 random-rate random-zone random-rate2 random-budget random-lookahead robust-warmup \
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small \
       robust-observer robust-observer2 robust-seeds robust-budget2 robust-delay2 robust-delayobs \
-      robust-delayobs-decay robust-delayobs-points robust-delayobs-pass robust-lag50 robust-antiwindup random-validated random-antiwindup; do
+      robust-delayobs-decay robust-delayobs-points robust-delayobs-pass robust-lag50 robust-antiwindup random-validated random-antiwindup \
+      random-margin; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
   # The validated random-layout runs' best checkpoints on the compare's eval seed.
