@@ -11,7 +11,7 @@ use crate::hyperparams::{
 };
 use crate::lagrange::Multiplier;
 use crate::metrics::EpochMetrics;
-use crate::parallel::{UpdateNets, Workers};
+use crate::parallel::{step_envs, UpdateNets, Workers};
 use crate::rollout::{EpisodeTotals, RolloutBuffer};
 use crate::timing::{EpochTiming, Stamp};
 use crate::update::{ppo_update, MinibatchBuffer, UpdateParts, UpdateStats};
@@ -531,7 +531,7 @@ impl Trainer {
                 &mut buf.value_c[lo..hi],
             );
             let acts = &buf.act.as_slice().expect("contiguous")[lo * act_dim..hi * act_dim];
-            self.venv.step(acts);
+            step_envs(&mut self.venv, acts, self.workers.threads());
             buf.rew[lo..hi].copy_from_slice(self.venv.rewards());
             buf.cost[lo..hi].copy_from_slice(self.venv.costs());
             buf.terminated[lo..hi].copy_from_slice(self.venv.terminated());

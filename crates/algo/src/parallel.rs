@@ -17,6 +17,7 @@
 
 use std::sync::{Arc, Mutex, RwLock};
 
+use cppo_env::{VecEnv, VecEnvShard, ACT_DIM};
 use cppo_nets::parallel::{add_assign, chunk_ranges, sum_two_into, zero_add_into};
 use cppo_nets::{
     Adam, GaussianPolicy, PolicyWorkspace, PpoBatch, PpoStats, PpoSums, ValueNet, ValueWorkspace,
@@ -239,6 +240,33 @@ impl Workers {
                 .zip(v_c.chunks_mut(rows))
                 .for_each(job),
         }
+    }
+}
+
+/// A rollout step of `venv` with `actions` on `threads` threads: the environments in runs of
+/// whole lane groups (the physics steps four drones at a time), one run per thread, each
+/// stepped where `rayon::join` puts it — inside the trainer's pool, as the whole epoch runs
+/// there. The same bits as [`VecEnv::step`] (see [`VecEnv::shards`]).
+pub(crate) fn step_envs(venv: &mut VecEnv, actions: &[f32], threads: usize) {
+    let n = venv.num_envs();
+    if threads <= 1 || n <= 4 {
+        venv.step(actions);
+        return;
+    }
+    let per_shard = n.div_ceil(threads).next_multiple_of(4);
+    step_shards(venv.shards(per_shard), actions);
+}
+
+/// Steps the first shard here and the rest beside it (recursively: no allocation).
+fn step_shards<'a>(mut shards: impl Iterator<Item = VecEnvShard<'a>> + Send, actions: &[f32]) {
+    let Some(mut first) = shards.next() else {
+        return;
+    };
+    let (mine, rest) = actions.split_at(first.len() * ACT_DIM);
+    if rest.is_empty() {
+        first.step(mine);
+    } else {
+        rayon::join(|| first.step(mine), || step_shards(shards, rest));
     }
 }
 

@@ -114,4 +114,4 @@ pub use task::{
     obs_dim, obs_layout, CrashKind, EnvSnapshot, NavEnv, StepInfo, ACTION_DELAY_OBS, ACT_DIM,
     OBSTACLE_FEATURES, SAFETY_BUDGET_OBS,
 };
-pub use vec_env::{stream_rng, RngState, VecEnv, VecEnvSnapshot};
+pub use vec_env::{stream_rng, RngState, VecEnv, VecEnvShard, VecEnvSnapshot};

@@ -143,22 +143,52 @@ impl VecEnv {
 
     /// Steps every environment with its row of `actions` (N × 4); finished episodes restart.
     pub fn step(&mut self, actions: &[f32]) {
-        let width = self.obs_dim;
-        // Physics of all copies batched four at a time; bit for bit the per-copy results.
-        NavEnv::step_many(&mut self.envs, actions, &mut self.obs, &mut self.infos);
-        for i in 0..self.envs.len() {
-            let info = self.infos[i];
-            self.rewards[i] = info.reward as f32;
-            self.costs[i] = info.cost as f32;
-            self.terminated[i] = info.terminated;
-            self.truncated[i] = info.truncated;
-            if info.terminated || info.truncated {
-                let row = &mut self.obs[i * width..(i + 1) * width];
-                self.final_obs[i * width..(i + 1) * width].copy_from_slice(row);
-                let episode_seed = self.seeders[i].next_u64();
-                self.envs[i].reset(episode_seed, row);
-            }
+        let n = self.envs.len();
+        for mut shard in self.shards(n) {
+            shard.step(actions);
         }
+    }
+
+    /// The environments in runs of `envs_per_shard` (at least 1; the last run shorter), in
+    /// order, each with its rows of every output: stepping every shard with its rows of the
+    /// actions ([`VecEnvShard::step`]) is [`VecEnv::step`], bit for bit, whatever the split
+    /// and whichever thread steps which shard (an environment's step reads and writes only its
+    /// own state, rows and episode-seed stream). For callers that step the shards on threads.
+    pub fn shards(&mut self, envs_per_shard: usize) -> impl Iterator<Item = VecEnvShard<'_>> {
+        let k = envs_per_shard.max(1);
+        let w = self.obs_dim;
+        self.envs
+            .chunks_mut(k)
+            .zip(self.seeders.chunks_mut(k))
+            .zip(self.obs.chunks_mut(k * w))
+            .zip(self.final_obs.chunks_mut(k * w))
+            .zip(self.rewards.chunks_mut(k))
+            .zip(self.costs.chunks_mut(k))
+            .zip(self.terminated.chunks_mut(k))
+            .zip(self.truncated.chunks_mut(k))
+            .zip(self.infos.chunks_mut(k))
+            .map(
+                move |(
+                    (
+                        ((((((envs, seeders), obs), final_obs), rewards), costs), terminated),
+                        truncated,
+                    ),
+                    infos,
+                )| {
+                    VecEnvShard {
+                        envs,
+                        seeders,
+                        width: w,
+                        obs,
+                        final_obs,
+                        rewards,
+                        costs,
+                        terminated,
+                        truncated,
+                        infos,
+                    }
+                },
+            )
     }
 
     /// Ends environment `i`'s episode now (the trainer's cut of PPO-EarlyTerminated): its
@@ -232,5 +262,54 @@ impl VecEnv {
             self.envs[i].write_obs(&mut self.obs[i * width..(i + 1) * width]);
         }
         Ok(())
+    }
+}
+
+/// A run of consecutive environments of a [`VecEnv`] and their rows of every output (see
+/// [`VecEnv::shards`]).
+#[derive(Debug)]
+pub struct VecEnvShard<'a> {
+    envs: &'a mut [NavEnv],
+    seeders: &'a mut [ChaCha8Rng],
+    width: usize,
+    obs: &'a mut [f32],
+    final_obs: &'a mut [f32],
+    rewards: &'a mut [f32],
+    costs: &'a mut [f32],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+    infos: &'a mut [StepInfo],
+}
+
+impl VecEnvShard<'_> {
+    /// Number of environments in the shard.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// True for a shard without environments.
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// Steps the shard's environments with their rows of `actions` (`len()` × 4, the
+    /// shard's own rows, not the whole batch's); finished episodes restart.
+    pub fn step(&mut self, actions: &[f32]) {
+        let width = self.width;
+        // Physics of all copies batched four at a time; bit for bit the per-copy results.
+        NavEnv::step_many(self.envs, actions, self.obs, self.infos);
+        for i in 0..self.envs.len() {
+            let info = self.infos[i];
+            self.rewards[i] = info.reward as f32;
+            self.costs[i] = info.cost as f32;
+            self.terminated[i] = info.terminated;
+            self.truncated[i] = info.truncated;
+            if info.terminated || info.truncated {
+                let row = &mut self.obs[i * width..(i + 1) * width];
+                self.final_obs[i * width..(i + 1) * width].copy_from_slice(row);
+                let episode_seed = self.seeders[i].next_u64();
+                self.envs[i].reset(episode_seed, row);
+            }
+        }
     }
 }

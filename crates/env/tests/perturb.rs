@@ -404,6 +404,45 @@ fn batched_steps_match_one_by_one_with_every_effect() {
     }
 }
 
+/// `VecEnv::shards` stepped shard by shard, in any order (here: runs of 3, last first, as
+/// threads might finish them), is `VecEnv::step` to the bit, episode restarts included.
+#[test]
+fn vec_env_shards_step_bit_for_bit_like_one_batch() {
+    let cfg = everything();
+    let n = 7;
+    let mut whole = VecEnv::new(&cfg, n, 11).unwrap();
+    whole.reset();
+    let mut sharded = whole.clone();
+    let mut restarts = 0;
+    for k in 0..150 {
+        let acts: Vec<f32> = actions(n, k).into_iter().flatten().collect();
+        whole.step(&acts);
+        let mut shards: Vec<VecEnvShard<'_>> = sharded.shards(3).collect();
+        assert_eq!(
+            shards.iter().map(|s| s.len()).collect::<Vec<_>>(),
+            [3, 3, 1]
+        );
+        for (i, shard) in shards.iter_mut().enumerate().rev() {
+            shard.step(&acts[i * 3 * 4..(i * 3 + shard.len()) * 4]);
+        }
+        let bits = |v: &VecEnv| {
+            let f = |x: &[f32]| x.iter().map(|y| y.to_bits()).collect::<Vec<_>>();
+            (
+                f(v.observations()),
+                f(v.final_observations()),
+                f(v.rewards()),
+                f(v.costs()),
+            )
+        };
+        assert_eq!(bits(&whole), bits(&sharded), "step {k}");
+        assert_eq!(whole.terminated(), sharded.terminated());
+        assert_eq!(whole.truncated(), sharded.truncated());
+        assert_eq!(whole.infos(), sharded.infos());
+        restarts += whole.terminated().iter().filter(|&&t| t).count();
+    }
+    assert!(restarts > 0, "some episodes ended and restarted");
+}
+
 #[test]
 fn bad_settings_name_their_key() {
     type Edit = fn(&mut PerturbConfig);
