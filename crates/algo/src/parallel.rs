@@ -244,7 +244,7 @@ impl Workers {
 }
 
 /// A rollout step of `venv` with `actions` on `threads` threads: the environments in runs of
-/// whole lane groups (the physics steps four drones at a time), one run per thread, each
+/// whole lane groups (the physics steps four drones at a time), at most one run per thread, each
 /// stepped where `rayon::join` puts it — inside the trainer's pool, as the whole epoch runs
 /// there. The same bits as [`VecEnv::step`] (see [`VecEnv::shards`]).
 pub(crate) fn step_envs(venv: &mut VecEnv, actions: &[f32], threads: usize) {
