@@ -73,7 +73,7 @@ impl Drop for StopOnDrop<'_> {
 }
 
 /// Spins, then yields, until `ready()`.
-fn wait_until(mut ready: impl FnMut() -> bool) {
+pub(crate) fn wait_until(mut ready: impl FnMut() -> bool) {
     let mut spins = 0u32;
     while !ready() {
         if spins < SPINS_BEFORE_YIELD {

@@ -15,6 +15,7 @@
 //! (each task gathers its own rows of the rollout), then the three networks' chunk sums and
 //! optimiser steps side by side.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 
 use cppo_env::{VecEnv, VecEnvShard, ACT_DIM};
@@ -23,7 +24,7 @@ use cppo_nets::{
     Adam, GaussianPolicy, PolicyWorkspace, PpoBatch, PpoStats, PpoSums, ValueNet, ValueWorkspace,
 };
 
-use crate::crew::{Crew, CrewRun};
+use crate::crew::{wait_until, Crew, CrewRun};
 use crate::rollout::RolloutBuffer;
 use crate::update::{gather, gather_rows, PassOrder};
 use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis, Slice};
@@ -290,24 +291,52 @@ pub(crate) struct StepNorms {
     pub cost: Option<f64>,
 }
 
-/// A step of the crew: the chunk gradients of one minibatch, or the optimiser steps.
+/// A minibatch's chunk gradients: rows `start..start + rows` of the pass order.
 #[derive(Debug, Clone, Copy)]
-enum Job {
-    /// Rows `start..start + rows` of the pass order.
-    Gradients {
-        start: usize,
-        rows: usize,
-        train: Train,
-        clip: f32,
-    },
-    /// Each network in `train`: its chunk gradients summed in chunk order (the policy's with
-    /// the entropy bonus `ent_coef`), then its clipped Adam step.
-    Steps {
-        train: Train,
-        chunks: usize,
-        max_norm: Option<f64>,
-        ent_coef: f32,
-    },
+struct GradientsJob {
+    start: usize,
+    rows: usize,
+    train: Train,
+    clip: f32,
+}
+
+/// The optimiser steps of the networks in `train`: each one's chunk gradients summed in
+/// chunk order (the policy's with the entropy bonus `ent_coef`), then its clipped Adam step.
+#[derive(Debug, Clone, Copy)]
+struct StepsJob {
+    train: Train,
+    chunks: usize,
+    max_norm: Option<f64>,
+    ent_coef: f32,
+}
+
+/// A step of the crew: the optimiser steps of the last minibatch (tasks `0..3`, one per
+/// network), then the chunk gradients of the next (the following `3 · chunks` tasks), either
+/// of them possibly absent. Both in one hand-over: a network's gradient task waits only for
+/// that network's own step, so a thread done with one step goes on to the gradients of the
+/// networks already stepped instead of waiting for the slowest step.
+#[derive(Debug, Clone, Copy)]
+struct Job {
+    steps: Option<StepsJob>,
+    gradients: Option<GradientsJob>,
+}
+
+impl Job {
+    /// Tasks before the gradients' first.
+    fn step_tasks(&self) -> usize {
+        if self.steps.is_some() {
+            NETS.len()
+        } else {
+            0
+        }
+    }
+
+    fn tasks(&self) -> usize {
+        self.step_tasks()
+            + self
+                .gradients
+                .map_or(0, |g| NETS.len() * g.rows.div_ceil(UPDATE_CHUNK_ROWS))
+    }
 }
 
 /// Everything the crew's tasks reach, behind locks: a lock is only ever taken by one task at
@@ -323,6 +352,9 @@ struct Shared<'a> {
     order: RwLock<&'a mut PassOrder>,
     rollout: &'a RolloutBuffer,
     norms: [Mutex<Option<f64>>; 3],
+    /// Network `k`'s parameters are final for the current crew step: its optimiser step of
+    /// the step is done, or it has none. Its gradient tasks wait for this.
+    stepped: [AtomicBool; 3],
 }
 
 const NETS: [Net; 3] = [Net::Policy, Net::Reward, Net::Cost];
@@ -337,28 +369,29 @@ fn wanted(train: Train, net: Net) -> bool {
 
 impl Shared<'_> {
     fn run(&self, job: Job, i: usize) {
-        match job {
-            Job::Gradients {
-                start,
-                rows,
-                train,
-                clip,
-            } => {
-                // Claims go network by network (policy chunks first, then the critics'), so
-                // that one thread's consecutive tasks share a network's weights in cache and
-                // the two threads start on the two heaviest tasks; the task (3 · chunk + net)
-                // owns its buffers whatever claims it, so the order changes no bit.
-                let chunks = rows.div_ceil(UPDATE_CHUNK_ROWS);
-                let task = 3 * (i % chunks) + i / chunks;
-                self.gradient(task, start, rows, train, clip)
+        let steps = job.step_tasks();
+        if i < steps {
+            if let Some(s) = job.steps {
+                self.step(i, s.train, s.chunks, s.max_norm, s.ent_coef);
             }
-            Job::Steps {
-                train,
-                chunks,
-                max_norm,
-                ent_coef,
-            } => self.step(i, train, chunks, max_norm, ent_coef),
+            self.stepped[i].store(true, Ordering::Release);
+            return;
         }
+        let Some(g) = job.gradients else { return };
+        // Claims go network by network (policy chunks first, then the critics'), so that one
+        // thread's consecutive tasks share a network's weights in cache and the two threads
+        // start on the two heaviest tasks; the task (3 · chunk + net) owns its buffers whatever
+        // claims it, so the order changes no bit.
+        let i = i - steps;
+        let chunks = g.rows.div_ceil(UPDATE_CHUNK_ROWS);
+        let (net, chunk) = (i / chunks, i % chunks);
+        if !wanted(g.train, NETS[net]) {
+            return;
+        }
+        // The step writes the parameters this gradient reads and reads the chunk gradients
+        // it overwrites.
+        wait_until(|| self.stepped[net].load(Ordering::Acquire));
+        self.gradient(3 * chunk + net, g.start, g.rows, g.train, g.clip)
     }
 
     /// Task `i` of a minibatch: its network's gradient on its chunk of the rows.
@@ -486,27 +519,60 @@ impl UpdateCrew<'_, '_> {
             .shuffle(rng);
     }
 
-    /// Sets each network in `train` to its gradient on rows `start..start + rows` of the
-    /// pass order (chunk gradients computed in parallel, kept for [`Self::steps`]); returns
-    /// the losses.
-    pub(crate) fn gradients(
+    /// In one hand-over to the crew: the optimiser steps (`steps`: rows, networks, clipping
+    /// norm) of the networks on the gradients last computed, then (`next`: start, rows,
+    /// networks, clip) each network's gradient on rows `start..start + rows` of the pass
+    /// order, kept for the next steps. Returns the steps' pre-clip norms (`None`: not
+    /// stepped) and the gradients' losses. The same bits as the steps and the gradients in
+    /// two hand-overs.
+    pub(crate) fn steps_then_gradients(
         &self,
-        start: usize,
-        rows: usize,
-        train: Train,
-        clip: f32,
+        steps: Option<(usize, Train, Option<f64>)>,
+        next: Option<(usize, usize, Train, f32)>,
         ent_coef: f32,
-    ) -> MinibatchLosses {
-        let chunks = rows.div_ceil(UPDATE_CHUNK_ROWS);
-        self.run.run(
-            Job::Gradients {
+    ) -> (StepNorms, Option<MinibatchLosses>) {
+        let job = Job {
+            steps: steps.map(|(rows, train, max_norm)| StepsJob {
+                train,
+                chunks: rows.div_ceil(UPDATE_CHUNK_ROWS),
+                max_norm,
+                ent_coef,
+            }),
+            gradients: next.map(|(start, rows, train, clip)| GradientsJob {
                 start,
                 rows,
                 train,
                 clip,
-            },
-            3 * chunks,
-        );
+            }),
+        };
+        for (k, (norm, stepped)) in self
+            .shared
+            .norms
+            .iter()
+            .zip(&self.shared.stepped)
+            .enumerate()
+        {
+            *norm.lock().expect("norm lock") = None;
+            let steps_now = job.steps.is_some_and(|s| wanted(s.train, NETS[k]));
+            // Published to the crew with the step (the crew's claim lock orders it).
+            stepped.store(!steps_now, Ordering::Release);
+        }
+        self.run.run(job, job.tasks());
+        let norm = |k: usize| *self.shared.norms[k].lock().expect("norm lock");
+        let norms = StepNorms {
+            policy: norm(0),
+            reward: norm(1),
+            cost: norm(2),
+        };
+        let losses = job
+            .gradients
+            .map(|g| self.losses(g.rows, g.train, ent_coef));
+        (norms, losses)
+    }
+
+    /// The losses of the gradients just computed on `rows` rows for the networks in `train`.
+    fn losses(&self, rows: usize, train: Train, ent_coef: f32) -> MinibatchLosses {
+        let chunks = rows.div_ceil(UPDATE_CHUNK_ROWS);
         let tasks = &self.shared.tasks[..3 * chunks];
         let of = |k: usize| {
             tasks
@@ -533,35 +599,6 @@ impl UpdateCrew<'_, '_> {
             }
         }
         out
-    }
-
-    /// The optimiser steps of the networks in `train` on the gradients of the last
-    /// [`Self::gradients`] of `rows` rows, in parallel; returns their pre-clip norms.
-    pub(crate) fn steps(
-        &self,
-        rows: usize,
-        train: Train,
-        max_norm: Option<f64>,
-        ent_coef: f32,
-    ) -> StepNorms {
-        for n in &self.shared.norms {
-            *n.lock().expect("norm lock") = None;
-        }
-        self.run.run(
-            Job::Steps {
-                train,
-                chunks: rows.div_ceil(UPDATE_CHUNK_ROWS),
-                max_norm,
-                ent_coef,
-            },
-            3,
-        );
-        let norm = |k: usize| *self.shared.norms[k].lock().expect("norm lock");
-        StepNorms {
-            policy: norm(0),
-            reward: norm(1),
-            cost: norm(2),
-        }
     }
 
     /// Runs `f` on the policy (no task runs meanwhile).
@@ -592,6 +629,7 @@ impl Workers {
             order: RwLock::new(order),
             rollout,
             norms: Default::default(),
+            stepped: Default::default(),
         };
         let task: &(dyn Fn(Job, usize) + Sync) = &|job: Job, i: usize| shared.run(job, i);
         Crew::scope(helpers, task, |run| {

@@ -8,7 +8,7 @@
 
 use crate::hyperparams::AlgoConfig;
 use crate::kl_stop::KlStop;
-use crate::parallel::{Train, UpdateNets, Workers};
+use crate::parallel::{MinibatchLosses, StepNorms, Train, UpdateNets, Workers};
 use crate::rollout::RolloutBuffer;
 use cppo_nets::{approx_kl, Adam, ValueNet};
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis, Slice};
@@ -191,8 +191,50 @@ pub(crate) fn ppo_update(
         vr_opt: &mut *vr_opt,
         vc_opt: &mut *vc_opt,
     };
+    // A minibatch's optimiser steps are handed to the crew together with the next
+    // minibatch's gradients (one hand-over instead of two; the same bits): `pending` holds
+    // the steps not yet taken, with what their accounting needs.
+    struct Pending {
+        rows: usize,
+        steps: Train,
+        losses: MinibatchLosses,
+    }
+    let mut account = |p: Pending, norms: StepNorms| {
+        let losses = p.losses;
+        if let (Some(s), Some(norm)) = (losses.ppo, norms.policy) {
+            stats.note_grad_norm(norm, "the policy gradient norm");
+            stats.iters += 1;
+            stats.kl += s.approx_kl;
+            stats.clip_frac += s.clip_frac;
+            stats.entropy += s.entropy;
+            stats.policy_loss += s.policy_loss;
+            stats.loss_finite &= s.loss.is_finite();
+        }
+        if let (Some(l), Some(norm)) = (losses.mse_r, norms.reward) {
+            stats.value_loss_r += l;
+            stats.note_grad_norm(norm, "the reward-critic gradient norm");
+            critic_steps_r += 1;
+        }
+        if let (Some(l), Some(norm)) = (losses.mse_c, norms.cost) {
+            stats.value_loss_c += l;
+            stats.note_grad_norm(norm, "the cost-critic gradient norm");
+            critic_steps_c += 1;
+        }
+    };
     let kl_logp = &mut batch.logp;
-    workers.update(nets, &mut batch.order, rollout, |crew| {
+    let batch_kl = workers.update(nets, &mut batch.order, rollout, |crew| {
+        let mut pending: Option<Pending> = None;
+        let mut batch_kl = f64::NAN;
+        // Takes the pending steps, alone (`next = None`) or with the next gradients.
+        let mut flush = |pending: &mut Option<Pending>, next| match pending.take() {
+            Some(p) => {
+                let steps = Some((p.rows, p.steps, max_norm));
+                let (norms, losses) = crew.steps_then_gradients(steps, next, ent);
+                account(p, norms);
+                losses
+            }
+            None => crew.steps_then_gradients(None, next, ent).1,
+        };
         'epochs: for _ in 0..algo.update_epochs {
             crew.shuffle(rng_shuffle);
             let mut start = 0;
@@ -203,7 +245,7 @@ pub(crate) fn ppo_update(
                     reward: critics_in_loop,
                     cost: critics_in_loop && train_cost,
                 };
-                let losses = crew.gradients(start, m, train, clip, ent);
+                let losses = flush(&mut pending, Some((start, m, train, clip))).unwrap_or_default();
                 start += m;
                 let step_policy = match losses.ppo {
                     Some(s) if kl_stop.skip_step(s.approx_kl) => {
@@ -213,38 +255,26 @@ pub(crate) fn ppo_update(
                     Some(_) => true,
                     None => false,
                 };
-                let steps = Train {
-                    policy: step_policy,
-                    reward: losses.mse_r.is_some(),
-                    cost: losses.mse_c.is_some(),
-                };
-                let norms = crew.steps(m, steps, max_norm, ent);
-                if let (Some(s), Some(norm)) = (losses.ppo, norms.policy) {
-                    stats.note_grad_norm(norm, "the policy gradient norm");
-                    stats.iters += 1;
-                    stats.kl += s.approx_kl;
-                    stats.clip_frac += s.clip_frac;
-                    stats.entropy += s.entropy;
-                    stats.policy_loss += s.policy_loss;
-                    stats.loss_finite &= s.loss.is_finite();
+                if let (true, Some(s)) = (step_policy, losses.ppo) {
                     policy_stopped = kl_stop.stop_after_step(s.approx_kl);
                 }
-                if let (Some(l), Some(norm)) = (losses.mse_r, norms.reward) {
-                    stats.value_loss_r += l;
-                    stats.note_grad_norm(norm, "the reward-critic gradient norm");
-                    critic_steps_r += 1;
-                }
-                if let (Some(l), Some(norm)) = (losses.mse_c, norms.cost) {
-                    stats.value_loss_c += l;
-                    stats.note_grad_norm(norm, "the cost-critic gradient norm");
-                    critic_steps_c += 1;
-                }
+                pending = Some(Pending {
+                    rows: m,
+                    steps: Train {
+                        policy: step_policy,
+                        reward: losses.mse_r.is_some(),
+                        cost: losses.mse_c.is_some(),
+                    },
+                    losses,
+                });
                 if policy_stopped && !(critics_in_loop && algo.critic_ignores_kl_stop) {
                     break 'epochs;
                 }
             }
             if !policy_stopped && kl_stop.checks_passes() {
-                // The whole batch's KL after this pass, in minibatch-sized chunks.
+                // The whole batch's KL after this pass (its last step taken), in
+                // minibatch-sized chunks.
+                flush(&mut pending, None);
                 let kl_sum = crew.with_policy(|policy| {
                     let mut kl_sum = 0.0;
                     let mut lo = 0;
@@ -265,8 +295,8 @@ pub(crate) fn ppo_update(
                     }
                     kl_sum
                 });
-                stats.batch_kl = kl_sum / total as f64;
-                if kl_stop.stop_after_pass(stats.batch_kl) {
+                batch_kl = kl_sum / total as f64;
+                if kl_stop.stop_after_pass(batch_kl) {
                     policy_stopped = true;
                     if !(critics_in_loop && algo.critic_ignores_kl_stop) {
                         break;
@@ -274,7 +304,10 @@ pub(crate) fn ppo_update(
                 }
             }
         }
+        flush(&mut pending, None);
+        batch_kl
     });
+    stats.batch_kl = batch_kl;
     if !critics_in_loop {
         // One full-batch regression step of a critic on its targets: (loss, gradient norm).
         let full_batch_step = |vf: &mut ValueNet<f32>, opt: &mut Adam<f32>, ret| {
