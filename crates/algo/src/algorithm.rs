@@ -11,7 +11,7 @@ use crate::hyperparams::{
 };
 use crate::lagrange::Multiplier;
 use crate::metrics::EpochMetrics;
-use crate::parallel::{step_envs, UpdateNets, Workers};
+use crate::parallel::{UpdateNets, Workers};
 use crate::rollout::{EpisodeTotals, RolloutBuffer};
 use crate::timing::{EpochTiming, Stamp};
 use crate::update::{ppo_update, MinibatchBuffer, UpdateParts, UpdateStats};
@@ -520,18 +520,14 @@ impl Trainer {
                 &mut self.rng_action,
                 &mut buf.act.as_slice_mut().expect("contiguous")[lo * act_dim..hi * act_dim],
             );
-            self.workers.infer(
-                &self.policy,
-                &self.vf_r,
-                &self.vf_c,
+            self.workers.infer_and_step(
+                (&self.policy, &self.vf_r, &self.vf_c),
                 buf.step_obs.view(),
                 buf.act.slice_axis_mut(Axis(0), Slice::from(lo..hi)),
                 buf.logp.slice_axis_mut(Axis(0), Slice::from(lo..hi)),
-                &mut buf.value_r[lo..hi],
-                &mut buf.value_c[lo..hi],
+                (&mut buf.value_r[lo..hi], &mut buf.value_c[lo..hi]),
+                &mut self.venv,
             );
-            let acts = &buf.act.as_slice().expect("contiguous")[lo * act_dim..hi * act_dim];
-            step_envs(&mut self.venv, acts, self.workers.threads());
             buf.rew[lo..hi].copy_from_slice(self.venv.rewards());
             buf.cost[lo..hi].copy_from_slice(self.venv.costs());
             buf.terminated[lo..hi].copy_from_slice(self.venv.terminated());

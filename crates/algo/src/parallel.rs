@@ -18,7 +18,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 
-use cppo_env::{VecEnv, VecEnvShard, ACT_DIM};
+use cppo_env::VecEnv;
 use cppo_nets::parallel::{add_assign, chunk_ranges, sum_two_into, zero_add_into};
 use cppo_nets::{
     Adam, GaussianPolicy, PolicyWorkspace, PpoBatch, PpoStats, PpoSums, ValueNet, ValueWorkspace,
@@ -28,7 +28,6 @@ use crate::crew::{wait_until, Crew, CrewRun};
 use crate::rollout::RolloutBuffer;
 use crate::update::{gather, gather_rows, PassOrder};
 use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut1, ArrayViewMut2, Axis, Slice};
-use rayon::prelude::*;
 
 /// Rows of a minibatch per gradient chunk. Part of the arithmetic (the chunk gradients are
 /// summed in order), so it is fixed, not derived from the thread count: 32 splits the default
@@ -70,19 +69,6 @@ type ShardWorkspaces = (
     PolicyWorkspace<f32>,
     ValueWorkspace<f32>,
     ValueWorkspace<f32>,
-);
-
-/// What a rollout shard gets, as the zipped chunk iterators yield it: its index and
-/// workspaces, then its rows of the actions, log-probabilities and both critics' values.
-type ShardItem<'a> = (
-    (
-        (
-            ((usize, &'a mut ShardWorkspaces), &'a mut [f32]),
-            &'a mut [f32],
-        ),
-        &'a mut [f32],
-    ),
-    &'a mut [f32],
 );
 
 /// Which networks a minibatch trains.
@@ -190,84 +176,95 @@ impl Workers {
 
     /// Rollout step: actions (from the standard-normal noise already in `act`) and
     /// log-probabilities of the policy, values of both critics, for every environment's row
-    /// of `obs`.
-    pub(crate) fn infer(
+    /// of `obs`; then `venv` stepped with those actions. On several threads each shard of
+    /// [`ROLLOUT_CHUNK_ENVS`] environments evaluates its rows and steps its own environments
+    /// in one piece (one fork-join per rollout step). Inference is row-independent and a
+    /// shard of environments steps as the whole batch would ([`VecEnv::shards`]), so the
+    /// bits are those of one batch.
+    pub(crate) fn infer_and_step(
         &mut self,
-        policy: &GaussianPolicy<f32>,
-        vf_r: &ValueNet<f32>,
-        vf_c: &ValueNet<f32>,
+        nets: (&GaussianPolicy<f32>, &ValueNet<f32>, &ValueNet<f32>),
         obs: ArrayView2<'_, f32>,
         act: ArrayViewMut2<'_, f32>,
         logp: ArrayViewMut1<'_, f32>,
-        v_r: &mut [f32],
-        v_c: &mut [f32],
+        (v_r, v_c): (&mut [f32], &mut [f32]),
+        venv: &mut VecEnv,
     ) {
+        let (policy, vf_r, vf_c) = nets;
         let n = obs.nrows();
         let act_dim = act.ncols();
         let act = act.into_slice().expect("contiguous actions");
         let logp = logp.into_slice().expect("contiguous log-probabilities");
-        let rows_of =
-            |shard: usize| shard * ROLLOUT_CHUNK_ENVS..((shard + 1) * ROLLOUT_CHUNK_ENVS).min(n);
-        // Shard `i` owns rows `rows_of(i)` of every output (zipped chunks: no allocation).
-        let job = |(((((i, ws), a), l), r), c): ShardItem<'_>| {
-            let (pw, rw, cw) = ws;
-            let rows = rows_of(i);
-            let k = rows.len();
-            let o = obs.slice_axis(Axis(0), Slice::from(rows));
-            let a = ArrayViewMut2::from_shape((k, act_dim), a).expect("shard rows");
-            policy.act_with(pw, o, a, ArrayViewMut1::from(l));
-            vf_r.predict_with(rw, o, ArrayViewMut1::from(r));
-            vf_c.predict_with(cw, o, ArrayViewMut1::from(c));
-        };
-        let shards = &mut self.shards[..n.div_ceil(ROLLOUT_CHUNK_ENVS)];
         let rows = ROLLOUT_CHUNK_ENVS;
-        match &self.pool {
-            Some(p) => p.install(|| {
-                shards
-                    .par_iter_mut()
-                    .enumerate()
-                    .zip(act.par_chunks_mut(rows * act_dim))
-                    .zip(logp.par_chunks_mut(rows))
-                    .zip(v_r.par_chunks_mut(rows))
-                    .zip(v_c.par_chunks_mut(rows))
-                    .for_each(job)
-            }),
-            None => shards
-                .iter_mut()
-                .enumerate()
-                .zip(act.chunks_mut(rows * act_dim))
-                .zip(logp.chunks_mut(rows))
-                .zip(v_r.chunks_mut(rows))
-                .zip(v_c.chunks_mut(rows))
-                .for_each(job),
+        let shards = &mut self.shards[..n.div_ceil(rows)];
+        // Shard `i` owns rows `i · rows ..` of every output (zipped chunks: no allocation).
+        let pieces = shards
+            .iter_mut()
+            .enumerate()
+            .zip(act.chunks_mut(rows * act_dim))
+            .zip(logp.chunks_mut(rows))
+            .zip(v_r.chunks_mut(rows))
+            .zip(v_c.chunks_mut(rows))
+            .map(|((((s, a), l), r), c)| RolloutPiece {
+                ws: s.1,
+                first_row: s.0 * rows,
+                act: a,
+                logp: l,
+                v_r: r,
+                v_c: c,
+            });
+        let infer = |p: &mut RolloutPiece<'_>| {
+            let (pw, rw, cw) = &mut *p.ws;
+            let k = p.logp.len();
+            let o = obs.slice_axis(Axis(0), Slice::from(p.first_row..p.first_row + k));
+            let a = ArrayViewMut2::from_shape((k, act_dim), &mut *p.act).expect("shard rows");
+            policy.act_with(pw, o, a, ArrayViewMut1::from(&mut *p.logp));
+            vf_r.predict_with(rw, o, ArrayViewMut1::from(&mut *p.v_r));
+            vf_c.predict_with(cw, o, ArrayViewMut1::from(&mut *p.v_c));
+        };
+        if self.pool.is_none() || n <= rows {
+            for mut p in pieces {
+                infer(&mut p);
+            }
+            venv.step(act);
+            return;
         }
+        // The epoch runs inside the pool (`Workers::pool`), so `rayon::join` forks there.
+        run_pieces(pieces.zip(venv.shards(rows)).peekable(), &|(
+            mut p,
+            mut envs,
+        )| {
+            infer(&mut p);
+            envs.step(p.act);
+        });
     }
 }
 
-/// A rollout step of `venv` with `actions` on `threads` threads: the environments in runs of
-/// whole lane groups (the physics steps four drones at a time), at most one run per thread, each
-/// stepped where `rayon::join` puts it — inside the trainer's pool, as the whole epoch runs
-/// there. The same bits as [`VecEnv::step`] (see [`VecEnv::shards`]).
-pub(crate) fn step_envs(venv: &mut VecEnv, actions: &[f32], threads: usize) {
-    let n = venv.num_envs();
-    if threads <= 1 || n <= 4 {
-        venv.step(actions);
-        return;
-    }
-    let per_shard = n.div_ceil(threads).next_multiple_of(4);
-    step_shards(venv.shards(per_shard), actions);
+/// A rollout shard's workspaces and rows of the outputs.
+struct RolloutPiece<'a> {
+    ws: &'a mut ShardWorkspaces,
+    first_row: usize,
+    act: &'a mut [f32],
+    logp: &'a mut [f32],
+    v_r: &'a mut [f32],
+    v_c: &'a mut [f32],
 }
 
-/// Steps the first shard here and the rest beside it (recursively: no allocation).
-fn step_shards<'a>(mut shards: impl Iterator<Item = VecEnvShard<'a>> + Send, actions: &[f32]) {
-    let Some(mut first) = shards.next() else {
+// A shard of environments must be whole lane groups (the physics steps four drones at a time).
+const _: () = assert!(ROLLOUT_CHUNK_ENVS % 4 == 0);
+
+/// Runs the first piece here and the rest beside it (recursively: no allocation).
+fn run_pieces<T: Send>(
+    mut pieces: std::iter::Peekable<impl Iterator<Item = T> + Send>,
+    job: &(impl Fn(T) + Sync),
+) {
+    let Some(first) = pieces.next() else {
         return;
     };
-    let (mine, rest) = actions.split_at(first.len() * ACT_DIM);
-    if rest.is_empty() {
-        first.step(mine);
+    if pieces.peek().is_none() {
+        job(first);
     } else {
-        rayon::join(|| first.step(mine), || step_shards(shards, rest));
+        rayon::join(|| job(first), || run_pieces(pieces, job));
     }
 }
 
