@@ -126,6 +126,8 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/random-antiwindup "Tuning: the PID integral bounded at λ's bound (random layouts)" "cppo compare --config configs/tuning/random-antiwindup.toml"
   section tuning/random-margin "Tuning: wider path margins for the waypoint (random layouts)" "cppo compare --config configs/tuning/random-margin.toml"
   section tuning/random-lookahead5 "Tuning: the waypoint five cells ahead instead of three (random layouts)" "cppo compare --config configs/tuning/random-lookahead5.toml"
+  section tuning/random-obs6 "Tuning: every obstacle observed, six slots instead of three (random layouts)" "cppo compare --config configs/tuning/random-obs6.toml"
+  section tuning/random-authority "Tuning: ±25 % rotor authority instead of ±15 % (random layouts)" "cppo compare --config configs/tuning/random-authority.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
