@@ -417,6 +417,15 @@ pub struct ObsConfig {
     /// written configs at the default.
     #[serde(skip_serializing_if = "is_default_waypoint_lookahead")]
     pub waypoint_lookahead: usize,
+    /// The waypoint where the drone's cell and all its neighbours are off the path field
+    /// (closer to an obstacle than the path's clearance, or cut off from the goal): `"goal"`,
+    /// the goal itself, whatever lies on the straight way; or `"escape"`, the cell
+    /// `waypoint_lookahead` moves along the cheapest way out to the path field (moves inside
+    /// the blocked cells cost 5 times their length) and on along the path. The path length
+    /// observed is that way's length (default: "goal", as the runs of `results/` were
+    /// trained). Left out of written configs at the default.
+    #[serde(skip_serializing_if = "WaypointUnreachable::is_goal")]
+    pub waypoint_unreachable: WaypointUnreachable,
     /// Observe an estimate of the acceleration the nominal airframe does not explain (3
     /// values after the waypoint ones, m/s², in `frame`): each step, the change of the
     /// observed velocity times the control rate, minus what the commanded rotor speeds would
@@ -461,6 +470,23 @@ fn is_default_waypoint_margin(v: &f64) -> bool {
 
 fn is_default_waypoint_lookahead(v: &usize) -> bool {
     *v == DEFAULT_WAYPOINT_LOOKAHEAD
+}
+
+/// `obs.waypoint_unreachable`: the waypoint of a drone off the path field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum WaypointUnreachable {
+    /// The goal itself.
+    #[default]
+    Goal,
+    /// Along the cheapest way out to the path field, then along the path.
+    Escape,
+}
+
+impl WaypointUnreachable {
+    fn is_goal(&self) -> bool {
+        *self == Self::Goal
+    }
 }
 
 /// Frame of the observation's velocity, angular velocity, goal and obstacle vectors.
@@ -529,6 +555,7 @@ impl Default for ObsConfig {
             waypoint: false,
             waypoint_margin: DEFAULT_WAYPOINT_MARGIN,
             waypoint_lookahead: DEFAULT_WAYPOINT_LOOKAHEAD,
+            waypoint_unreachable: WaypointUnreachable::Goal,
             disturbance: false,
             disturbance_tau: DEFAULT_DISTURBANCE_TAU,
             action_delay: false,

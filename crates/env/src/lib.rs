@@ -101,7 +101,7 @@ pub mod waypoint;
 pub use config::{
     ActionMode, ApproachPenalty, BudgetObs, CostConfig, CostKind, CrashCost, CustomLayout,
     EnvConfig, EnvConfigError, ObsConfig, ObsFrame, RandomConfig, RewardConfig, RewardDistance,
-    Scenario, SpeedPenalty, StartNoise, TerminationConfig, MAX_OBSTACLES,
+    Scenario, SpeedPenalty, StartNoise, TerminationConfig, WaypointUnreachable, MAX_OBSTACLES,
 };
 pub use cppo_dynamics::InvalidSetting;
 pub use geometry::{Arena, Obstacle, SurfaceQuery};

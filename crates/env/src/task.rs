@@ -2,6 +2,7 @@
 
 use crate::config::{
     ActionMode, CostKind, EnvConfig, EnvConfigError, ObsFrame, RewardDistance, Scenario,
+    WaypointUnreachable,
 };
 use crate::control::{linear_velocity_target, velocity_target, VelocityController};
 use crate::perturb::{PerturbSnapshot, Perturber};
@@ -376,6 +377,10 @@ impl NavEnv {
         }
         if path_reward {
             self.waypoints.build_reward();
+        }
+        if self.cfg.obs.waypoint && self.cfg.obs.waypoint_unreachable == WaypointUnreachable::Escape
+        {
+            self.waypoints.build_escape();
         }
     }
 

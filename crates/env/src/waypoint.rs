@@ -9,8 +9,9 @@
 //! and obstacle centres widened by [`WAYPOINT_MARGIN`] on every side and cut to the arena.
 //! The waypoint of a position is the cell `lookahead` moves along that path from the
 //! position's cell (the goal itself once the path reaches the goal's cell); a position in a
-//! blocked cell starts from its best free neighbour; where no path is known the waypoint is
-//! the goal.
+//! blocked cell starts from its best free neighbour; where no neighbour has a path, the
+//! waypoint is the goal, or (with [`WaypointField::build_escape`], `obs.waypoint_unreachable =
+//! "escape"`) lies along the cheapest way out to the cells that have one.
 
 use crate::geometry::Arena;
 use crate::scenario::Layout;
@@ -49,6 +50,14 @@ pub struct WaypointField {
     detour: Vec<f64>,
     /// The open-space path lengths of [`Self::build_reward`] (a reused buffer).
     open_dist: Vec<f64>,
+    /// Per cell without a path ([`Self::dist`] infinite), the next cell on the cheapest way
+    /// out to the cells with one, moves costing [`UNSAFE_PATH_FACTOR`] times their length
+    /// (`NO_CELL` elsewhere; empty unless [`Self::build_escape`] ran for this layout).
+    escape_next: Vec<u32>,
+    /// Per cell without a path, the length of that way plus the path from where it ends, m.
+    escape_len: Vec<f64>,
+    /// The search's cost per cell (a reused buffer).
+    escape_cost: Vec<f64>,
     queue: BucketQueue,
     /// The 26 moves of this grid in the search's fixed order (z, then y, then x offset, each
     /// −1, 0, 1): index offset, length (m) and coordinate offset.
@@ -186,8 +195,9 @@ impl WaypointField {
         }
         self.goal_cell = self.cell(layout.goal);
         self.free[self.goal_cell] = true;
-        // A new layout: the reward's field, if asked for, is searched again.
+        // A new layout: the reward's field and the ways out, if asked for, are searched again.
         self.detour.clear();
+        self.escape_next.clear();
         self.dist[self.goal_cell] = 0.0;
         self.next[self.goal_cell] = self.goal_cell as u32;
         let mut queue = std::mem::take(&mut self.queue);
@@ -210,6 +220,58 @@ impl WaypointField {
             });
         });
         (self.queue, self.dist, self.next) = (queue, dist, next);
+    }
+
+    /// Searches, for every cell of the layout last [`Self::build`] that has no path, the
+    /// cheapest way out to a cell with one: a search seeded with every cell that has a path
+    /// (at its path length), moving only through cells without one at
+    /// [`UNSAFE_PATH_FACTOR`] times the move's length. The cells with a path keep it.
+    pub fn build_escape(&mut self) {
+        let total = self.dist.len();
+        let mut cost = std::mem::take(&mut self.escape_cost);
+        let mut next = std::mem::take(&mut self.escape_next);
+        let mut len = std::mem::take(&mut self.escape_len);
+        for v in [&mut cost, &mut len] {
+            v.clear();
+            v.resize(total, f64::INFINITY);
+        }
+        next.clear();
+        next.resize(total, NO_CELL);
+        let mut queue = std::mem::take(&mut self.queue);
+        queue.clear();
+        for idx in 0..total {
+            if self.dist[idx].is_finite() {
+                cost[idx] = self.dist[idx];
+                len[idx] = self.dist[idx];
+                // Only cells beside one without a path can start a way out.
+                let mut borders = false;
+                self.for_neighbours(idx, |n, _| borders |= !self.dist[n].is_finite());
+                if borders {
+                    queue.push(cost[idx], idx);
+                }
+            }
+        }
+        queue.run(|queue, d, idx| {
+            if d > cost[idx] {
+                return;
+            }
+            self.for_neighbours(idx, |n, step| {
+                let nd = d + UNSAFE_PATH_FACTOR * step;
+                if !self.dist[n].is_finite() && nd < cost[n] {
+                    cost[n] = nd;
+                    // Out from n is back to idx.
+                    next[n] = idx as u32;
+                    len[n] = len[idx] + step;
+                    queue.push(nd, n);
+                }
+            });
+        });
+        (
+            self.queue,
+            self.escape_cost,
+            self.escape_next,
+            self.escape_len,
+        ) = (queue, cost, next, len);
     }
 
     /// Searches the reward's detours of the layout last [`Self::build`]: two searches from
@@ -327,17 +389,28 @@ impl WaypointField {
                     best = (d, n);
                 }
             });
-            if best.1 == NO_CELL as usize {
+            if best.1 != NO_CELL as usize {
+                c = best.1;
+            } else if self.escape_next.is_empty() || self.escape_next[c] == NO_CELL {
                 return (self.goal, straight);
             }
-            c = best.1;
         }
-        let remaining = self.dist[c] + dist(p, self.centre(c));
+        // A cell with a path, or one with a way out to the path (`build_escape`).
+        let to_goal = if self.dist[c].is_finite() {
+            self.dist[c]
+        } else {
+            self.escape_len[c]
+        };
+        let remaining = to_goal + dist(p, self.centre(c));
         for _ in 0..lookahead {
             if c == self.goal_cell {
                 break;
             }
-            c = self.next[c] as usize;
+            c = if self.dist[c].is_finite() {
+                self.next[c]
+            } else {
+                self.escape_next[c]
+            } as usize;
         }
         let w = if c == self.goal_cell {
             self.goal

@@ -1348,3 +1348,58 @@ fn safe_path_reward_is_the_straight_reward_without_obstacles_and_lower_behind_on
         .unwrap()
         .contains("distance = \"safe_path\""));
 }
+
+#[test]
+fn waypoint_escapes_to_the_path_instead_of_heading_through_the_obstacle() {
+    let cfg = EnvConfig::default();
+    let layout = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[scenario::REPORT_SPHERE]);
+    let clearance = cfg.cost.safe_distance + 0.3;
+    let mut field = waypoint::WaypointField::default();
+    field.build(&layout, &cfg.arena, clearance);
+    // 0.2 m from the sphere on the straight way: this cell and all its neighbours are closer
+    // than the path's clearance, so without the escape field the waypoint is the goal,
+    // through the sphere.
+    let p = [0.6, 0.0, 1.0];
+    assert!((layout.clearance(p) - 0.2).abs() < 1e-9);
+    let (w, path) = field.waypoint(p, 3);
+    assert_eq!(w, layout.goal);
+    assert_eq!(path, 1.4);
+    // Positions on the path field, before the escape search: their waypoints must not move.
+    let probes: Vec<[f64; 3]> = (0..40)
+        .map(|i| {
+            [
+                -0.4 + 0.07 * i as f64,
+                0.5 - 0.025 * i as f64,
+                1.0 + 0.01 * i as f64,
+            ]
+        })
+        .collect();
+    let before: Vec<_> = probes.iter().map(|&q| field.waypoint(q, 3)).collect();
+    field.build_escape();
+    let after: Vec<_> = probes.iter().map(|&q| field.waypoint(q, 3)).collect();
+    for ((q, b), a) in probes.iter().zip(&before).zip(&after) {
+        if layout.clearance(*q) >= clearance + 0.35 {
+            assert_eq!(a, b, "a position on the path field, {q:?}");
+        }
+    }
+    // With it: a waypoint out of the sphere's zone, not the goal, and a way round that is
+    // longer than the straight 1.4 m.
+    let (w, path) = field.waypoint(p, 3);
+    assert_ne!(w, layout.goal);
+    assert!(
+        layout.clearance(w) > 0.45,
+        "waypoint {w:?} at {}",
+        layout.clearance(w)
+    );
+    assert!(path > 1.5 && path < 4.0, "path {path}");
+    // Following the waypoints from there reaches the goal without coming closer to the sphere.
+    let mut q = p;
+    let mut hops = 0;
+    while q != layout.goal {
+        let (w, _) = field.waypoint(q, 3);
+        assert!(layout.clearance(w) > 0.2, "waypoint {w:?}");
+        q = w;
+        hops += 1;
+        assert!(hops < 40, "no goal after 40 hops");
+    }
+}
