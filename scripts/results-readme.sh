@@ -66,6 +66,9 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section random-rate "Random layouts with the safe path, a 0.3 m margin and the angular-velocity price (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-rate.toml"
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-rate --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-rate/hard-layouts.txt"
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-rate/runs/*/seed*\`):" "$out/random-rate/over-limit.txt"
+  section random-escape "Random layouts with the waypoint's way out of the unsafe zone (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-escape.toml"
+  listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-escape --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-escape/hard-layouts.txt"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-escape/runs/*/seed*\`):" "$out/random-escape/over-limit.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
@@ -128,6 +131,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/random-lookahead5 "Tuning: the waypoint five cells ahead instead of three (random layouts)" "cppo compare --config configs/tuning/random-lookahead5.toml"
   section tuning/random-obs6 "Tuning: every obstacle observed, six slots instead of three (random layouts)" "cppo compare --config configs/tuning/random-obs6.toml"
   section tuning/random-authority "Tuning: ±25 % rotor authority instead of ±15 % (random layouts)" "cppo compare --config configs/tuning/random-authority.toml"
+  section tuning/random-escape "Tuning: the waypoint's way out of the unsafe zone instead of the goal (random layouts)" "cppo compare --config configs/tuning/random-escape.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
