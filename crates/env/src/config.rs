@@ -421,9 +421,12 @@ pub struct ObsConfig {
     /// (closer to an obstacle than the path's clearance, or cut off from the goal): `"goal"`,
     /// the goal itself, whatever lies on the straight way; or `"escape"`, the cell
     /// `waypoint_lookahead` moves along the cheapest way out to the path field (moves inside
-    /// the blocked cells cost 5 times their length) and on along the path. The path length
-    /// observed is that way's length (default: "goal", as the runs of `results/` were
-    /// trained). Left out of written configs at the default.
+    /// the blocked cells cost 5 times their length) and on along the path; or
+    /// `"escape_always"`, that way from every cell off the path field, also where a
+    /// neighbour is on it (where one is, the other two start from the neighbour nearest the
+    /// goal). The path length observed is that way's length (default: "goal", as the runs of
+    /// `results/` before `random-escape` were trained). Left out of written configs at the
+    /// default.
     #[serde(skip_serializing_if = "WaypointUnreachable::is_goal")]
     pub waypoint_unreachable: WaypointUnreachable,
     /// Observe an estimate of the acceleration the nominal airframe does not explain (3
@@ -481,6 +484,9 @@ pub enum WaypointUnreachable {
     Goal,
     /// Along the cheapest way out to the path field, then along the path.
     Escape,
+    /// The same from every cell off the path field, also where a neighbour is on it (there
+    /// `"goal"` and `"escape"` start from the neighbour nearest the goal).
+    EscapeAlways,
 }
 
 impl WaypointUnreachable {

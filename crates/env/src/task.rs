@@ -378,9 +378,12 @@ impl NavEnv {
         if path_reward {
             self.waypoints.build_reward();
         }
-        if self.cfg.obs.waypoint && self.cfg.obs.waypoint_unreachable == WaypointUnreachable::Escape
-        {
-            self.waypoints.build_escape();
+        if self.cfg.obs.waypoint {
+            match self.cfg.obs.waypoint_unreachable {
+                WaypointUnreachable::Goal => {}
+                WaypointUnreachable::Escape => self.waypoints.build_escape(false),
+                WaypointUnreachable::EscapeAlways => self.waypoints.build_escape(true),
+            }
         }
     }
 

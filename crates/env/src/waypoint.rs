@@ -11,7 +11,8 @@
 //! position's cell (the goal itself once the path reaches the goal's cell); a position in a
 //! blocked cell starts from its best free neighbour; where no neighbour has a path, the
 //! waypoint is the goal, or (with [`WaypointField::build_escape`], `obs.waypoint_unreachable =
-//! "escape"`) lies along the cheapest way out to the cells that have one.
+//! "escape"`) lies along the cheapest way out to the cells that have one (`"escape_always"`:
+//! from every cell without a path).
 
 use crate::geometry::Arena;
 use crate::scenario::Layout;
@@ -58,6 +59,9 @@ pub struct WaypointField {
     escape_len: Vec<f64>,
     /// The search's cost per cell (a reused buffer).
     escape_cost: Vec<f64>,
+    /// Every cell without a path takes its way out, not only those without a neighbour on
+    /// the path (`obs.waypoint_unreachable = "escape_always"`).
+    escape_always: bool,
     queue: BucketQueue,
     /// The 26 moves of this grid in the search's fixed order (z, then y, then x offset, each
     /// −1, 0, 1): index offset, length (m) and coordinate offset.
@@ -225,8 +229,12 @@ impl WaypointField {
     /// Searches, for every cell of the layout last [`Self::build`] that has no path, the
     /// cheapest way out to a cell with one: a search seeded with every cell that has a path
     /// (at its path length), moving only through cells without one at
-    /// [`UNSAFE_PATH_FACTOR`] times the move's length. The cells with a path keep it.
-    pub fn build_escape(&mut self) {
+    /// [`UNSAFE_PATH_FACTOR`] times the move's length. The cells with a path keep it. With
+    /// `always`, a position in any cell without a path follows its way out; otherwise only
+    /// where no neighbour of its cell has a path (elsewhere it starts from the neighbour
+    /// nearest the goal, as without the search).
+    pub fn build_escape(&mut self, always: bool) {
+        self.escape_always = always;
         let total = self.dist.len();
         let mut cost = std::mem::take(&mut self.escape_cost);
         let mut next = std::mem::take(&mut self.escape_next);
@@ -380,7 +388,8 @@ impl WaypointField {
             return (self.goal, straight);
         }
         let mut c = self.cell(p);
-        if !self.dist[c].is_finite() {
+        let escape = !self.escape_next.is_empty() && self.escape_next[c] != NO_CELL;
+        if !self.dist[c].is_finite() && !(escape && self.escape_always) {
             // Inside the unsafe zone (or cut off): the free neighbour nearest the goal.
             let mut best = (f64::INFINITY, NO_CELL as usize);
             self.for_neighbours(c, |n, len| {
@@ -391,7 +400,7 @@ impl WaypointField {
             });
             if best.1 != NO_CELL as usize {
                 c = best.1;
-            } else if self.escape_next.is_empty() || self.escape_next[c] == NO_CELL {
+            } else if !escape {
                 return (self.goal, straight);
             }
         }

@@ -1375,7 +1375,7 @@ fn waypoint_escapes_to_the_path_instead_of_heading_through_the_obstacle() {
         })
         .collect();
     let before: Vec<_> = probes.iter().map(|&q| field.waypoint(q, 3)).collect();
-    field.build_escape();
+    field.build_escape(false);
     let after: Vec<_> = probes.iter().map(|&q| field.waypoint(q, 3)).collect();
     for ((q, b), a) in probes.iter().zip(&before).zip(&after) {
         if layout.clearance(*q) >= clearance + 0.35 {
@@ -1401,5 +1401,35 @@ fn waypoint_escapes_to_the_path_instead_of_heading_through_the_obstacle() {
         q = w;
         hops += 1;
         assert!(hops < 40, "no goal after 40 hops");
+    }
+    // In the band where a neighbour is on the path field, "escape" starts from the
+    // neighbour nearest the goal and "escape_always" takes the way out; where none is, both
+    // take the way out.
+    let band: Vec<[f64; 3]> = (0..400)
+        .map(|i| {
+            [
+                0.2 + 0.04 * (i % 20) as f64,
+                -0.8 + 0.08 * (i / 20) as f64,
+                1.03,
+            ]
+        })
+        .filter(|&q| (0.35..0.7).contains(&layout.clearance(q)))
+        .collect();
+    let near: Vec<_> = band.iter().map(|&q| field.waypoint(q, 3)).collect();
+    let (w_p, path_p) = field.waypoint(p, 3);
+    field.build_escape(true);
+    assert_eq!(field.waypoint(p, 3), (w_p, path_p));
+    let out: Vec<_> = band.iter().map(|&q| field.waypoint(q, 3)).collect();
+    let moved = near.iter().zip(&out).filter(|(a, b)| a != b).count();
+    assert!(
+        moved > band.len() / 2,
+        "{moved} of {} band positions moved",
+        band.len()
+    );
+    for (q, (w, _)) in band.iter().zip(&out) {
+        assert!(
+            layout.clearance(*w) > 0.4,
+            "{q:?}: waypoint {w:?} within the safe distance"
+        );
     }
 }
