@@ -389,7 +389,8 @@ impl WaypointField {
         }
         let mut c = self.cell(p);
         let escape = !self.escape_next.is_empty() && self.escape_next[c] != NO_CELL;
-        if !self.dist[c].is_finite() && !(escape && self.escape_always) {
+        let takes_way_out = escape && self.escape_always;
+        if !self.dist[c].is_finite() && !takes_way_out {
             // Inside the unsafe zone (or cut off): the free neighbour nearest the goal.
             let mut best = (f64::INFINITY, NO_CELL as usize);
             self.for_neighbours(c, |n, len| {
