@@ -134,6 +134,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/random-escape "Tuning: the waypoint's way out of the unsafe zone instead of the goal (random layouts)" "cppo compare --config configs/tuning/random-escape.toml"
   section tuning/random-escape-always "Tuning: the way out from every cell off the path (random layouts)" "cppo compare --config configs/tuning/random-escape-always.toml"
   section tuning/random-escape-margin "Tuning: a 0.45 m path margin with the way out (random layouts)" "cppo compare --config configs/tuning/random-escape-margin.toml"
+  section tuning/random-escape-lmax4 "Tuning: λ ≤ 4 with the way out (random layouts)" "cppo compare --config configs/tuning/random-escape-lmax4.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
