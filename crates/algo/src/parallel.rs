@@ -11,9 +11,10 @@
 //! outputs in any batch), so the rollout shards do not even change the arithmetic.
 //!
 //! The rollout's shards run on the rayon pool; the update's tasks on a crew (`crew.rs`) that lives
-//! for the whole update (`Workers::update`): per minibatch, the (chunk, network) gradients
-//! (each task gathers its own rows of the rollout), then the three networks' chunk sums and
-//! optimiser steps side by side.
+//! for the whole update (`Workers::update`): per minibatch one crew step, the last
+//! minibatch's three chunk sums and optimiser steps side by side, then this minibatch's
+//! (chunk, network) gradients (each task gathers its own rows of the rollout and waits only
+//! for its own network's optimiser step).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
