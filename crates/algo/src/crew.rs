@@ -2,9 +2,9 @@
 //!
 //! A PPO update of the flagship is ≈ 640 minibatches of 64 rows, each one parallel step of
 //! ≈ 0.1 ms (the last minibatch's optimiser steps, then the chunk gradients). rayon's
-//! fork-join puts an idle worker to sleep after a few dozen rounds of looking for work, and on this scale the
-//! sleeper often wakes too late to take its half (measured: the second thread ran a few per
-//! cent of the matrix kernels). A crew instead keeps its helpers spinning on a generation
+//! fork-join puts an idle worker to sleep after a few dozen rounds of looking for work, and
+//! on this scale the sleeper often wakes too late to take its half (measured: the second
+//! thread ran a few per cent of the matrix kernels). A crew instead keeps its helpers spinning on a generation
 //! counter for the whole update, so a new step starts on every thread within a
 //! microsecond.
 //!
