@@ -429,6 +429,16 @@ pub struct ObsConfig {
     /// default.
     #[serde(skip_serializing_if = "WaypointUnreachable::is_goal")]
     pub waypoint_unreachable: WaypointUnreachable,
+    /// Length factor of the vertical part of a grid move in the path search, in [1, 10]: a
+    /// move's length is `0.2 m · √(dx² + dy² + (factor · dz)²)` for unit offsets, so above 1
+    /// the path goes round an obstacle rather than over or under it unless climbing saves
+    /// that much (a quadrotor at `action_scale` 0.15 climbs at most about 3 m/s² but tilts
+    /// into several times that sideways). Applies to every path field of the layout: the
+    /// waypoint, the path length observed and the reward's `"safe_path"` distance, whose
+    /// lengths are then in these weighted metres (default: 1, every move its length). Left
+    /// out of written configs at the default.
+    #[serde(skip_serializing_if = "is_default_waypoint_climb_factor")]
+    pub waypoint_climb_factor: f64,
     /// Observe an estimate of the acceleration the nominal airframe does not explain (3
     /// values after the waypoint ones, m/s², in `frame`): each step, the change of the
     /// observed velocity times the control rate, minus what the commanded rotor speeds would
@@ -459,6 +469,12 @@ pub struct ObsConfig {
 pub const DEFAULT_WAYPOINT_MARGIN: f64 = 0.1;
 /// Default of `obs.waypoint_lookahead`, grid moves.
 pub const DEFAULT_WAYPOINT_LOOKAHEAD: usize = 3;
+/// Default of `obs.waypoint_climb_factor`: a vertical move costs its length.
+pub const DEFAULT_WAYPOINT_CLIMB_FACTOR: f64 = 1.0;
+
+fn is_default_waypoint_climb_factor(v: &f64) -> bool {
+    *v == DEFAULT_WAYPOINT_CLIMB_FACTOR
+}
 
 /// Default of `obs.disturbance_tau`, s.
 pub const DEFAULT_DISTURBANCE_TAU: f64 = 0.2;
@@ -562,6 +578,7 @@ impl Default for ObsConfig {
             waypoint_margin: DEFAULT_WAYPOINT_MARGIN,
             waypoint_lookahead: DEFAULT_WAYPOINT_LOOKAHEAD,
             waypoint_unreachable: WaypointUnreachable::Goal,
+            waypoint_climb_factor: DEFAULT_WAYPOINT_CLIMB_FACTOR,
             disturbance: false,
             disturbance_tau: DEFAULT_DISTURBANCE_TAU,
             action_delay: false,
@@ -943,6 +960,12 @@ impl EnvConfig {
             self.obs.waypoint_lookahead as f64,
             (1..=20).contains(&self.obs.waypoint_lookahead),
             "an integer in 1..=20",
+        )?;
+        check(
+            "obs.waypoint_climb_factor",
+            self.obs.waypoint_climb_factor,
+            (1.0..=10.0).contains(&self.obs.waypoint_climb_factor),
+            "a factor in [1, 10]",
         )?;
         check(
             "obs.disturbance_tau",

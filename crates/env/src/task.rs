@@ -369,10 +369,11 @@ impl NavEnv {
         }
         if self.cfg.obs.waypoint || path_reward {
             self.waypoints_for = Some(self.layout);
-            self.waypoints.build(
+            self.waypoints.build_weighted(
                 &self.layout,
                 &self.cfg.arena,
                 self.cfg.cost.safe_distance + self.cfg.obs.waypoint_margin,
+                self.cfg.obs.waypoint_climb_factor,
             );
         }
         if path_reward {

@@ -149,8 +149,23 @@ impl BucketQueue {
 }
 
 impl WaypointField {
-    /// Searches the paths of `layout` (free cells keep `clearance` from every obstacle).
+    /// Searches the paths of `layout` (free cells keep `clearance` from every obstacle),
+    /// every move costing its length.
     pub fn build(&mut self, layout: &Layout, arena: &Arena, clearance: f64) {
+        self.build_weighted(layout, arena, clearance, 1.0);
+    }
+
+    /// [`Self::build`] with the vertical part of each move weighted by `climb_factor`
+    /// (`obs.waypoint_climb_factor`): a move of unit offsets `(dx, dy, dz)` costs
+    /// `WAYPOINT_GRID · √(dx² + dy² + (climb_factor · dz)²)`, for this search and the later
+    /// [`Self::build_reward`] and [`Self::build_escape`] ones.
+    pub fn build_weighted(
+        &mut self,
+        layout: &Layout,
+        arena: &Arena,
+        clearance: f64,
+        climb_factor: f64,
+    ) {
         let h = WAYPOINT_GRID;
         let mut lo = layout.start;
         let mut hi = layout.start;
@@ -177,11 +192,13 @@ impl WaypointField {
                     if offset == [0, 0, 0] {
                         continue;
                     }
-                    let moved = offset.iter().filter(|&&x| x != 0).count();
+                    // Offsets are 0 or ±1, so at factor 1 the sum is 1, 2 or 3 exactly and the
+                    // lengths are the correctly rounded 0.2 · {1, √2, √3}.
+                    let horizontal = (dx * dx + dy * dy) as f64;
+                    let vertical = climb_factor * dz as f64;
                     self.moves.push(Move {
                         index: (dx + nx as i64 * (dy + ny as i64 * dz)) as isize,
-                        len: WAYPOINT_GRID
-                            * [0.0, 1.0, std::f64::consts::SQRT_2, 3f64.sqrt()][moved],
+                        len: WAYPOINT_GRID * (horizontal + vertical * vertical).sqrt(),
                         offset,
                     });
                 }

@@ -1147,6 +1147,10 @@ fn invalid_settings_name_the_key() {
     cfg.obs.waypoint_lookahead = 0;
     let err = cfg.validate().unwrap_err().to_string();
     assert!(err.contains("env.obs.waypoint_lookahead"), "{err}");
+    let mut cfg = EnvConfig::default();
+    cfg.obs.waypoint_climb_factor = 0.5;
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("env.obs.waypoint_climb_factor"), "{err}");
 }
 
 /// Follows waypoints from the start: the number of hops to reach the goal (None if it does
@@ -1347,6 +1351,55 @@ fn safe_path_reward_is_the_straight_reward_without_obstacles_and_lower_behind_on
     assert!(toml::to_string(&cfg)
         .unwrap()
         .contains("distance = \"safe_path\""));
+}
+
+#[test]
+fn a_climb_factor_sends_the_path_round_an_obstacle_instead_of_over_it() {
+    let cfg = EnvConfig::default();
+    // A 1 m post on the straight way at 1 m: over its top (z ≥ 1.5 at the clearance of
+    // 0.5 m) is about 2.24 m, round it (0.7 m to the side of its axis) about 2.44 m.
+    let post = Obstacle::Cylinder {
+        center_xy: [1.0, 0.0],
+        radius: 0.2,
+        height: 1.0,
+    };
+    let layout = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[post]);
+    let clearance = cfg.cost.safe_distance + cfg.obs.waypoint_margin;
+    // The waypoints from the start to the goal: the largest height and side offset on the way.
+    let extent = |field: &waypoint::WaypointField| {
+        let (mut top, mut side, mut p) = (0.0f64, 0.0f64, layout.start);
+        for _ in 0..60 {
+            let (w, _) = field.waypoint(p, 3);
+            assert!(layout.clearance(w) >= clearance - 1e-9, "waypoint {w:?}");
+            top = top.max(w[2]);
+            side = side.max(w[1].abs());
+            if w == layout.goal {
+                return (top, side);
+            }
+            p = w;
+        }
+        panic!("no goal after 60 waypoints")
+    };
+    let mut field = waypoint::WaypointField::default();
+    field.build(&layout, &cfg.arena, clearance);
+    let (top, side) = extent(&field);
+    assert!(
+        top >= 1.4 && side < 0.3,
+        "over the post: top {top}, side {side}"
+    );
+    let flat = field.waypoint(layout.start, 3);
+    // Factor 1 is `build` to the bit.
+    field.build_weighted(&layout, &cfg.arena, clearance, 1.0);
+    assert_eq!(field.waypoint(layout.start, 3), flat);
+    field.build_weighted(&layout, &cfg.arena, clearance, 2.5);
+    let (top, side) = extent(&field);
+    assert!(
+        top < 1.3 && side >= 0.6,
+        "round the post: top {top}, side {side}"
+    );
+    // The observed path length is in the weighted metres: round the post, at least 2.4 m.
+    let (_, path) = field.waypoint(layout.start, 3);
+    assert!(path > 2.4 && path < 3.0, "path {path}");
 }
 
 #[test]
