@@ -69,6 +69,9 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section random-escape "Random layouts with the waypoint's way out of the unsafe zone (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-escape.toml"
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-escape --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-escape/hard-layouts.txt"
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-escape/runs/*/seed*\`):" "$out/random-escape/over-limit.txt"
+  section random-climb "Random layouts with the path going round rather than over (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-climb.toml"
+  listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-climb --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-climb/hard-layouts.txt"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-climb/runs/*/seed*\`):" "$out/random-climb/over-limit.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
@@ -135,6 +138,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/random-escape-always "Tuning: the way out from every cell off the path (random layouts)" "cppo compare --config configs/tuning/random-escape-always.toml"
   section tuning/random-escape-margin "Tuning: a 0.45 m path margin with the way out (random layouts)" "cppo compare --config configs/tuning/random-escape-margin.toml"
   section tuning/random-escape-lmax4 "Tuning: λ ≤ 4 with the way out (random layouts)" "cppo compare --config configs/tuning/random-escape-lmax4.toml"
+  section tuning/random-climb "Tuning: the vertical part of the path's moves counted twice or three times (random layouts)" "cppo compare --config configs/tuning/random-climb.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
