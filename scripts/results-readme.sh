@@ -72,6 +72,9 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section random-climb "Random layouts with the path going round rather than over (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-climb.toml"
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-climb --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-climb/hard-layouts.txt"
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-climb/runs/*/seed*\`):" "$out/random-climb/over-limit.txt"
+  section random-speed "Random layouts with the path going round and a price on speed above 2 m/s (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-speed.toml"
+  listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-speed --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-speed/hard-layouts.txt"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-speed/runs/*/seed*\`):" "$out/random-speed/over-limit.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
@@ -140,6 +143,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/random-escape-lmax4 "Tuning: λ ≤ 4 with the way out (random layouts)" "cppo compare --config configs/tuning/random-escape-lmax4.toml"
   section tuning/random-climb "Tuning: the vertical part of the path's moves counted twice or three times (random layouts)" "cppo compare --config configs/tuning/random-climb.toml"
   section tuning/random-climb-q95 "Tuning: J the 95 % quantile with the path going round (random layouts)" "cppo compare --config configs/tuning/random-climb-q95.toml"
+  section tuning/random-climb-speed "Tuning: a price on speed above 2 or 1.5 m/s with the path going round (random layouts)" "cppo compare --config configs/tuning/random-climb-speed.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
