@@ -2,7 +2,8 @@
 //! keeps the safe distance from every obstacle, found on a grid once per layout.
 //!
 //! At each reset a Dijkstra search from the goal over a grid of spacing [`WAYPOINT_GRID`]
-//! (26-connected, each move costing its length) gives every free cell (clearance ≥ the safe
+//! (26-connected, each move costing its length, its vertical part weighted by
+//! `obs.waypoint_climb_factor`: [`WaypointField::build_weighted`]) gives every free cell (clearance ≥ the safe
 //! distance at its centre) its path length to the goal and the neighbour that continues the
 //! path. The goal's own cell counts as free (the goal keeps the safe distance, its cell's
 //! centre may be a grid step closer to an obstacle). The grid covers the box of start, goal
