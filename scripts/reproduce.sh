@@ -156,6 +156,15 @@ for name in random-waypoint random-pathreward random-rate random-escape random-c
   run_compare "$name" "configs/compare-$name.toml"
   random_diagnostics "$name"
 done
+# What the random CPPO's deterministic crashes are, tuning and reported runs alike: the
+# diagnoses behind env.obs.waypoint_climb_factor and the price on speed.
+if [[ ${#quick[@]} -eq 0 && -z "${ONLY:-}" ]]; then
+  python_venv
+  "$venv/bin/python" scripts/crash_profile.py "$out"/tuning/random-escape/runs/cppo-escape/seed* \
+    "$out"/random-escape/runs/cppo/seed* > "$out/random-escape/crash-profile.txt"
+  "$venv/bin/python" scripts/crash_profile.py "$out"/tuning/random-climb/runs/cppo-climb2/seed* \
+    "$out"/random-climb/runs/cppo/seed* > "$out/random-climb/crash-profile.txt"
+fi
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml
 run_compare ablations configs/compare-ablations.toml
