@@ -164,6 +164,8 @@ if [[ ${#quick[@]} -eq 0 && -z "${ONLY:-}" ]]; then
     "$out"/random-escape/runs/cppo/seed* > "$out/random-escape/crash-profile.txt"
   "$venv/bin/python" scripts/crash_profile.py "$out"/tuning/random-climb/runs/cppo-climb2/seed* \
     "$out"/random-climb/runs/cppo/seed* > "$out/random-climb/crash-profile.txt"
+  "$venv/bin/python" scripts/crash_profile.py "$out"/random-speed/runs/cppo/seed* \
+    > "$out/random-speed/crash-profile.txt"
 fi
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml

@@ -77,6 +77,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section random-speed "Random layouts with the path going round and a price on speed above 2 m/s (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-speed.toml"
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-speed --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-speed/hard-layouts.txt"
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-speed/runs/*/seed*\`):" "$out/random-speed/over-limit.txt"
+  listing "What CPPO's deterministic crashes are (\`python scripts/crash_profile.py results/random-speed/runs/cppo/seed*\`):" "$out/random-speed/crash-profile.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
