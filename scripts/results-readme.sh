@@ -147,6 +147,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/random-climb "Tuning: the vertical part of the path's moves counted twice or three times (random layouts)" "cppo compare --config configs/tuning/random-climb.toml"
   section tuning/random-climb-q95 "Tuning: J the 95 % quantile with the path going round (random layouts)" "cppo compare --config configs/tuning/random-climb-q95.toml"
   section tuning/random-climb-speed "Tuning: a price on speed above 2 or 1.5 m/s with the path going round (random layouts)" "cppo compare --config configs/tuning/random-climb-speed.toml"
+  section tuning/random-speed-weight "Tuning: a price of 2 or 4 on speed above 2 m/s (random layouts)" "cppo compare --config configs/tuning/random-speed-weight.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
