@@ -4,9 +4,9 @@
 //! ≈ 0.1 ms (the last minibatch's optimiser steps, then the chunk gradients). rayon's
 //! fork-join puts an idle worker to sleep after a few dozen rounds of looking for work, and
 //! on this scale the sleeper often wakes too late to take its half (measured: the second
-//! thread ran a few per cent of the matrix kernels). A crew instead keeps its helpers spinning on a generation
-//! counter for the whole update, so a new step starts on every thread within a
-//! microsecond.
+//! thread ran a few per cent of the matrix kernels). A crew instead keeps its helpers
+//! spinning on a generation counter for the whole update, so a new step starts on every
+//! thread within a microsecond.
 //!
 //! Determinism: a step is a list of task indices and a task computes into its own buffers,
 //! so which thread ran which task never reaches a number. Tasks are claimed one at a time

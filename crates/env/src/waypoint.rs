@@ -3,9 +3,9 @@
 //!
 //! At each reset a Dijkstra search from the goal over a grid of spacing [`WAYPOINT_GRID`]
 //! (26-connected, each move costing its length, its vertical part weighted by
-//! `obs.waypoint_climb_factor`: [`WaypointField::build_weighted`]) gives every free cell (clearance ≥ the safe
-//! distance at its centre) its path length to the goal and the neighbour that continues the
-//! path. The goal's own cell counts as free (the goal keeps the safe distance, its cell's
+//! `obs.waypoint_climb_factor`: [`WaypointField::build_weighted`]) gives every free cell
+//! (clearance ≥ the safe distance at its centre) its path length to the goal and the
+//! neighbour that continues the path. The goal's own cell counts as free (the goal keeps the safe distance, its cell's
 //! centre may be a grid step closer to an obstacle). The grid covers the box of start, goal
 //! and obstacle centres widened by [`WAYPOINT_MARGIN`] on every side and cut to the arena.
 //! The waypoint of a position is the cell `lookahead` moves along that path from the
@@ -244,8 +244,8 @@ impl WaypointField {
         (self.queue, self.dist, self.next) = (queue, dist, next);
     }
 
-    /// Searches, for every cell of the layout last [`Self::build`] that has no path, the
-    /// cheapest way out to a cell with one: a search seeded with every cell that has a path
+    /// Searches, for every cell of the layout last [`Self::build_weighted`] that has no
+    /// path, the cheapest way out to a cell with one: a search seeded with every cell that has a path
     /// (at its path length), moving only through cells without one at
     /// [`UNSAFE_PATH_FACTOR`] times the move's length. The cells with a path keep it. With
     /// `always`, a position in any cell without a path follows its way out; otherwise only
