@@ -5,15 +5,16 @@
 //! (26-connected, each move costing its length, its vertical part weighted by
 //! `obs.waypoint_climb_factor`: [`WaypointField::build_weighted`]) gives every free cell
 //! (clearance ≥ the safe distance at its centre) its path length to the goal and the
-//! neighbour that continues the path. The goal's own cell counts as free (the goal keeps the safe distance, its cell's
-//! centre may be a grid step closer to an obstacle). The grid covers the box of start, goal
-//! and obstacle centres widened by [`WAYPOINT_MARGIN`] on every side and cut to the arena.
-//! The waypoint of a position is the cell `lookahead` moves along that path from the
-//! position's cell (the goal itself once the path reaches the goal's cell); a position in a
-//! blocked cell starts from its best free neighbour; where no neighbour has a path, the
-//! waypoint is the goal, or (with [`WaypointField::build_escape`], `obs.waypoint_unreachable =
-//! "escape"`) lies along the cheapest way out to the cells that have one (`"escape_always"`:
-//! from every cell without a path).
+//! neighbour that continues the path. The goal's own cell counts as free (the goal keeps
+//! the safe distance, its cell's centre may be a grid step closer to an obstacle). The grid
+//! covers the box of start, goal and obstacle centres widened by [`WAYPOINT_MARGIN`] on
+//! every side and cut to the arena. The waypoint of a position is the cell `lookahead`
+//! moves along that path from the position's cell (the goal itself once the path reaches
+//! the goal's cell); a position in a blocked cell starts from its best free neighbour;
+//! where no neighbour has a path, the waypoint is the goal, or (with
+//! [`WaypointField::build_escape`], `obs.waypoint_unreachable = "escape"`) lies along the
+//! cheapest way out to the cells that have one (`"escape_always"`: from every cell without
+//! a path).
 
 use crate::geometry::Arena;
 use crate::scenario::Layout;
