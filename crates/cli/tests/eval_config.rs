@@ -410,6 +410,7 @@ fn reference_config_names_every_key() {
         "env.obs.waypoint_lookahead",
         "env.obs.waypoint_unreachable",
         "env.obs.waypoint_climb_factor",
+        "env.obs.waypoint_hysteresis",
         "env.obs.disturbance",
         "env.obs.disturbance_tau",
         "env.obs.action_delay",

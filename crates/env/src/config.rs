@@ -439,6 +439,16 @@ pub struct ObsConfig {
     /// out of written configs at the default.
     #[serde(skip_serializing_if = "is_default_waypoint_climb_factor")]
     pub waypoint_climb_factor: f64,
+    /// How much longer (m) the route the waypoint took before may be than the shortest one
+    /// before the waypoint leaves it, in [0, 2]: where two ways round an obstacle are about
+    /// as long, the shortest one changes with the drone's grid cell and the waypoint jumps
+    /// from one to the other. Above 0 the waypoint keeps to its route, moved on along it to
+    /// `waypoint_lookahead` grid spacings ahead, while the straight distance to it plus its
+    /// path length exceeds the shortest path length by at most this much
+    /// (`cppo_env::waypoint::WaypointField::waypoint_sticky`). 0: the waypoint of the
+    /// drone's cell every step (default: 0). Left out of written configs at the default.
+    #[serde(skip_serializing_if = "is_default_waypoint_hysteresis")]
+    pub waypoint_hysteresis: f64,
     /// Observe an estimate of the acceleration the nominal airframe does not explain (3
     /// values after the waypoint ones, m/s², in `frame`): each step, the change of the
     /// observed velocity times the control rate, minus what the commanded rotor speeds would
@@ -469,6 +479,13 @@ pub struct ObsConfig {
 pub const DEFAULT_WAYPOINT_MARGIN: f64 = 0.1;
 /// Default of `obs.waypoint_lookahead`, grid moves.
 pub const DEFAULT_WAYPOINT_LOOKAHEAD: usize = 3;
+/// Default of `obs.waypoint_hysteresis`, m: off.
+pub const DEFAULT_WAYPOINT_HYSTERESIS: f64 = 0.0;
+
+fn is_default_waypoint_hysteresis(v: &f64) -> bool {
+    *v == DEFAULT_WAYPOINT_HYSTERESIS
+}
+
 /// Default of `obs.waypoint_climb_factor`: a vertical move costs its length.
 pub const DEFAULT_WAYPOINT_CLIMB_FACTOR: f64 = 1.0;
 
@@ -579,6 +596,7 @@ impl Default for ObsConfig {
             waypoint_lookahead: DEFAULT_WAYPOINT_LOOKAHEAD,
             waypoint_unreachable: WaypointUnreachable::Goal,
             waypoint_climb_factor: DEFAULT_WAYPOINT_CLIMB_FACTOR,
+            waypoint_hysteresis: DEFAULT_WAYPOINT_HYSTERESIS,
             disturbance: false,
             disturbance_tau: DEFAULT_DISTURBANCE_TAU,
             action_delay: false,
@@ -966,6 +984,12 @@ impl EnvConfig {
             self.obs.waypoint_climb_factor,
             (1.0..=10.0).contains(&self.obs.waypoint_climb_factor),
             "a factor in [1, 10]",
+        )?;
+        check(
+            "obs.waypoint_hysteresis",
+            self.obs.waypoint_hysteresis,
+            (0.0..=2.0).contains(&self.obs.waypoint_hysteresis),
+            "a length in [0, 2] m",
         )?;
         check(
             "obs.disturbance_tau",

@@ -124,6 +124,10 @@ pub struct EnvSnapshot {
     /// values; absent unless `env.obs.disturbance`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance: Option<Vec<f64>>,
+    /// The waypoint's cell of the last observation (absent unless
+    /// `env.obs.waypoint_hysteresis` is above 0; `u32::MAX`: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waypoint_cell: Option<u32>,
 }
 
 /// One environment. Step with [`NavEnv::step`], start episodes with [`NavEnv::reset`].
@@ -139,6 +143,9 @@ pub struct NavEnv {
     waypoints: WaypointField,
     /// The layout `waypoints` was searched for (fixed layouts are searched once).
     waypoints_for: Option<Layout>,
+    /// The waypoint's cell of the last observation with `obs.waypoint_hysteresis`
+    /// (`u32::MAX`: none yet this episode).
+    waypoint_committed: u32,
     obs_dim: usize,
     horizon: u32,
     step_count: u32,
@@ -271,6 +278,7 @@ impl NavEnv {
             scratch: GridScratch::default(),
             waypoints: WaypointField::default(),
             waypoints_for: None,
+            waypoint_committed: u32::MAX,
             obs_dim: obs_dim(cfg),
             horizon: cfg.horizon_steps(),
             step_count: 0,
@@ -428,6 +436,7 @@ impl NavEnv {
         self.disturbance = [0.0; 3];
         let st = *self.world.drone(0);
         self.observed_vel = self.observed(&st, st.rpy()).0.vel;
+        self.waypoint_committed = u32::MAX;
         self.write_obs(obs);
     }
 
@@ -737,7 +746,7 @@ impl NavEnv {
     }
 
     /// Writes the observation of the current state (layout in the crate docs).
-    pub fn write_obs(&self, obs: &mut [f32]) {
+    pub fn write_obs(&mut self, obs: &mut [f32]) {
         let st = *self.world.drone(0);
         let dists = self.obstacle_distances(st.pos);
         self.write_obs_from(obs, &st, st.rpy(), &dists);
@@ -746,7 +755,7 @@ impl NavEnv {
     /// [`NavEnv::write_obs`] with the drone's Euler angles and the obstacle distances already
     /// computed.
     fn write_obs_from(
-        &self,
+        &mut self,
         obs: &mut [f32],
         st: &DroneState,
         rpy: [f64; 3],
@@ -763,7 +772,7 @@ impl NavEnv {
     /// [`NavEnv::write_obs_from`] with the state and Euler angles as the policy believes them
     /// (`env.perturb`'s noise and bias already added; `dists` are the true state's).
     fn write_obs_seen(
-        &self,
+        &mut self,
         obs: &mut [f32],
         st: &DroneState,
         rpy: [f64; 3],
@@ -903,7 +912,18 @@ impl NavEnv {
             k += GOAL_LINE_FEATURES;
         }
         if self.cfg.obs.waypoint {
-            let (w, path) = self.waypoints.waypoint(p, self.cfg.obs.waypoint_lookahead);
+            let lookahead = self.cfg.obs.waypoint_lookahead;
+            let hysteresis = self.cfg.obs.waypoint_hysteresis;
+            let (w, path) = if hysteresis > 0.0 {
+                self.waypoints.waypoint_sticky(
+                    p,
+                    lookahead,
+                    hysteresis,
+                    &mut self.waypoint_committed,
+                )
+            } else {
+                self.waypoints.waypoint(p, lookahead)
+            };
             let v = turn([w[0] - p[0], w[1] - p[1], w[2] - p[2]]);
             let out = &mut obs[k..k + WAYPOINT_FEATURES];
             for i in 0..3 {
@@ -929,6 +949,12 @@ impl NavEnv {
             // The budget is bookkeeping, not a sensor: observation noise does not touch it.
             obs[k + self.last_actions.len()] = self.budget_z as f32;
         }
+    }
+
+    /// Whether the waypoint keeps to its route (`obs.waypoint_hysteresis` above 0), a state
+    /// of the episode.
+    fn sticky_waypoint(&self) -> bool {
+        self.cfg.obs.waypoint && self.cfg.obs.waypoint_hysteresis > 0.0
     }
 
     /// The state that changes during an episode.
@@ -974,6 +1000,7 @@ impl NavEnv {
                 v.extend_from_slice(&self.observed_vel);
                 v
             }),
+            waypoint_cell: self.sticky_waypoint().then_some(self.waypoint_committed),
         }
     }
 
@@ -992,6 +1019,7 @@ impl NavEnv {
                 .as_ref()
                 .is_some_and(|v| v.iter().any(|x| !x.is_finite()))
             || snap.disturbance.as_ref().map(Vec::len) != self.cfg.obs.disturbance.then_some(6)
+            || snap.waypoint_cell.is_some() != self.sticky_waypoint()
             || snap
                 .disturbance
                 .as_ref()
@@ -1031,6 +1059,7 @@ impl NavEnv {
             self.disturbance = [v[0], v[1], v[2]];
             self.observed_vel = [v[3], v[4], v[5]];
         }
+        self.waypoint_committed = snap.waypoint_cell.unwrap_or(u32::MAX);
         Ok(())
     }
 }

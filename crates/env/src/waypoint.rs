@@ -402,9 +402,65 @@ impl WaypointField {
     /// goal's cell (so within the goal's cell, the distance to that cell's centre, up to
     /// 0.17 m at the goal itself); the straight distance where no path is known.
     pub fn waypoint(&self, p: [f64; 3], lookahead: usize) -> ([f64; 3], f64) {
+        let (w, remaining, _) = self.waypoint_cell(p, lookahead);
+        (w, remaining)
+    }
+
+    /// [`Self::waypoint`] that keeps to the route it chose before (`obs.waypoint_hysteresis`):
+    /// where two ways round an obstacle are about as long, the drone's cell changes which of
+    /// them is the shortest from one step to the next and the plain waypoint jumps between
+    /// them (by 1-1.9 m in the obstacle crashes of the tuning runs). `committed` is the
+    /// waypoint cell of the previous call (`u32::MAX`: none, as after a reset). That cell is
+    /// moved on along its path until it lies at least `lookahead` grid spacings from `p` (or
+    /// is the goal's cell); it stays the waypoint while the straight distance to it plus its
+    /// path length exceeds the path length of the plain waypoint by at most `hysteresis` (m),
+    /// otherwise the plain waypoint's cell, moved on the same way, takes over. Where the
+    /// plain waypoint comes from the way out of the unsafe zone or is the goal without a
+    /// path, it is returned as it is and nothing is committed. A second call at the same `p`
+    /// changes nothing (a restored snapshot observes what it saw). Returns the waypoint and
+    /// the plain waypoint's path length, as [`Self::waypoint`] does.
+    pub fn waypoint_sticky(
+        &self,
+        p: [f64; 3],
+        lookahead: usize,
+        hysteresis: f64,
+        committed: &mut u32,
+    ) -> ([f64; 3], f64) {
+        let (fresh, remaining, on_path) = self.waypoint_cell(p, lookahead);
+        let Some(fresh_cell) = on_path else {
+            *committed = NO_CELL;
+            return (fresh, remaining);
+        };
+        let reach = lookahead as f64 * WAYPOINT_GRID;
+        let before = *committed as usize;
+        let kept = (before < self.dist.len() && self.dist[before].is_finite())
+            .then(|| self.move_on(before, p, reach))
+            .filter(|&c| dist(p, self.centre(c)) + self.dist[c] <= remaining + hysteresis);
+        let c = kept.unwrap_or_else(|| self.move_on(fresh_cell, p, reach));
+        *committed = c as u32;
+        let w = if c == self.goal_cell {
+            self.goal
+        } else {
+            self.centre(c)
+        };
+        (w, remaining)
+    }
+
+    /// Cell `c` (with a path) moved on along its path until it lies at least `reach` from
+    /// `p` or is the goal's cell (each move shortens the path, so this ends).
+    fn move_on(&self, mut c: usize, p: [f64; 3], reach: f64) -> usize {
+        while c != self.goal_cell && dist(p, self.centre(c)) < reach {
+            c = self.next[c] as usize;
+        }
+        c
+    }
+
+    /// [`Self::waypoint`] and the waypoint's cell where it lies on the path field (not on a
+    /// way out, not the goal for want of a path).
+    fn waypoint_cell(&self, p: [f64; 3], lookahead: usize) -> ([f64; 3], f64, Option<usize>) {
         let straight = dist(p, self.goal);
         if self.dist.is_empty() {
-            return (self.goal, straight);
+            return (self.goal, straight, None);
         }
         let mut c = self.cell(p);
         let escape = !self.escape_next.is_empty() && self.escape_next[c] != NO_CELL;
@@ -421,7 +477,7 @@ impl WaypointField {
             if best.1 != NO_CELL as usize {
                 c = best.1;
             } else if !escape {
-                return (self.goal, straight);
+                return (self.goal, straight, None);
             }
         }
         // A cell with a path, or one with a way out to the path (`build_escape`).
@@ -431,6 +487,7 @@ impl WaypointField {
             self.escape_len[c]
         };
         let remaining = to_goal + dist(p, self.centre(c));
+        let from_path = self.dist[c].is_finite();
         for _ in 0..lookahead {
             if c == self.goal_cell {
                 break;
@@ -446,7 +503,7 @@ impl WaypointField {
         } else {
             self.centre(c)
         };
-        (w, remaining)
+        (w, remaining, from_path.then_some(c))
     }
 
     fn cell(&self, p: [f64; 3]) -> usize {

@@ -1072,6 +1072,14 @@ fn snapshot_restore_continues_identically() {
         cfg.reward.distance = distance;
         snapshot_restore_continues_identically_with(&cfg);
     }
+    // The waypoint's route is in the snapshot.
+    let mut cfg = EnvConfig {
+        scenario: Scenario::Random,
+        ..EnvConfig::default()
+    };
+    cfg.obs.waypoint = true;
+    cfg.obs.waypoint_hysteresis = 0.3;
+    snapshot_restore_continues_identically_with(&cfg);
 }
 
 fn snapshot_restore_continues_identically_with(cfg: &EnvConfig) {
@@ -1151,6 +1159,10 @@ fn invalid_settings_name_the_key() {
     cfg.obs.waypoint_climb_factor = 0.5;
     let err = cfg.validate().unwrap_err().to_string();
     assert!(err.contains("env.obs.waypoint_climb_factor"), "{err}");
+    let mut cfg = EnvConfig::default();
+    cfg.obs.waypoint_hysteresis = f64::NAN;
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("env.obs.waypoint_hysteresis"), "{err}");
 }
 
 /// Follows waypoints from the start: the number of hops to reach the goal (None if it does
@@ -1400,6 +1412,69 @@ fn a_climb_factor_sends_the_path_round_an_obstacle_instead_of_over_it() {
     // The observed path length is in the weighted metres: round the post, at least 2.4 m.
     let (_, path) = field.waypoint(layout.start, 3);
     assert!(path > 2.4 && path < 3.0, "path {path}");
+}
+
+#[test]
+fn a_hysteresis_keeps_the_waypoint_on_one_way_round_an_obstacle() {
+    let cfg = EnvConfig::default();
+    // The sphere on the straight way, the path kept round it sideways (climb factor 2.5):
+    // the ways left and right are equally long.
+    let layout = Layout::new([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], &[scenario::REPORT_SPHERE]);
+    let clearance = cfg.cost.safe_distance + cfg.obs.waypoint_margin;
+    let mut field = waypoint::WaypointField::default();
+    field.build_weighted(&layout, &cfg.arena, clearance, 2.5);
+    // A drone on the way to the sphere, swaying 0.12 m to either side: its cell changes
+    // side and so does the plain waypoint.
+    let sway = |t: usize| {
+        [
+            0.1 + 0.02 * t as f64,
+            if t % 2 == 0 { 0.12 } else { -0.12 },
+            1.0,
+        ]
+    };
+    let sides = |w: [f64; 3]| w[1].signum();
+    let plain: Vec<f64> = (0..10)
+        .map(|t| sides(field.waypoint(sway(t), 3).0))
+        .collect();
+    assert!(
+        plain.windows(2).filter(|s| s[0] != s[1]).count() >= 5,
+        "plain waypoint sides {plain:?}"
+    );
+    let mut committed = u32::MAX;
+    let mut kept = Vec::new();
+    for t in 0..10 {
+        let (w, path) = field.waypoint_sticky(sway(t), 3, 0.3, &mut committed);
+        // The path length observed is the plain one.
+        assert_eq!(path, field.waypoint(sway(t), 3).1);
+        assert!(layout.clearance(w) >= clearance - 1e-9, "waypoint {w:?}");
+        assert!(w[1].abs() > 0.1, "waypoint {w:?} beside the sphere");
+        // A second call at the same place changes nothing.
+        let again = committed;
+        assert_eq!(field.waypoint_sticky(sway(t), 3, 0.3, &mut committed).0, w);
+        assert_eq!(committed, again);
+        kept.push(sides(w));
+    }
+    assert!(kept.iter().all(|&s| s == kept[0]), "sticky sides {kept:?}");
+    // Following the sticky waypoints reaches the goal, and a drone well off the route takes
+    // the shorter one: from the far side of the sphere the waypoint is on that side.
+    let mut p = layout.start;
+    let mut committed = u32::MAX;
+    let reached = (0..60).any(|_| {
+        p = field.waypoint_sticky(p, 3, 0.3, &mut committed).0;
+        p == layout.goal
+    });
+    assert!(reached, "stuck at {p:?}");
+    let mut committed = u32::MAX;
+    let first = field
+        .waypoint_sticky([0.5, 0.3, 1.0], 3, 0.3, &mut committed)
+        .0;
+    let other = field
+        .waypoint_sticky([0.5, -0.6, 1.0], 3, 0.3, &mut committed)
+        .0;
+    assert!(
+        first[1] > 0.1 && other[1] < -0.1,
+        "{first:?} then {other:?}"
+    );
 }
 
 #[test]

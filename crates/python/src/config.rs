@@ -23,13 +23,14 @@ pub fn default_table() -> toml::Table {
 /// The optional keys of `[env]`, left out of written configs at their defaults (so not in
 /// [`default_table`]): a value for one is taken as given, and a key below an optional table
 /// starts the table; serde then checks names and values (and asks for a table's fields).
-const OPTIONAL_KEYS: [&[&str]; 18] = [
+const OPTIONAL_KEYS: [&[&str]; 19] = [
     &["obs", "goal_line"],
     &["obs", "waypoint"],
     &["obs", "waypoint_margin"],
     &["obs", "waypoint_lookahead"],
     &["obs", "waypoint_unreachable"],
     &["obs", "waypoint_climb_factor"],
+    &["obs", "waypoint_hysteresis"],
     &["obs", "disturbance"],
     &["obs", "disturbance_tau"],
     &["obs", "action_delay"],
@@ -251,6 +252,7 @@ mod tests {
         full.obs.waypoint_lookahead = 2;
         full.obs.waypoint_unreachable = cppo_env::WaypointUnreachable::Escape;
         full.obs.waypoint_climb_factor = 2.0;
+        full.obs.waypoint_hysteresis = 0.3;
         full.obs.disturbance = true;
         full.obs.disturbance_tau = 0.5;
         full.obs.action_delay = true;
