@@ -54,7 +54,8 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       robust-diagnose robust-budget robust-latency robust-latency-curriculum robust-latency-small \
       robust-observer robust-observer2 robust-seeds robust-budget2 robust-delay2 robust-delayobs \
       robust-delayobs-decay robust-delayobs-points robust-delayobs-pass robust-lag50 robust-antiwindup random-validated random-antiwindup \
-      random-margin random-lookahead5 random-obs6 random-authority random-escape random-escape-always random-escape-margin random-escape-lmax4 random-climb random-climb-q95 random-climb-speed random-speed-weight; do
+      random-margin random-lookahead5 random-obs6 random-authority random-escape random-escape-always random-escape-margin random-escape-lmax4 random-climb random-climb-q95 random-climb-speed random-speed-weight \
+      random-budget10m random-hysteresis; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
   # The validated random-layout runs' best checkpoints on the compare's eval seed.
@@ -166,6 +167,11 @@ if [[ ${#quick[@]} -eq 0 && -z "${ONLY:-}" ]]; then
     "$out"/random-climb/runs/cppo/seed* > "$out/random-climb/crash-profile.txt"
   "$venv/bin/python" scripts/crash_profile.py "$out"/random-speed/runs/cppo/seed* \
     > "$out/random-speed/crash-profile.txt"
+  # The tuning runs' crashes behind env.obs.waypoint_hysteresis (the waypoint's jumps).
+  "$venv/bin/python" scripts/crash_profile.py "$out"/tuning/random-climb-speed/runs/*/seed* \
+    "$out"/tuning/random-speed-weight/runs/*/seed* > "$out/tuning/random-speed-weight/crash-profile.txt"
+  "$venv/bin/python" scripts/crash_profile.py "$out"/tuning/random-hysteresis/runs/*/seed* \
+    > "$out/tuning/random-hysteresis/crash-profile.txt"
 fi
 run_compare baselines configs/compare-baselines.toml
 run_compare baselines-random configs/compare-baselines-random.toml
