@@ -14,7 +14,9 @@
 //! where no neighbour has a path, the waypoint is the goal, or (with
 //! [`WaypointField::build_escape`], `obs.waypoint_unreachable = "escape"`) lies along the
 //! cheapest way out to the cells that have one (`"escape_always"`: from every cell without
-//! a path).
+//! a path). With `obs.waypoint_hysteresis` the waypoint keeps to the route it took
+//! ([`WaypointField::waypoint_sticky`]) instead of swapping between two ways round an
+//! obstacle of about the same length as the drone's cell changes.
 
 use crate::geometry::Arena;
 use crate::scenario::Layout;
