@@ -411,7 +411,7 @@ impl WaypointField {
     /// [`Self::waypoint`] that keeps to the route it chose before (`obs.waypoint_hysteresis`):
     /// where two ways round an obstacle are about as long, the drone's cell changes which of
     /// them is the shortest from one step to the next and the plain waypoint jumps between
-    /// them (by 1-1.9 m in the obstacle crashes of the tuning runs). `committed` is the
+    /// them (by 1.6-1.9 m in most obstacle crashes of the tuning runs). `committed` is the
     /// waypoint cell of the previous call (`u32::MAX`: none, as after a reset). That cell is
     /// moved on along its path until it lies at least `lookahead` grid spacings from `p` (or
     /// is the goal's cell); it stays the waypoint while the straight distance to it plus its
