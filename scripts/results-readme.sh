@@ -154,6 +154,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   listing "What these runs' deterministic crashes are (\`python scripts/crash_profile.py results/tuning/random-hysteresis/runs/*/seed*\`):" "$out/tuning/random-hysteresis/crash-profile.txt"
   section tuning/random-crash-penalty "Tuning: a crash penalty of 100 or 200 (random layouts)" "cppo compare --config configs/tuning/random-crash-penalty.toml"
   section tuning/random-mean-target "Tuning: J the mean episode cost, steered to 3.5 or 2.5 (random layouts)" "cppo compare --config configs/tuning/random-mean-target.toml"
+  section tuning/random-std "Tuning: an initial action noise of 0.37 or 0.22 (random layouts)" "cppo compare --config configs/tuning/random-std.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
