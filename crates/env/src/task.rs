@@ -745,7 +745,9 @@ impl NavEnv {
         out
     }
 
-    /// Writes the observation of the current state (layout in the crate docs).
+    /// Writes the observation of the current state (layout in the crate docs). With
+    /// `obs.waypoint_hysteresis` it also records the waypoint's route (hence `&mut`); writing
+    /// it again at the same state gives the same observation, as after a restore.
     pub fn write_obs(&mut self, obs: &mut [f32]) {
         let st = *self.world.drone(0);
         let dists = self.obstacle_distances(st.pos);
