@@ -101,13 +101,22 @@ pub(crate) fn measured_cost(
     match algo.cost_measure {
         CostMeasure::EpochSteps => cost_per_step,
         // No episode has finished yet: the per-step rate over a full episode.
-        CostMeasure::Episodes | CostMeasure::EpisodeQuantile if n == 0 => {
+        CostMeasure::Episodes
+        | CostMeasure::EpisodeQuantile
+        | CostMeasure::EpisodeQuantileAndMean
+            if n == 0 =>
+        {
             cost_per_step * horizon_steps
         }
         CostMeasure::Episodes => recent().sum::<f64>() / n as f64,
         CostMeasure::EpisodeQuantile => {
             let mut costs: Vec<f64> = recent().collect();
             quantile(&mut costs, algo.cost_quantile)
+        }
+        CostMeasure::EpisodeQuantileAndMean => {
+            let mean = recent().sum::<f64>() / n as f64;
+            let mut costs: Vec<f64> = recent().collect();
+            quantile(&mut costs, algo.cost_quantile).max(mean)
         }
     }
 }
@@ -705,6 +714,14 @@ mod tests {
             measured_cost(&median, 0.5, 240.0, &VecDeque::new(), 0),
             120.0
         );
+        // The larger of the two: the mean where one crash-sized cost lifts it above the
+        // median, the median where the mean is below it.
+        let both = algo(CostMeasure::EpisodeQuantileAndMean);
+        let crash: VecDeque<f64> = [1.0, 2.0, 190.0].into();
+        assert_eq!(measured_cost(&both, 0.5, 240.0, &crash, 1), 193.0 / 3.0);
+        let skewed: VecDeque<f64> = [0.0, 6.0, 7.0].into();
+        assert_eq!(measured_cost(&both, 0.5, 240.0, &skewed, 1), 6.0);
+        assert_eq!(measured_cost(&both, 0.5, 240.0, &VecDeque::new(), 0), 120.0);
     }
 
     #[test]

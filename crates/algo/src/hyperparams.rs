@@ -150,6 +150,12 @@ pub enum CostMeasure {
     /// 1 − q of the (stochastic policy's) episodes exceed the limit, where the mean constrains
     /// only the average and leaves the tail free.
     EpisodeQuantile,
+    /// The larger of the `cost_quantile` quantile and the mean of the last `cost_window`
+    /// episode costs: J ≤ d holds only when both do. The quantile alone is blind to rare
+    /// crashes (each charged the rest of the horizon): with fewer crashes than a fraction
+    /// 1 − q of the episodes, the mean can sit far above the limit while the quantile is below
+    /// it.
+    EpisodeQuantileAndMean,
 }
 
 /// When λ is updated relative to the policy step.
@@ -444,11 +450,12 @@ pub struct AlgoConfig {
     pub cost_margin: f64,
     /// What J is (default: episodes).
     pub cost_measure: CostMeasure,
-    /// Episodes averaged for `cost_measure = "episodes"`, counting back from the newest; the
-    /// epoch's own episodes are always included (default: 20).
+    /// Episodes averaged for `cost_measure = "episodes"` (and the window of the other episode
+    /// measures), counting back from the newest; the epoch's own episodes are always included
+    /// (default: 20).
     pub cost_window: usize,
     /// Quantile q in (0, 1) of the recent episode costs for `cost_measure =
-    /// "episode_quantile"`, linear interpolation between order statistics (numpy's default)
+    /// "episode_quantile"` or `"episode_quantile_and_mean"`, linear interpolation between order statistics (numpy's default)
     /// (default: 0.9).
     pub cost_quantile: f64,
     /// When λ is updated (default: before).
@@ -933,7 +940,9 @@ impl ExperimentConfig {
     pub fn limit_for_multiplier(&self) -> f64 {
         let h = self.env.horizon_steps() as usize;
         match self.algo.cost_measure {
-            CostMeasure::Episodes | CostMeasure::EpisodeQuantile => {
+            CostMeasure::Episodes
+            | CostMeasure::EpisodeQuantile
+            | CostMeasure::EpisodeQuantileAndMean => {
                 self.algo.cost_limit.in_units(CostPer::Episode, h)
             }
             CostMeasure::EpochSteps => self.algo.cost_limit.in_units(CostPer::Step, h),
