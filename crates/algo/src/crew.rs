@@ -13,6 +13,11 @@
 //! under a mutex, with the step's generation: a helper that finished the last step late
 //! cannot claim a task of the next one with the last one's job.
 //!
+//! Affinity: each task names the thread it would rather run on (`prefer`), and a thread
+//! claims its own tasks first, in index order, then anyone's. So the data a task works on
+//! (a network's weights, gradients and optimiser moments) tends to stay in one core's
+//! cache from step to step, while a thread that runs short still takes the others' work.
+//!
 //! Safe Rust only: helpers are scoped threads that live as long as [`Crew::scope`]'s body,
 //! and everything a task touches is reached through `&` (locks and atomics).
 
@@ -29,14 +34,23 @@ const SPINS_BEFORE_YIELD: u32 = 1 << 14;
 struct Claim<J> {
     generation: u64,
     job: Option<J>,
-    next: usize,
+    /// Per task of the step: claimed already (a buffer kept across steps).
+    claimed: Vec<bool>,
+    /// Tasks claimed so far.
+    count: usize,
     tasks: usize,
+    /// Per thread, the first task index that may still be its own and unclaimed.
+    own_from: Vec<usize>,
+    /// The first task index that may still be unclaimed.
+    any_from: usize,
 }
 
 /// The shared state of a crew; see the [module docs](self).
 #[derive(Debug)]
 pub(crate) struct Crew<J> {
     claim: Mutex<Claim<J>>,
+    /// Threads of the crew: the caller and its helpers.
+    threads: usize,
     /// The generation of the step being handed out, read by spinning helpers.
     generation: AtomicU64,
     /// Tasks of the current step finished.
@@ -47,9 +61,10 @@ pub(crate) struct Crew<J> {
 }
 
 /// What the body of [`Crew::scope`] gets: runs steps on the crew.
-pub(crate) struct CrewRun<'c, J, F: ?Sized> {
+pub(crate) struct CrewRun<'c, J, F: ?Sized, P: ?Sized> {
     crew: &'c Crew<J>,
     task: &'c F,
+    prefer: &'c P,
 }
 
 /// Marks the crew failed if a helper unwinds.
@@ -87,23 +102,30 @@ pub(crate) fn wait_until(mut ready: impl FnMut() -> bool) {
 
 impl<J: Copy + Send> Crew<J> {
     /// Runs `body` with `helpers` extra threads that run `task(job, i)` for the tasks of the
-    /// steps the body starts ([`CrewRun::run`]); with 0 helpers every task runs on the
-    /// caller's thread, in index order.
-    pub(crate) fn scope<F, R>(
+    /// steps the body starts ([`CrewRun::run`]), each thread its own tasks first (task `i`
+    /// is thread `prefer(job, i) % (helpers + 1)`'s; the caller is thread 0); with 0 helpers
+    /// every task runs on the caller's thread, in index order.
+    pub(crate) fn scope<F, P, R>(
         helpers: usize,
         task: &F,
-        body: impl FnOnce(&CrewRun<'_, J, F>) -> R,
+        prefer: &P,
+        body: impl FnOnce(&CrewRun<'_, J, F, P>) -> R,
     ) -> R
     where
         F: Fn(J, usize) + Sync + ?Sized,
+        P: Fn(J, usize) -> usize + Sync + ?Sized,
     {
         let crew = Crew {
             claim: Mutex::new(Claim {
                 generation: 0,
                 job: None,
-                next: 0,
+                claimed: Vec::new(),
+                count: 0,
                 tasks: 0,
+                own_from: vec![0; helpers + 1],
+                any_from: 0,
             }),
+            threads: helpers + 1,
             generation: AtomicU64::new(0),
             done: AtomicUsize::new(0),
             stop: AtomicBool::new(false),
@@ -114,16 +136,24 @@ impl<J: Copy + Send> Crew<J> {
                 let crew = &crew;
                 std::thread::Builder::new()
                     .name(format!("cppo-update-{h}"))
-                    .spawn_scoped(s, move || crew.help(task))
+                    .spawn_scoped(s, move || crew.help(task, prefer, h + 1))
                     .expect("starting an update thread");
             }
             let _stop = StopOnDrop(&crew.stop);
-            body(&CrewRun { crew: &crew, task })
+            body(&CrewRun {
+                crew: &crew,
+                task,
+                prefer,
+            })
         })
     }
 
-    /// A helper's loop: wait for a new generation, work on it, until stopped.
-    fn help<F: Fn(J, usize) + ?Sized>(&self, task: &F) {
+    /// Helper `me`'s loop: wait for a new generation, work on it, until stopped.
+    fn help<F, P>(&self, task: &F, prefer: &P, me: usize)
+    where
+        F: Fn(J, usize) + ?Sized,
+        P: Fn(J, usize) -> usize + ?Sized,
+    {
         let _fail = FailOnUnwind(&self.failed);
         let mut seen = 0;
         loop {
@@ -134,21 +164,46 @@ impl<J: Copy + Send> Crew<J> {
                 return;
             }
             seen = self.generation.load(Ordering::Acquire);
-            self.work(task, seen);
+            self.work(task, prefer, me, seen);
         }
     }
 
-    /// Claims and runs tasks of step `generation` until none is left.
-    fn work<F: Fn(J, usize) + ?Sized>(&self, task: &F, generation: u64) {
+    /// Thread `me` claims and runs tasks of step `generation` until none is left: its own
+    /// first, in index order, then the first unclaimed.
+    fn work<F, P>(&self, task: &F, prefer: &P, me: usize, generation: u64)
+    where
+        F: Fn(J, usize) + ?Sized,
+        P: Fn(J, usize) -> usize + ?Sized,
+    {
         loop {
             let (job, i) = {
-                let mut c = self.claim.lock().expect("crew claim lock");
-                if c.generation != generation || c.next >= c.tasks {
+                let mut guard = self.claim.lock().expect("crew claim lock");
+                let c = &mut *guard;
+                if c.generation != generation || c.count >= c.tasks {
                     return;
                 }
                 let Some(job) = c.job else { return };
-                c.next += 1;
-                (job, c.next - 1)
+                let threads = self.threads;
+                let own = (c.own_from[me]..c.tasks)
+                    .find(|&i| !c.claimed[i] && prefer(job, i) % threads == me);
+                let i = match own {
+                    Some(i) => {
+                        c.own_from[me] = i + 1;
+                        i
+                    }
+                    None => {
+                        c.own_from[me] = c.tasks;
+                        (c.any_from..c.tasks)
+                            .find(|&i| !c.claimed[i])
+                            .expect("count < tasks leaves a task unclaimed")
+                    }
+                };
+                c.claimed[i] = true;
+                c.count += 1;
+                while c.any_from < c.tasks && c.claimed[c.any_from] {
+                    c.any_from += 1;
+                }
+                (job, i)
             };
             task(job, i);
             self.done.fetch_add(1, Ordering::AcqRel);
@@ -156,7 +211,12 @@ impl<J: Copy + Send> Crew<J> {
     }
 }
 
-impl<J: Copy + Send, F: Fn(J, usize) + Sync + ?Sized> CrewRun<'_, J, F> {
+impl<J, F, P> CrewRun<'_, J, F, P>
+where
+    J: Copy + Send,
+    F: Fn(J, usize) + Sync + ?Sized,
+    P: Fn(J, usize) -> usize + Sync + ?Sized,
+{
     /// Runs tasks `0..tasks` of `job` on the crew and the caller; returns when all are done.
     ///
     /// # Panics
@@ -167,14 +227,19 @@ impl<J: Copy + Send, F: Fn(J, usize) + Sync + ?Sized> CrewRun<'_, J, F> {
             let mut c = crew.claim.lock().expect("crew claim lock");
             c.generation += 1;
             c.job = Some(job);
-            c.next = 0;
+            // Grows to the largest step once; no allocation after that.
+            c.claimed.clear();
+            c.claimed.resize(tasks, false);
+            c.count = 0;
             c.tasks = tasks;
+            c.own_from.iter_mut().for_each(|f| *f = 0);
+            c.any_from = 0;
             // Reset before publishing: only tasks of this generation count from here on.
             crew.done.store(0, Ordering::Release);
             crew.generation.store(c.generation, Ordering::Release);
             c.generation
         };
-        crew.work(self.task, generation);
+        crew.work(self.task, self.prefer, 0, generation);
         wait_until(|| {
             assert!(
                 !crew.failed.load(Ordering::Acquire),
@@ -196,7 +261,8 @@ mod tests {
             let task = |job: usize, i: usize| {
                 hits[i].fetch_add(job, Ordering::Relaxed);
             };
-            Crew::scope(helpers, &task, |crew| {
+            let prefer = |job: usize, i: usize| i / 3 + job;
+            Crew::scope(helpers, &task, &prefer, |crew| {
                 for step in 1..=200 {
                     crew.run(step, 1 + step % 64);
                 }
@@ -217,7 +283,7 @@ mod tests {
     fn a_panicking_task_reaches_the_caller() {
         let task = |_: (), i: usize| assert!(i != 5, "task five fails");
         let out = std::panic::catch_unwind(|| {
-            Crew::scope(1, &task, |crew| {
+            Crew::scope(1, &task, &|_: (), i: usize| i, |crew| {
                 for _ in 0..10 {
                     crew.run((), 8);
                 }

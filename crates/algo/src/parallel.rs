@@ -14,7 +14,9 @@
 //! for the whole update (`Workers::update`): per minibatch one crew step, the last
 //! minibatch's three chunk sums and optimiser steps side by side, then this minibatch's
 //! (chunk, network) gradients (each task gathers its own rows of the rollout and waits only
-//! for its own network's optimiser step).
+//! for its own network's optimiser step). Each network's tasks prefer one thread (network
+//! k: thread k modulo the threads), which takes them first and the others' when its own run
+//! out.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
@@ -329,6 +331,20 @@ impl Job {
         }
     }
 
+    /// The thread task `i` prefers (modulo the crew's): its network's index, so that a
+    /// network's step, its Adam moments and its chunk gradients stay on one core where the
+    /// load allows.
+    fn thread_of(self, i: usize) -> usize {
+        let steps = self.step_tasks();
+        if i < steps {
+            return i;
+        }
+        let chunks = self
+            .gradients
+            .map_or(1, |g| g.rows.div_ceil(UPDATE_CHUNK_ROWS));
+        (i - steps) / chunks.max(1)
+    }
+
     fn tasks(&self) -> usize {
         self.step_tasks()
             + self
@@ -376,10 +392,10 @@ impl Shared<'_> {
             return;
         }
         let Some(g) = job.gradients else { return };
-        // Claims go network by network (policy chunks first, then the critics'), so that one
-        // thread's consecutive tasks share a network's weights in cache and the two threads
-        // start on the two heaviest tasks; the task (3 · chunk + net) owns its buffers whatever
-        // claims it, so the order changes no bit.
+        // Tasks are listed network by network (policy chunks first, then the critics'), and
+        // each thread claims its own network's first (`Job::thread_of`), so a network's
+        // weights, gradients and moments stay in one core's cache; the task (3 · chunk + net)
+        // owns its buffers whatever claims it, so the order changes no bit.
         let i = i - steps;
         let chunks = g.rows.div_ceil(UPDATE_CHUNK_ROWS);
         let (net, chunk) = (i / chunks, i % chunks);
@@ -504,8 +520,14 @@ fn sum_chunks<'t>(dst: &mut [f32], chunks: impl Iterator<Item = &'t Mutex<Task>>
 /// lends the networks and the pass order to the serial parts in between.
 pub(crate) struct UpdateCrew<'s, 'a> {
     shared: &'s Shared<'a>,
-    run: &'s CrewRun<'s, Job, dyn Fn(Job, usize) + Sync + 's>,
+    run: &'s CrewRun<'s, Job, JobTask<'s>, JobThread>,
 }
+
+/// Runs task `i` of a crew step.
+type JobTask<'s> = dyn Fn(Job, usize) + Sync + 's;
+
+/// The thread task `i` of a crew step prefers ([`Job::thread_of`]).
+type JobThread = dyn Fn(Job, usize) -> usize + Sync;
 
 impl UpdateCrew<'_, '_> {
     /// Shuffles the pass order (the start of a pass).
@@ -629,8 +651,9 @@ impl Workers {
             norms: Default::default(),
             stepped: Default::default(),
         };
-        let task: &(dyn Fn(Job, usize) + Sync) = &|job: Job, i: usize| shared.run(job, i);
-        Crew::scope(helpers, task, |run| {
+        let task: &JobTask<'_> = &|job: Job, i: usize| shared.run(job, i);
+        let prefer: &JobThread = &Job::thread_of;
+        Crew::scope(helpers, task, prefer, |run| {
             body(&UpdateCrew {
                 shared: &shared,
                 run,
