@@ -455,8 +455,8 @@ pub struct AlgoConfig {
     /// (default: 20).
     pub cost_window: usize,
     /// Quantile q in (0, 1) of the recent episode costs for `cost_measure =
-    /// "episode_quantile"` or `"episode_quantile_and_mean"`, linear interpolation between order statistics (numpy's default)
-    /// (default: 0.9).
+    /// "episode_quantile"` or `"episode_quantile_and_mean"`, linear interpolation between
+    /// order statistics (numpy's default) (default: 0.9).
     pub cost_quantile: f64,
     /// When λ is updated (default: before).
     pub lambda_timing: LambdaTiming,
