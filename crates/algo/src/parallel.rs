@@ -321,6 +321,15 @@ struct Job {
     gradients: Option<GradientsJob>,
 }
 
+/// A task of a crew step ([`Job::task`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TaskKind {
+    /// The optimiser step of network `k` of [`NETS`].
+    Step(usize),
+    /// Network `net`'s gradient on chunk `chunk` of the minibatch.
+    Gradient { net: usize, chunk: usize },
+}
+
 impl Job {
     /// Tasks before the gradients' first.
     fn step_tasks(&self) -> usize {
@@ -331,18 +340,33 @@ impl Job {
         }
     }
 
+    /// What task `i` of the step is: the optimiser step of network `k` (of [`NETS`]), or
+    /// the gradient of network `net` on chunk `chunk`. The gradients are listed network by
+    /// network (the policy's chunks first, then the critics').
+    fn task(&self, i: usize) -> TaskKind {
+        let steps = self.step_tasks();
+        if i < steps {
+            return TaskKind::Step(i);
+        }
+        let chunks = self
+            .gradients
+            .map_or(1, |g| g.rows.div_ceil(UPDATE_CHUNK_ROWS))
+            .max(1);
+        let i = i - steps;
+        TaskKind::Gradient {
+            net: i / chunks,
+            chunk: i % chunks,
+        }
+    }
+
     /// The thread task `i` prefers (modulo the crew's): its network's index, so that a
     /// network's step, its Adam moments and its chunk gradients stay on one core where the
     /// load allows.
     fn thread_of(self, i: usize) -> usize {
-        let steps = self.step_tasks();
-        if i < steps {
-            return i;
+        match self.task(i) {
+            TaskKind::Step(k) => k,
+            TaskKind::Gradient { net, .. } => net,
         }
-        let chunks = self
-            .gradients
-            .map_or(1, |g| g.rows.div_ceil(UPDATE_CHUNK_ROWS));
-        (i - steps) / chunks.max(1)
     }
 
     fn tasks(&self) -> usize {
@@ -383,22 +407,20 @@ fn wanted(train: Train, net: Net) -> bool {
 
 impl Shared<'_> {
     fn run(&self, job: Job, i: usize) {
-        let steps = job.step_tasks();
-        if i < steps {
-            if let Some(s) = job.steps {
-                self.step(i, s.train, s.chunks, s.max_norm, s.ent_coef);
+        let (net, chunk) = match job.task(i) {
+            TaskKind::Step(k) => {
+                if let Some(s) = job.steps {
+                    self.step(k, s.train, s.chunks, s.max_norm, s.ent_coef);
+                }
+                self.stepped[k].store(true, Ordering::Release);
+                return;
             }
-            self.stepped[i].store(true, Ordering::Release);
-            return;
-        }
+            TaskKind::Gradient { net, chunk } => (net, chunk),
+        };
         let Some(g) = job.gradients else { return };
-        // Tasks are listed network by network (policy chunks first, then the critics'), and
-        // each thread claims its own network's first (`Job::thread_of`), so a network's
-        // weights, gradients and moments stay in one core's cache; the task (3 · chunk + net)
-        // owns its buffers whatever claims it, so the order changes no bit.
-        let i = i - steps;
-        let chunks = g.rows.div_ceil(UPDATE_CHUNK_ROWS);
-        let (net, chunk) = (i / chunks, i % chunks);
+        // Each thread claims its own network's tasks first (`Job::thread_of`), so a
+        // network's weights, gradients and moments stay in one core's cache; the task
+        // (3 · chunk + net) owns its buffers whatever claims it, so the order changes no bit.
         if !wanted(g.train, NETS[net]) {
             return;
         }
@@ -659,5 +681,63 @@ impl Workers {
                 run,
             })
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn job_tasks_are_the_steps_then_each_networks_chunks() {
+        let train = Train {
+            policy: true,
+            reward: true,
+            cost: true,
+        };
+        let gradients = Some(GradientsJob {
+            start: 0,
+            rows: 2 * UPDATE_CHUNK_ROWS,
+            train,
+            clip: 0.2,
+        });
+        let steps = Some(StepsJob {
+            train,
+            chunks: 2,
+            max_norm: None,
+            ent_coef: 0.0,
+        });
+        let both = Job { steps, gradients };
+        assert_eq!(both.tasks(), 9);
+        let kinds: Vec<_> = (0..both.tasks()).map(|i| both.task(i)).collect();
+        let grad = |net, chunk| TaskKind::Gradient { net, chunk };
+        assert_eq!(
+            kinds,
+            [
+                TaskKind::Step(0),
+                TaskKind::Step(1),
+                TaskKind::Step(2),
+                grad(0, 0),
+                grad(0, 1),
+                grad(1, 0),
+                grad(1, 1),
+                grad(2, 0),
+                grad(2, 1),
+            ]
+        );
+        // Every task of network k prefers thread k; without steps the gradients come first.
+        let threads: Vec<_> = (0..9).map(|i| both.thread_of(i)).collect();
+        assert_eq!(threads, [0, 1, 2, 0, 0, 1, 1, 2, 2]);
+        let first = Job {
+            steps: None,
+            gradients,
+        };
+        assert_eq!(first.tasks(), 6);
+        assert_eq!(first.task(0), grad(0, 0));
+        assert_eq!(first.task(5), grad(2, 1));
+        assert_eq!(
+            (0..6).map(|i| first.thread_of(i)).collect::<Vec<_>>(),
+            [0, 0, 1, 1, 2, 2]
+        );
     }
 }
