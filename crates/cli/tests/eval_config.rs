@@ -417,6 +417,7 @@ fn reference_config_names_every_key() {
         "env.reward.approach",
         "env.reward.distance",
         "env.reward.rate_penalty",
+        "env.reward.tilt_penalty",
         "env.cost.zone_margin",
         "train.cost_zone_margin",
     ];

@@ -88,6 +88,7 @@ pub enum CostKind {
 /// r = w_exp·e^(−exp_rate·d) − w_dist·d − low_penalty·[z < low_z] − far_penalty·[d > far_distance]
 ///     + hover_bonus·e^(−|v|)·[d < hover_radius] + goal_bonus·[goal reached] − crash_penalty·[crash]
 ///     − speed.weight·max(0, |v| − speed.limit) − rate_penalty·|ω|²
+///     − tilt_penalty·(1 − cos(roll)·cos(pitch))
 /// ```
 /// (`[…]` is 1 when the condition holds, else 0).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -129,6 +130,13 @@ pub struct RewardConfig {
     /// 0). Left out of written configs at 0.
     #[serde(skip_serializing_if = "is_zero")]
     pub rate_penalty: f64,
+    /// Penalty per step on the tilt, 1 − cos(roll)·cos(pitch) (the body z axis's angle from
+    /// the vertical: 0 level, about tilt²/2 for small tilts, 0.64 at the tilt crash's 1.2
+    /// rad), as the orientation term of RLtools' Crazyflie reward: it prices the steep
+    /// attitudes that end random-layout episodes in tilt and floor crashes (default: 0).
+    /// Left out of written configs at 0.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub tilt_penalty: f64,
     /// The distance the closeness terms (`w_exp`, `w_dist`) measure (default: `straight`).
     /// Left out of written configs at its default.
     #[serde(skip_serializing_if = "RewardDistance::is_straight")]
@@ -221,6 +229,7 @@ impl Default for RewardConfig {
             speed: None,
             approach: None,
             rate_penalty: 0.0,
+            tilt_penalty: 0.0,
             distance: RewardDistance::Straight,
         }
     }
@@ -867,6 +876,7 @@ impl EnvConfig {
             ("reward.goal_bonus", r.goal_bonus),
             ("reward.crash_penalty", r.crash_penalty),
             ("reward.rate_penalty", r.rate_penalty),
+            ("reward.tilt_penalty", r.tilt_penalty),
         ] {
             check(key, v, fin_nonneg(v), "a finite number >= 0")?;
         }

@@ -25,7 +25,8 @@
 //!   crash penalty). With `reward.distance = "safe_path"` the d of the first two terms adds
 //!   the detour a path keeping the safe distance must make ([`waypoint`]), so that the
 //!   reward leads round an obstacle's unsafe zone rather than across it; `reward.rate_penalty`
-//!   prices the squared angular velocity (flips and dives before they crash).
+//!   prices the squared angular velocity (flips and dives before they crash) and
+//!   `reward.tilt_penalty` the tilt, 1 − cos(roll)·cos(pitch).
 //! - **Cost** ([`CostConfig`]): 1 when the centre is closer than `safe_distance` (0.4 m) to
 //!   any obstacle surface, else 0; or a smooth variant proportional to the intrusion
 //!   (`cost.zone_margin` widens the zone for the cost alone, e.g. in training). A crash

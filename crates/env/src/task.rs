@@ -666,6 +666,9 @@ impl NavEnv {
             let w = st.ang_vel;
             reward -= r.rate_penalty * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
         }
+        if r.tilt_penalty > 0.0 {
+            reward -= r.tilt_penalty * (1.0 - rpy[0].cos() * rpy[1].cos());
+        }
         if let Some(ap) = r.approach {
             let excess = self
                 .layout

@@ -120,6 +120,35 @@ fn speed_penalty_charges_the_speed_above_the_limit() {
 }
 
 #[test]
+fn tilt_penalty_charges_one_minus_the_cosines_of_roll_and_pitch() {
+    // Differential thrust tilts the drone from level: the penalty grows with the tilt.
+    let base = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![]);
+    let mut cfg = base.clone();
+    cfg.reward.tilt_penalty = 2.0;
+    let (mut a, mut b) = (NavEnv::new(&base).unwrap(), NavEnv::new(&cfg).unwrap());
+    let mut obs = vec![0.0; a.obs_dim()];
+    a.reset(3, &mut obs);
+    b.reset(3, &mut obs);
+    let action = [0.6, 0.6, -0.6, -0.6];
+    let mut largest: f64 = 0.0;
+    for _ in 0..8 {
+        let ra = a.step(&action, &mut obs).reward;
+        let rb = b.step(&action, &mut obs).reward;
+        let rpy = b.drone().rpy();
+        let want = 2.0 * (1.0 - rpy[0].cos() * rpy[1].cos());
+        assert!((ra - rb - want).abs() < 1e-12, "{ra} - {rb} != {want}");
+        largest = largest.max(want);
+    }
+    assert!(largest > 1e-3, "the drone did not tilt: {largest}");
+    // Off by default and left out of written configs; a negative weight names the key.
+    let written = toml::to_string(&base).unwrap();
+    assert!(!written.contains("tilt_penalty"), "{written}");
+    cfg.reward.tilt_penalty = -1.0;
+    let err = NavEnv::new(&cfg).unwrap_err().to_string();
+    assert!(err.contains("reward.tilt_penalty"), "{err}");
+}
+
+#[test]
 fn rate_penalty_charges_the_squared_angular_velocity() {
     // Differential thrust spins the drone up from rest: the penalty grows with |ω|².
     let base = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![]);

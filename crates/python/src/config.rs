@@ -23,7 +23,7 @@ pub fn default_table() -> toml::Table {
 /// The optional keys of `[env]`, left out of written configs at their defaults (so not in
 /// [`default_table`]): a value for one is taken as given, and a key below an optional table
 /// starts the table; serde then checks names and values (and asks for a table's fields).
-const OPTIONAL_KEYS: [&[&str]; 19] = [
+const OPTIONAL_KEYS: [&[&str]; 20] = [
     &["obs", "goal_line"],
     &["obs", "waypoint"],
     &["obs", "waypoint_margin"],
@@ -40,6 +40,7 @@ const OPTIONAL_KEYS: [&[&str]; 19] = [
     &["reward", "approach"],
     &["reward", "distance"],
     &["reward", "rate_penalty"],
+    &["reward", "tilt_penalty"],
     &["cost", "zone_margin"],
     &["obs", "safety_budget"],
     &["random", "block_line"],
