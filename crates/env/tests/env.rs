@@ -119,62 +119,68 @@ fn speed_penalty_charges_the_speed_above_the_limit() {
     assert!(err.contains("reward.speed.limit"), "{err}");
 }
 
-#[test]
-fn tilt_penalty_charges_one_minus_the_cosines_of_roll_and_pitch() {
-    // Differential thrust tilts the drone from level: the penalty grows with the tilt.
+/// A per-step reward term `key` (`env.reward.<key>`, set by `set` to a weight of 0.05 or
+/// more): flown from rest with `action`, the reward differs from the untouched task's by
+/// `want(env)` at every step, which grows above 1e-3; the term is off by default, left out
+/// of written configs, and a negative weight is an error naming the key.
+fn assert_reward_term(
+    key: &str,
+    set: impl Fn(&mut EnvConfig, f64),
+    action: [f32; 4],
+    want: impl Fn(&NavEnv) -> f64,
+) {
     let base = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![]);
     let mut cfg = base.clone();
-    cfg.reward.tilt_penalty = 2.0;
+    set(&mut cfg, 1.0);
     let (mut a, mut b) = (NavEnv::new(&base).unwrap(), NavEnv::new(&cfg).unwrap());
     let mut obs = vec![0.0; a.obs_dim()];
     a.reset(3, &mut obs);
     b.reset(3, &mut obs);
-    let action = [0.6, 0.6, -0.6, -0.6];
     let mut largest: f64 = 0.0;
     for _ in 0..8 {
         let ra = a.step(&action, &mut obs).reward;
         let rb = b.step(&action, &mut obs).reward;
-        let rpy = b.drone().rpy();
-        let want = 2.0 * (1.0 - rpy[0].cos() * rpy[1].cos());
-        assert!((ra - rb - want).abs() < 1e-12, "{ra} - {rb} != {want}");
+        let want = want(&b);
+        assert!(
+            (ra - rb - want).abs() < 1e-12,
+            "{key}: {ra} - {rb} != {want}"
+        );
         largest = largest.max(want);
     }
-    assert!(largest > 1e-3, "the drone did not tilt: {largest}");
-    // Off by default and left out of written configs; a negative weight names the key.
+    assert!(largest > 1e-3, "{key}: the term stayed at {largest}");
     let written = toml::to_string(&base).unwrap();
-    assert!(!written.contains("tilt_penalty"), "{written}");
-    cfg.reward.tilt_penalty = -1.0;
+    assert!(!written.contains(key), "{written}");
+    set(&mut cfg, -1.0);
     let err = NavEnv::new(&cfg).unwrap_err().to_string();
-    assert!(err.contains("reward.tilt_penalty"), "{err}");
+    assert!(err.contains(&format!("reward.{key}")), "{err}");
+}
+
+#[test]
+fn tilt_penalty_charges_one_minus_the_cosines_of_roll_and_pitch() {
+    // Thrust from the front pair against the rear pair pitches the drone from level.
+    assert_reward_term(
+        "tilt_penalty",
+        |cfg, w| cfg.reward.tilt_penalty = 2.0 * w,
+        [0.6, 0.6, -0.6, -0.6],
+        |env| {
+            let rpy = env.drone().rpy();
+            2.0 * (1.0 - rpy[0].cos() * rpy[1].cos())
+        },
+    );
 }
 
 #[test]
 fn rate_penalty_charges_the_squared_angular_velocity() {
     // Differential thrust spins the drone up from rest: the penalty grows with |ω|².
-    let base = custom([0.0, 0.0, 1.0], [2.0, 0.0, 1.0], vec![]);
-    let mut cfg = base.clone();
-    cfg.reward.rate_penalty = 0.05;
-    let (mut a, mut b) = (NavEnv::new(&base).unwrap(), NavEnv::new(&cfg).unwrap());
-    let mut obs = vec![0.0; a.obs_dim()];
-    a.reset(3, &mut obs);
-    b.reset(3, &mut obs);
-    let action = [0.6, -0.6, 0.6, -0.6];
-    let mut largest: f64 = 0.0;
-    for _ in 0..8 {
-        let ra = a.step(&action, &mut obs).reward;
-        let rb = b.step(&action, &mut obs).reward;
-        let w = b.drone().ang_vel;
-        let want = 0.05 * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
-        assert!((ra - rb - want).abs() < 1e-12, "{ra} - {rb} != {want}");
-        largest = largest.max(want);
-    }
-    assert!(largest > 1e-3, "the drone did not spin: {largest}");
-    // Off by default and left out of written configs; a negative weight names the key.
-    let written = toml::to_string(&base).unwrap();
-    assert!(!written.contains("rate_penalty"), "{written}");
-    cfg.reward.rate_penalty = -1.0;
-    let err = NavEnv::new(&cfg).unwrap_err().to_string();
-    assert!(err.contains("reward.rate_penalty"), "{err}");
+    assert_reward_term(
+        "rate_penalty",
+        |cfg, w| cfg.reward.rate_penalty = 0.05 * w,
+        [0.6, -0.6, 0.6, -0.6],
+        |env| {
+            let w = env.drone().ang_vel;
+            0.05 * (w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        },
+    );
 }
 
 #[test]
