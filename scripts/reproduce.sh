@@ -56,7 +56,7 @@ if [[ ${#quick[@]} -eq 0 && ( -z "${ONLY:-}" || " $ONLY " == *" tuning "* ) ]]; 
       robust-delayobs-decay robust-delayobs-points robust-delayobs-pass robust-lag50 robust-antiwindup random-validated random-antiwindup \
       random-margin random-lookahead5 random-obs6 random-authority random-escape random-escape-always random-escape-margin random-escape-lmax4 random-climb random-climb-q95 random-climb-speed random-speed-weight \
       random-budget10m random-hysteresis random-crash-penalty random-mean-target random-std \
-      random-speed-seeds random-seeds-more random-quantile-mean random-bound-low random-speed15-seeds; do
+      random-speed-seeds random-seeds-more random-quantile-mean random-bound-low random-speed15-seeds random-tilt; do
     ONLY="tuning/$t" run_compare "tuning/$t" "configs/tuning/$t.toml"
   done
   # The validated random-layout runs' best checkpoints on the compare's eval seed.

@@ -160,6 +160,7 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   section tuning/random-quantile-mean "Tuning: J the larger of the 90 % quantile and the mean, on the tuning seeds 100-106 (random layouts)" "cppo compare --config configs/tuning/random-quantile-mean.toml"
   section tuning/random-bound-low "Tuning: lambda's bound at 1 and 1.5, on the tuning seeds 100-106 (random layouts)" "cppo compare --config configs/tuning/random-bound-low.toml"
   section tuning/random-speed15-seeds "Tuning: the speed limit of 1.5 m/s on the tuning seeds 103-106 (random layouts)" "cppo compare --config configs/tuning/random-speed15-seeds.toml"
+  section tuning/random-tilt "Tuning: a price on the tilt of 0.5 and 2, on the tuning seeds 100-106 (random layouts)" "cppo compare --config configs/tuning/random-tilt.toml"
   listing "Which held-out layouts the tuning runs crash on (\`python scripts/hard_layouts.py results/tuning\`):" "$out/tuning/hard-layouts.txt"
   echo "The robust-* tuning runs below were made before the perturbations' normal variates came from"
   echo "a ziggurat instead of Box–Muller (22 December): their noise, gusts and normal airframe draws"
