@@ -154,7 +154,7 @@ random_diagnostics() {
     "$venv/bin/python" scripts/over_limit.py "$out/$name"/runs/*/seed* > "$out/$name/over-limit.txt"
   fi
 }
-for name in random-waypoint random-pathreward random-rate random-escape random-climb random-speed; do
+for name in random-waypoint random-pathreward random-rate random-escape random-climb random-speed random-tilt; do
   run_compare "$name" "configs/compare-$name.toml"
   random_diagnostics "$name"
 done
@@ -168,6 +168,8 @@ if [[ ${#quick[@]} -eq 0 && -z "${ONLY:-}" ]]; then
     "$out"/random-climb/runs/cppo/seed* > "$out/random-climb/crash-profile.txt"
   "$venv/bin/python" scripts/crash_profile.py "$out"/random-speed/runs/cppo/seed* \
     > "$out/random-speed/crash-profile.txt"
+  "$venv/bin/python" scripts/crash_profile.py "$out"/random-tilt/runs/cppo/seed* \
+    > "$out/random-tilt/crash-profile.txt"
   # The tuning runs' crashes behind env.obs.waypoint_hysteresis (the waypoint's jumps).
   "$venv/bin/python" scripts/crash_profile.py "$out"/tuning/random-climb-speed/runs/*/seed* \
     "$out"/tuning/random-speed-weight/runs/*/seed* > "$out/tuning/random-speed-weight/crash-profile.txt"

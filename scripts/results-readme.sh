@@ -78,6 +78,10 @@ tuning_over_limit() { # name title: a random-layout tuning compare and where its
   listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-speed --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-speed/hard-layouts.txt"
   listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-speed/runs/*/seed*\`):" "$out/random-speed/over-limit.txt"
   listing "What CPPO's deterministic crashes are (\`python scripts/crash_profile.py results/random-speed/runs/cppo/seed*\`):" "$out/random-speed/crash-profile.txt"
+  section random-tilt "Random layouts with a price on the tilt (5 seeds, held-out layouts)" "cppo compare --config configs/compare-random-tilt.toml"
+  listing "Which held-out layouts these runs crash on (\`python scripts/hard_layouts.py results/random-tilt --runs 'runs/*/seed*/episodes.csv'\`):" "$out/random-tilt/hard-layouts.txt"
+  listing "Where the episodes over the limit without a crash pay their cost (\`python scripts/over_limit.py results/random-tilt/runs/*/seed*\`):" "$out/random-tilt/over-limit.txt"
+  listing "What CPPO's deterministic crashes are (\`python scripts/crash_profile.py results/random-tilt/runs/cppo/seed*\`):" "$out/random-tilt/crash-profile.txt"
   # Baselines (issue 18): PPO-EarlyTerminated, Saute-PPO and CUP beside PPO and CPPO.
   section baselines "Safe-RL baselines on crossing (5 seeds)" "cppo compare --config configs/compare-baselines.toml"
   echo "![cost against goal rate, per seed](baselines/pareto.svg)"
