@@ -23,16 +23,19 @@ sets+=("$@")
 cpu_ticks() { awk '/^cpu /{print $9, $2+$3+$4+$5+$6+$7+$8+$9}' /proc/stat; }
 declare -A wall steal
 phase() { # name, then the commands' thread counts: runs them side by side
-  local name=$1 start before after i
+  local name=$1 start before after i pid pids=()
   shift
   read -ra before < <(cpu_ticks)
   start=$(date +%s.%N)
   i=0
   for threads in "$@"; do
     "$BIN" train --config "$CONFIG" "${sets[@]}" --threads "$threads" --out "$out/$name-$i" --quiet >/dev/null &
+    pids+=($!)
     i=$((i + 1))
   done
-  wait
+  for pid in "${pids[@]}"; do
+    wait "$pid" || { echo "FAIL: a training of phase '$name' failed" >&2; exit 1; }
+  done
   wall[$name]=$(echo "$(date +%s.%N) - $start" | bc)
   read -ra after < <(cpu_ticks)
   steal[$name]=$(echo "100 * (${after[0]} - ${before[0]}) / (${after[1]} - ${before[1]} + 1)" | bc -l)

@@ -119,10 +119,11 @@ fn speed_penalty_charges_the_speed_above_the_limit() {
     assert!(err.contains("reward.speed.limit"), "{err}");
 }
 
-/// A per-step reward term `key` (`env.reward.<key>`, set by `set` to a weight of 0.05 or
-/// more): flown from rest with `action`, the reward differs from the untouched task's by
-/// `want(env)` at every step, which grows above 1e-3; the term is off by default, left out
-/// of written configs, and a negative weight is an error naming the key.
+/// A per-step reward term `key` (`env.reward.<key>`; `set(cfg, s)` sets its weight times
+/// `s`: 1 to test the term, −1 for a negative weight): flown from rest with `action`, the
+/// reward differs from the untouched task's by `want(env)` at every step, which grows above
+/// 1e-3; the term is off by default, left out of written configs, and a negative weight is
+/// an error naming the key.
 fn assert_reward_term(
     key: &str,
     set: impl Fn(&mut EnvConfig, f64),
