@@ -3,8 +3,9 @@
 # 1 and on 2 threads with the same seed, then as two 1-thread runs side by side. Prints each
 # wall-clock time, the speed-up, and the machine's own two-core ceiling: how much more work
 # two independent 1-thread runs get done together than one alone (2 x one alone / the pair),
-# which no threading of one run can beat. Also prints the share of the CPU time the VM's host
-# took (steal, from /proc/stat) during each phase: a figure measured under steal says little.
+# which a threaded run is not expected to beat (up to noise). Also prints the share of the
+# CPU time the VM's host took (steal, from /proc/stat) during each phase: a figure measured
+# under steal says little.
 # Checks that curve.csv, checkpoint.json and summary.json are byte-identical across all four
 # runs (wall-clock columns are zeroed with train.wall_clock = false, so the files hold no
 # timing). Extra arguments go to `cppo train` (e.g. --set algo.target_kl=0).
